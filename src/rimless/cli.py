@@ -1,0 +1,149 @@
+"""Command line: parse, call the library, print.  Errors: one line on stderr, exit status 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from rimless.params import Config, ParameterError, load_toml, make_config, parse_assignments
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="rimless: limit-cycle walking of a rimless wheel with a torso "
+                       "(Hanazawa et al. 2024).")
+
+
+class UsageError(Exception):
+    """Bad input from the command line: reported as one line, exit status 2."""
+
+
+def fail(msg: str) -> None:
+    typer.echo(f"rimless: error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def check_output(path: Path | None, suffixes: tuple[str, ...], option: str) -> None:
+    """An output path must have an allowed suffix and a writable, existing directory."""
+    if path is None:
+        return
+    if path.suffix.lower() not in suffixes:
+        raise UsageError(f"{option} {path}: expected a file ending in {' or '.join(suffixes)}")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{option} {path}: directory {parent} is not writable")
+
+
+def build_config(preset_name: str, config_file: Path | None, sets: list[str] | None,
+                 flags: dict[str, Any]) -> Config:
+    """Preset, then the TOML file, then ``--set``, then explicit flags (last wins)."""
+    overrides: dict[str, Any] = {}
+    if config_file is not None:
+        overrides.update(load_toml(config_file))
+    overrides.update(parse_assignments(sets or []))
+    overrides.update({k: v for k, v in flags.items() if v is not None})
+    name = overrides.pop("preset", preset_name)
+    return make_config(name, overrides)
+
+
+def emit(summary: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(summary) + "\n")
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"rimless walk: {summary['controller']}", show_header=False)
+    for k in ("status", "steps", "duration_s", "speed_mps", "specific_resistance",
+              "mean_power_w", "step_period_s", "step_length_m", "torso_rms_error_rad"):
+        v = summary.get(k)
+        table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    for k in ("controller_update_us", "optimality_residual"):
+        if k in summary:
+            table.add_row(k, ", ".join(f"{a} {b:.3g}" for a, b in summary[k].items()))
+    Console(stderr=True).print(table)
+
+
+Preset = Annotated[str, typer.Option("--preset", help="paper-2d or paper-3d")]
+Sets = Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE override (repeat)")]
+ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML config file")]
+Json = Annotated[bool, typer.Option("--json", help="print one JSON object on stdout")]
+
+
+@app.command()
+def walk(
+    preset: Preset = "paper-2d",
+    model: Annotated[str | None, typer.Option(help="rimless-torso or rimless")] = None,
+    controller: Annotated[str | None, typer.Option(help="ozc, nmpc, nmpc-ipopt or none")] = None,
+    steps: Annotated[int | None, typer.Option(help="stop after N impacts")] = None,
+    duration: Annotated[float | None, typer.Option(help="stop after S simulated seconds")] = None,
+    slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
+    disturbance_std: Annotated[float | None, typer.Option(
+        help="sigma of both disturbance torques [N m] (ERRATA 13)")] = None,
+    seed: Annotated[int | None, typer.Option(help="disturbance seed")] = None,
+    set_: Sets = None,
+    config: ConfigFile = None,
+    json_: Json = False,
+    plot: Annotated[Path | None, typer.Option(help="torso angle figure (.png)")] = None,
+    animate: Annotated[Path | None, typer.Option(help="animation (.gif or .mp4)")] = None,
+    save: Annotated[Path | None, typer.Option(help="trajectory (.npz)")] = None,
+    controller_url: Annotated[str | None, typer.Option(
+        help="tcp://HOST:PORT of a `rimless serve` controller")] = None,
+) -> None:
+    """Simulate a 2D walk (hybrid model with exact impacts) and print its summary."""
+    try:
+        flags: dict[str, Any] = {"model": model, "controller": controller, "sim.steps": steps,
+                                 "ground.slope": slope, "sim.seed": seed}
+        if duration is not None:
+            flags["sim.duration"] = duration
+            if steps is None:
+                flags["sim.steps"] = None
+        if disturbance_std is not None:
+            flags["disturbance_std_contact"] = disturbance_std
+            flags["disturbance_std_hip"] = disturbance_std
+        cfg = build_config(preset, config, set_, flags)
+        check_output(plot, (".png",), "--plot")
+        check_output(animate, (".gif", ".mp4"), "--animate")
+        check_output(save, (".npz",), "--save")
+        from rimless.sim import simulate
+
+        remote = None
+        if controller_url is not None:
+            from rimless.server.client import RemoteController
+
+            remote = RemoteController.connect(controller_url, cfg)
+        traj = simulate(cfg, controller=remote)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    emit(traj.summary(), json_)
+    section = cfg.nmpc if cfg.controller.startswith("nmpc") else cfg.ozc
+    if plot is not None:
+        from rimless.viz import plot_walk
+
+        plot_walk(traj, plot, theta2d=section.theta2d,
+                  title=f"{cfg.controller}, {traj.steps} steps")
+    if animate is not None:
+        from rimless.viz import animate_walk
+
+        animate_walk(traj, animate, l1=cfg.robot.l1, d=cfg.robot.d, n_legs=cfg.robot.n_legs,
+                     slope=cfg.ground.slope)
+    if save is not None:
+        traj.save(save)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("rimless: interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

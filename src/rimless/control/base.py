@@ -1,0 +1,87 @@
+"""The Controller protocol and the controller registry.
+
+A controller sees only the time, the measured state x = [theta1, theta2, dtheta1, dtheta2] and its
+own settings.  It is sampled every ``period`` seconds.  At a sample it returns a
+:class:`ControlAction`: the input at the sample, ``u``, and the rate ``du`` at which the plant's
+input changes until the next sample (zero for a zero-order hold; the NMPC of eq 19 treats u1 as an
+integrator state, so its plant input ramps, ERRATA item 10).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from rimless.params import Config
+
+
+@dataclass(frozen=True)
+class ControlAction:
+    """Input applied from one sample to the next: u(t) = u + du (t - t_k)."""
+
+    u: np.ndarray
+    du: np.ndarray
+    residual: float | None = None  # optimality residual ||F|| (NMPC), None otherwise
+    update_s: float | None = None  # wall time of the update [s], None if not measured
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the simulator needs of a controller."""
+
+    name: str
+    period: float  # control period [s]
+    n_u: int
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        """Start (or restart) at time ``t0`` in state ``x0``."""
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        """Input for the sample at ``t``.  ``impact`` is True at the first sample after a leg
+        switch (theta1 relabelled) for controllers that care."""
+
+
+ControllerFactory = Callable[["Config", Any], Controller]
+CONTROLLERS: dict[str, ControllerFactory] = {}
+
+
+def register_controller(name: str) -> Callable[[ControllerFactory], ControllerFactory]:
+    """Decorator: register ``factory(config, model) -> Controller`` under ``name``."""
+
+    def deco(factory: ControllerFactory) -> ControllerFactory:
+        CONTROLLERS[name] = factory
+        return factory
+
+    return deco
+
+
+def make_controller(config: Config, model: Any) -> Controller:
+    """Build the controller named by ``config.controller`` for ``model``."""
+    from rimless.params import ParameterError
+
+    _load_builtin()
+    try:
+        factory = CONTROLLERS[config.controller]
+    except KeyError:
+        raise ParameterError(
+            f"controller: {config.controller!r} is not one of "
+            f"{', '.join(sorted(CONTROLLERS))}") from None
+    return factory(config, model)
+
+
+def _load_builtin() -> None:
+    # Importing the modules registers their controllers.
+    import importlib
+
+    for mod in ("rimless.control.passive", "rimless.control.ozc", "rimless.control.nmpc",
+                "rimless.control.ipopt_nmpc"):
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if e.name != mod:
+                raise

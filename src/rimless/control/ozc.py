@@ -1,0 +1,65 @@
+"""Output-zeroing control of the torso angle (Section 3.3, eqs 27-32; Westervelt et al.).
+
+Input-output linearisation of y = theta2 - theta2d (relative degree two):
+
+    u1 = -(L_f^2 h - v) / (L_g L_f h),   L_g L_f h = C M^-1 S,   L_f^2 h = -C M^-1 H_cg,
+    v  = -Kp (theta2 - theta2d) - Kd dtheta2,                      C = [0, 1],
+
+computed at each sample and held (zero-order hold, ERRATA 10).  The model it inverts is the
+controller's own (the nominal 2D model), so it also runs on a plant it does not match (MuJoCo).
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from rimless.codegen import CompiledFunction
+from rimless.control.base import ControlAction, register_controller
+from rimless.params import Config, OZCParams
+
+
+def ozc_law(model, params: OZCParams) -> ca.Function:
+    """``u(x) `` of eqs 31-32 as a CasADi function of the state (n_x,) -> (n_u,)."""
+    if not model.has_torso:
+        raise ValueError("controller 'ozc': needs a model with a torso (model 'rimless-torso')")
+    s = model.symbols
+    q, dq = s["q"], s["dq"]
+    Minv_S = ca.solve(s["M"], s["B"])
+    Minv_h = ca.solve(s["M"], s["h"])
+    LgLfh = Minv_S[1, 0]  # C = [0, 1]
+    Lf2h = -Minv_h[1]
+    v = -params.kp * (q[1] - params.theta2d) - params.kd * dq[1]
+    u = -(Lf2h - v) / LgLfh
+    if params.u_max is not None:
+        u = ca.fmin(ca.fmax(u, -params.u_max), params.u_max)
+    return ca.Function("ozc", [ca.vertcat(q, dq)], [u], ["x"], ["u"])
+
+
+class OutputZeroingController:
+    """Eqs 27-32 sampled every ``params.dt`` with a zero-order hold."""
+
+    name = "ozc"
+
+    def __init__(self, model, params: OZCParams) -> None:
+        self.params = params
+        self.period = params.dt
+        self.n_u = model.n_u
+        self._law = CompiledFunction(ozc_law(model, params))
+        self._zero = np.zeros(self.n_u)
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        pass
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        t_start = time.perf_counter()
+        (u,) = self._law.call_into((np.ascontiguousarray(x, float),))
+        u = np.array(u, float).reshape(self.n_u)
+        return ControlAction(u=u, du=self._zero, update_s=time.perf_counter() - t_start)
+
+
+@register_controller("ozc")
+def _make_ozc(config: Config, model) -> OutputZeroingController:
+    return OutputZeroingController(model, config.ozc)

@@ -1,0 +1,62 @@
+"""Gait metrics (eq 33, ERRATA item 12).
+
+All are computed over the whole trajectory window [t0, t_end]: a run stopped after N impacts
+ends at the N-th impact, as the paper measures; a run of fixed duration ends at that duration.
+
+* average speed v_a = horizontal hub displacement / elapsed time [m/s];
+* mean power p = (1/T) int |u1 (dtheta2 - dtheta1)| dt, the integral carried as a state of the
+  integrator [W];
+* specific resistance SR = p / (M g v_a), M = m1 + m2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GaitMetrics:
+    speed: float  # [m/s]
+    mean_power: float  # [W]
+    specific_resistance: float  # [-]
+    step_period: float  # mean time between impacts [s]
+    step_length: float  # mean horizontal foot advance per impact [m]
+    torso_rms_error: float  # RMS of theta2 - theta2d over time [rad]
+
+
+def specific_resistance(mean_power: float, total_mass: float, g: float, speed: float) -> float:
+    """SR = p / (M g v_a) (eq 33); NaN when the robot does not advance."""
+    if not speed > 0.0:
+        return float("nan")
+    return mean_power / (total_mass * g * speed)
+
+
+def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = None,
+                 theta2d: float | None = None) -> GaitMetrics:
+    """Metrics of a :class:`~rimless.sim.Trajectory` (mass, g and theta2d default to the run's
+    parameters in ``traj.metadata["params"]``)."""
+    params = traj.metadata.get("params", {})
+    robot = params.get("robot", {})
+    if total_mass is None:
+        total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
+    if g is None:
+        g = float(robot.get("g", 9.8))
+    if theta2d is None:
+        section = "nmpc" if str(traj.metadata.get("controller", "")).startswith("nmpc") else "ozc"
+        theta2d = params.get(section, {}).get("theta2d")
+    T = traj.duration
+    speed = float((traj.hub[-1, 0] - traj.hub[0, 0]) / T) if T > 0 else float("nan")
+    power = float((traj.work[-1] - traj.work[0]) / T) if T > 0 else float("nan")
+    times = np.array([i.t for i in traj.impacts])
+    feet = np.array([i.foot[0] for i in traj.impacts])
+    period = float(np.mean(np.diff(times))) if len(times) > 1 else float("nan")
+    length = float(np.mean(np.diff(feet))) if len(feet) > 1 else float("nan")
+    rms = float("nan")
+    if theta2d is not None and traj.x.shape[1] >= 4 and T > 0:
+        e2 = (traj.x[:, 1] - theta2d) ** 2
+        rms = float(np.sqrt(np.trapezoid(e2, traj.t) / T))
+    return GaitMetrics(speed=speed, mean_power=power,
+                       specific_resistance=specific_resistance(power, total_mass, g, speed),
+                       step_period=period, step_length=length, torso_rms_error=rms)

@@ -1,0 +1,181 @@
+"""Lagrangian mechanics of a rimless wheel (with or without a torso) on a straight slope.
+
+Everything is derived with CasADi from the kinetic and potential energy in the augmented
+coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; ERRATA items 1-4):
+
+* hub = (x1 + l1 sin theta1, z1 + l1 cos theta1); torso centre of mass = hub + d (sin theta2,
+  cos theta2); wheel mass m1 and inertia I1 about the hub; torso mass m2 and inertia I2 about its
+  own centre of mass.
+* M_a = d^2 T / d dq_a^2.  With the stance foot pinned (dx1 = dz1 = 0) the stance dynamics are
+  M(q) ddq + h(q, dq) = B u + W w, with M the q-block of M_a, h = (d/dt dT/d dq - dT/dq) + dV/dq
+  without the ddq term, B = S = [-1, 1]^T (the hip torque acts on the torso, its reaction on the
+  wheel) and W = [[1, -1], [0, 1]] mapping the disturbance torques [tau_c, tau_h] (ERRATA 13).
+* The impact map (eqs 3-5) makes the front foot's velocity zero: with J the Jacobian of the front
+  foot position with respect to q_a, dq_a+ = (I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J) dq_a-; then the
+  legs are relabelled (theta1 -> theta1 - alpha) and the stance foot jumps to the front foot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from rimless.params import GroundParams, ParameterError, RobotParams
+
+
+@dataclass(frozen=True)
+class ImpactResult:
+    """One touchdown: post-impact state, impulse on the new foot and the foot displacement."""
+
+    x_plus: np.ndarray  # state after relabelling
+    dqa_minus: np.ndarray  # augmented velocity before [dq, dx1, dz1]
+    dqa_plus: np.ndarray  # augmented velocity after, before relabelling
+    impulse: np.ndarray  # [horizontal, vertical] impulse at the new stance foot [N s]
+    foot_shift: np.ndarray  # new stance foot minus old stance foot [m]
+
+
+class WalkerModel:
+    """Symbolic model of a rimless wheel; every numerical function is a ``casadi.Function``.
+
+    Attributes (all ``casadi.Function``, callable with numbers or with CasADi symbols):
+    ``mass_matrix(q) -> M``, ``bias(q, dq) -> h``, ``input_matrix(q) -> B``,
+    ``ddq(q, dq, u, w)``, ``flow(x, u, w) -> dx`` with x = [q; dq],
+    ``energy(x) -> [T, V]``, ``mass_matrix_aug(q) -> M_a``, ``front_foot(q)`` and
+    ``back_foot(q)`` (offsets from the stance foot), ``hub(q)`` (offset of the hub from the stance
+    foot), ``torso_com(q)``, ``foot_jacobian(q) -> J`` (front foot, 2 x (n_q + 2)),
+    ``impact_map(q, dq) -> (dqa_plus, impulse)``.
+    """
+
+    def __init__(self, name: Literal["rimless-torso", "rimless"], robot: RobotParams,
+                 ground: GroundParams) -> None:
+        self.name = name
+        self.robot = robot
+        self.ground = ground
+        self.alpha = robot.inter_leg_angle
+        has_torso = name == "rimless-torso"
+        self.has_torso = has_torso
+        self.n_q = 2 if has_torso else 1
+        self.n_u = 1 if has_torso else 0
+        self.n_w = 2
+        self.n_x = 2 * self.n_q
+        self.state_names = (("theta1", "theta2", "dtheta1", "dtheta2") if has_torso
+                            else ("theta1", "dtheta1"))
+        self._build()
+
+    # ----------------------------------------------------------------------------------------
+    def _build(self) -> None:
+        r, nq = self.robot, self.n_q
+        q = ca.SX.sym("q", nq)
+        dq = ca.SX.sym("dq", nq)
+        foot = ca.SX.sym("foot", 2)  # stance foot (x1, z1)
+        dfoot = ca.SX.sym("dfoot", 2)
+        u = ca.SX.sym("u", self.n_u)
+        w = ca.SX.sym("w", self.n_w)
+        qa = ca.vertcat(q, foot)
+        dqa = ca.vertcat(dq, dfoot)
+        th1 = q[0]
+
+        def vel(p: ca.SX) -> ca.SX:
+            return ca.jtimes(p, qa, dqa)
+
+        hub = foot + r.l1 * ca.vertcat(ca.sin(th1), ca.cos(th1))
+        T = 0.5 * r.m1 * ca.sumsqr(vel(hub)) + 0.5 * r.I1 * dq[0] ** 2
+        V = r.m1 * r.g * hub[1]
+        if self.has_torso:
+            th2 = q[1]
+            torso = hub + r.d * ca.vertcat(ca.sin(th2), ca.cos(th2))
+            T += 0.5 * r.m2 * ca.sumsqr(vel(torso)) + 0.5 * r.I2 * dq[1] ** 2
+            V += r.m2 * r.g * torso[1]
+        else:
+            torso = hub
+        Ma = ca.simplify(ca.hessian(T, dqa)[0])
+        # Stance: the foot is pinned; the q-block of M_a and the pinned-foot energies.
+        T_s = ca.substitute(T, ca.vertcat(foot, dfoot), ca.DM.zeros(4))
+        V_s = ca.substitute(V, foot, ca.DM.zeros(2))
+        M = ca.simplify(ca.hessian(T_s, dq)[0])
+        # Lagrange: d/dt(dT/ddq) = M ddq + (d(M dq)/dq) dq; h collects everything but M ddq.
+        p_mom = ca.mtimes(M, dq)
+        h = ca.jtimes(p_mom, q, dq) - ca.gradient(T_s, q) + ca.gradient(V_s, q)
+        if self.has_torso:
+            B = ca.DM([[-1.0], [1.0]])
+            W = ca.DM([[1.0, -1.0], [0.0, 1.0]])
+        else:
+            B = ca.DM.zeros(1, 0)
+            W = ca.DM([[1.0, 0.0]])
+        ddq = ca.solve(M, ca.mtimes(B, u) + ca.mtimes(W, w) - h)
+        x = ca.vertcat(q, dq)
+
+        a = self.alpha
+        front = r.l1 * ca.vertcat(ca.sin(th1) - ca.sin(th1 - a), ca.cos(th1) - ca.cos(th1 - a))
+        back = r.l1 * ca.vertcat(ca.sin(th1) - ca.sin(th1 + a), ca.cos(th1) - ca.cos(th1 + a))
+        J = ca.jacobian(foot + front, qa)  # eq (2)
+        Ma_q = ca.substitute(Ma, foot, ca.DM.zeros(2))
+        J_q = ca.substitute(J, foot, ca.DM.zeros(2))
+        dqa_minus = ca.vertcat(dq, ca.DM.zeros(2))
+        X = ca.mtimes([J_q, ca.solve(Ma_q, J_q.T)])  # eq (5)
+        impulse = -ca.solve(X, ca.mtimes(J_q, dqa_minus))  # eq (3)
+        dqa_plus = dqa_minus + ca.solve(Ma_q, ca.mtimes(J_q.T, impulse))  # eq (4)
+
+        zero2 = ca.DM.zeros(2)
+        self._sym = {"q": q, "dq": dq, "u": u, "w": w, "x": x, "M": M, "h": h, "B": B, "W": W,
+                     "T": T_s, "V": V_s}
+        self.mass_matrix = ca.Function("M", [q], [M], ["q"], ["M"])
+        self.bias = ca.Function("h", [q, dq], [h], ["q", "dq"], ["h"])
+        self.input_matrix = ca.Function("B", [q], [ca.SX(B)], ["q"], ["B"])
+        self.disturbance_matrix = ca.Function("W", [q], [ca.SX(W)], ["q"], ["W"])
+        self.ddq = ca.Function("ddq", [q, dq, u, w], [ddq], ["q", "dq", "u", "w"], ["ddq"])
+        self.flow = ca.Function("flow", [x, u, w], [ca.vertcat(dq, ddq)], ["x", "u", "w"], ["dx"])
+        self.energy = ca.Function("energy", [x], [ca.vertcat(T_s, V_s)], ["x"], ["TV"])
+        self.mass_matrix_aug = ca.Function("Ma", [q], [Ma_q], ["q"], ["Ma"])
+        self.foot_jacobian = ca.Function("J", [q], [J_q], ["q"], ["J"])
+        self.front_foot = ca.Function("front_foot", [q], [front], ["q"], ["r"])
+        self.back_foot = ca.Function("back_foot", [q], [back], ["q"], ["r"])
+        self.hub = ca.Function("hub", [q], [ca.substitute(hub, foot, zero2)], ["q"], ["r"])
+        self.torso_com = ca.Function("torso_com", [q], [ca.substitute(torso, foot, zero2)],
+                                     ["q"], ["r"])
+        self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
+                                      ["dqa_plus", "impulse"])
+        # Hip power |u^T B^T dq| (for the torso model |u1 (dtheta2 - dtheta1)|, eq 33).
+        self.actuator_power = ca.Function(
+            "power", [x, u], [ca.sum1(ca.fabs(u * ca.mtimes(B.T, dq)))] if self.n_u else
+            [ca.SX(0)], ["x", "u"], ["p"])
+
+    # ----------------------------------------------------------------------------------------
+    @property
+    def symbols(self) -> dict[str, ca.SX]:
+        """The symbolic expressions behind the functions (q, dq, u, w, x, M, h, B, W, T, V)."""
+        return dict(self._sym)
+
+    def ground_normal(self) -> np.ndarray:
+        """Upward unit normal of the ground line (slope positive downhill)."""
+        g = self.ground.slope
+        return np.array([np.sin(g), np.cos(g)])
+
+    def impact(self, x: np.ndarray) -> ImpactResult:
+        """Touchdown of the front foot at state ``x`` (eqs 2-5 and leg relabelling)."""
+        nq = self.n_q
+        q, dq = x[:nq], x[nq:]
+        dqa_plus, impulse = self.impact_map(q, dq)
+        dqa_plus = np.asarray(dqa_plus).ravel()
+        shift = np.asarray(self.front_foot(q)).ravel()
+        q_new = np.array(q, dtype=float)
+        q_new[0] -= self.alpha
+        x_plus = np.concatenate([q_new, dqa_plus[:nq]])
+        return ImpactResult(
+            x_plus=x_plus,
+            dqa_minus=np.concatenate([dq, [0.0, 0.0]]),
+            dqa_plus=dqa_plus,
+            impulse=np.asarray(impulse).ravel(),
+            foot_shift=shift,
+        )
+
+
+def build_model(name: str, robot: RobotParams, ground: GroundParams | None = None) -> WalkerModel:
+    """The model named ``name`` (``"rimless-torso"``: the paper's; ``"rimless"``: the passive
+    rimless wheel without torso, for validation against closed-form results)."""
+    if name not in ("rimless-torso", "rimless"):
+        raise ParameterError(f"model: {name!r} is not one of 'rimless-torso', 'rimless'")
+    return WalkerModel(name, robot, ground or GroundParams())  # type: ignore[arg-type]

@@ -1,0 +1,410 @@
+"""Parameters: frozen, keyword-only dataclasses with validation at construction.
+
+Every field carries its unit in ``metadata["doc"]`` and its allowed range in ``metadata["range"]``
+(closed interval ``(lo, hi)``; ``None`` for an open side).  A bad value raises
+:class:`ParameterError`, whose message names the field and the allowed range.
+
+Presets (Hanazawa et al. 2024):
+
+* ``paper-2d``: Table I robot, Table II output-zeroing gains, Table III NMPC settings, dt = 5 ms,
+  theta2d = 0.35 rad, X0 = [-0.20, 0.35, 1.50, 0.00].
+* ``paper-3d``: Table V robot (with I2), Table VI gains (output-zeroing sampled at 1 ms, which the
+  paper does not state), Table VII NMPC settings (see ``NMPCParams`` for the zeta deviation),
+  theta2d = 0.65 rad, x0 = [0, 0.65, 8.0, 0].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+
+class ParameterError(ValueError):
+    """A parameter value, name or file is not allowed.  The message is one line naming it."""
+
+
+def _f(default: Any, doc: str, lo: float | None = None, hi: float | None = None, *,
+       lo_open: bool = False) -> Any:
+    return field(default=default, metadata={"doc": doc, "range": (lo, hi), "lo_open": lo_open})
+
+
+def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
+    left = "(" if lo_open else "["
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{left}{lo_s}, {hi_s}]"
+
+
+def _check_number(name: str, value: Any, lo: float | None, hi: float | None, lo_open: bool,
+                  integer: bool) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        kind = "an integer" if integer else "a number"
+        raise ParameterError(f"{name}: expected {kind}, got {value!r}")
+    if integer and not isinstance(value, int):
+        raise ParameterError(f"{name}: expected an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{name}: must be finite, got {value!r}")
+    bad = (lo is not None and (value < lo or (lo_open and value == lo))) or (
+        hi is not None and value > hi)
+    if bad:
+        raise ParameterError(
+            f"{name}: {value!r} is outside the allowed range {_range_text(lo, hi, lo_open)}")
+
+
+class _Validated:
+    """Mixin: validate every field against its annotation and metadata range."""
+
+    def __post_init__(self) -> None:
+        hints = get_type_hints(type(self))
+        prefix = getattr(self, "_section", type(self).__name__)
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            name = f"{prefix}.{f.name}"
+            tp = hints[f.name]
+            lo, hi = f.metadata.get("range", (None, None))
+            lo_open = f.metadata.get("lo_open", False)
+            origin = get_origin(tp)
+            if origin is Literal:
+                allowed = get_args(tp)
+                if value not in allowed:
+                    raise ParameterError(
+                        f"{name}: {value!r} is not one of {', '.join(map(repr, allowed))}")
+            elif tp is int or tp is float:
+                _check_number(name, value, lo, hi, lo_open, tp is int)
+                if tp is float:
+                    object.__setattr__(self, f.name, float(value))
+            elif origin is tuple:
+                n = f.metadata.get("length")
+                if not isinstance(value, tuple | list) or (n is not None and len(value) != n):
+                    raise ParameterError(
+                        f"{name}: expected a list of {n} numbers, got {value!r}")
+                for i, v in enumerate(value):
+                    _check_number(f"{name}[{i}]", v, lo, hi, lo_open, False)
+                object.__setattr__(self, f.name, tuple(float(v) for v in value))
+            elif tp == (int | None) or tp == (float | None):
+                if value is not None:
+                    _check_number(name, value, lo, hi, lo_open, tp == (int | None))
+            elif tp is bool:
+                if not isinstance(value, bool):
+                    raise ParameterError(f"{name}: expected true or false, got {value!r}")
+        self._check()
+
+    def _check(self) -> None:
+        """Cross-field checks (override)."""
+
+
+def _vec(default: tuple[float, ...], doc: str, n: int, lo: float | None = None) -> Any:
+    return field(default=default, metadata={"doc": doc, "range": (lo, None), "length": n,
+                                            "lo_open": False})
+
+
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class RobotParams(_Validated):
+    """The rimless wheel with a torso (Fig. 1; Table I for 2D, Table V for 3D)."""
+
+    _section = "robot"
+    m1: float = _f(2.0, "wheel mass [kg]", 0.0, None, lo_open=True)
+    m2: float = _f(1.0, "torso mass [kg] (0 only for the passive wheel)", 0.0, None)
+    l1: float = _f(0.4, "leg length, hub to foot [m]", 0.0, None, lo_open=True)
+    l2: float = _f(0.6, "torso length [m] (drawing and the 3D body only)", 0.0, None)
+    d: float = _f(0.3, "hub to torso centre of mass [m]", 0.0, None)
+    I1: float = _f(0.16, "wheel inertia about the hub [kg m^2]", 0.0, None)
+    I2: float = _f(0.0, "torso inertia about its own centre of mass [kg m^2]", 0.0, None)
+    g: float = _f(9.8, "gravitational acceleration [m/s^2]", 0.0, None, lo_open=True)
+    n_legs: int = _f(8, "number of spokes (legs)", 3, 64)
+
+    @property
+    def inter_leg_angle(self) -> float:
+        """Angle between neighbouring legs, the paper's alpha = 2 pi / n_legs [rad]."""
+        return 2.0 * math.pi / self.n_legs
+
+    @property
+    def total_mass(self) -> float:
+        """M = m1 + m2 [kg] (eq 33)."""
+        return self.m1 + self.m2
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundParams(_Validated):
+    """A straight ground line; slope > 0 descends in the walking direction."""
+
+    _section = "ground"
+    slope: float = _f(0.0, "ground slope gamma [rad], positive downhill", -0.5, 0.5)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimParams(_Validated):
+    """Hybrid simulation settings (ERRATA items 11-13)."""
+
+    _section = "sim"
+    steps: int | None = _f(20, "stop after this many impacts (None: run for `duration`)", 1, None)
+    duration: float | None = _f(None, "stop after this simulated time [s] (None: `steps`)",
+                                0.0, None, lo_open=True)
+    max_duration: float = _f(60.0, "give up with status 'time_limit' after this time [s]",
+                             0.0, None, lo_open=True)
+    x0: tuple[float, float, float, float] = _vec(
+        (-0.20, 0.35, 1.50, 0.00), "initial state [theta1, theta2, dtheta1, dtheta2] [rad, rad/s]",
+        4)
+    substep: float = _f(2.5e-4, "RK4 step of the integrator between samples [s]", 1e-6, 0.01)
+    impact_detection: Literal["exact", "next_sample"] = field(
+        default="exact", metadata={"doc": "locate impacts by root finding ('exact', ERRATA 11) "
+                                          "or apply them at the next sample ('next_sample')"})
+    disturbance_std_contact: float = _f(0.0, "sigma_c, std of the contact torque [N m]", 0.0, 1e3)
+    disturbance_std_hip: float = _f(0.0, "sigma_h, std of the hip torque [N m]", 0.0, 1e3)
+    disturbance_dt: float = _f(0.005, "disturbance redraw period [s] (ERRATA 13)", 1e-4, 1.0)
+    seed: int = _f(0, "seed of the disturbance sequence", 0, None)
+
+    def _check(self) -> None:
+        if self.steps is None and self.duration is None:
+            raise ParameterError("sim.steps: one of steps or duration must be set")
+
+
+@dataclass(frozen=True, kw_only=True)
+class OZCParams(_Validated):
+    """Output-zeroing control (eqs 27-32; Tables II and VI)."""
+
+    _section = "ozc"
+    kp: float = _f(5000.0, "proportional gain Kp [1/s^2]", 0.0, None)
+    kd: float = _f(90.0, "derivative gain Kd [1/s]", 0.0, None)
+    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5)
+    dt: float = _f(0.005, "control period (zero-order hold) [s]", 1e-5, 1.0)
+    u_max: float | None = _f(None, "hip torque limit [N m] (None: unlimited)", 0.0, None,
+                             lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NMPCParams(_Validated):
+    """NMPC of the augmented system (eqs 19-26; Table III for 2D, Table VII for 3D).
+
+    Names follow C/GMRES practice (Ohtsuka 2004; autogenu): ``Tf`` and ``horizon_alpha`` define
+    the horizon T(t) = Tf (1 - exp(-horizon_alpha t)); ``zeta`` the continuation gain; ``fd_step``
+    the forward-difference step (the paper's delta t); ``tolerance`` the paper's er.
+    """
+
+    _section = "nmpc"
+    Sf: tuple[float, float, float, float, float] = _vec(
+        (0.0, 15000.0, 0.0, 200.0, 0.0), "terminal weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0)
+    Q: tuple[float, float, float, float, float] = _vec(
+        (0.0, 13000.0, 0.0, 150.0, 0.0), "stage weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0)
+    R: float = _f(0.045, "input weight on du1", 0.0, None, lo_open=True)
+    Tf: float = _f(0.05, "final horizon length [s]", 0.0, 10.0, lo_open=True)
+    horizon_alpha: float = _f(0.9, "horizon growth rate alpha [1/s] (0: fixed horizon Tf)",
+                              0.0, None)
+    N: int = _f(5, "horizon steps", 1, 200)
+    dt: float = _f(0.005, "sampling period Delta t [s]", 1e-5, 1.0)
+    zeta: float = _f(200.0, "continuation gain zeta [1/s] (paper: 1/dt)", 0.0, None,
+                     lo_open=True)
+    kmax: int = _f(2, "GMRES iterations per update", 1, 200)
+    fd_step: float = _f(0.001, "forward-difference step delta t [s]", 1e-12, 1.0)
+    tolerance: float = _f(1e-8, "initialisation tolerance er on ||F||", 0.0, None, lo_open=True)
+    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5)
+    cost_form: Literal["continuous", "literal"] = field(
+        default="continuous",
+        metadata={"doc": "'continuous': Ohtsuka's form, stage cost times T/N (ERRATA 6); "
+                         "'literal': eqs 21-25 as printed, which falls with Table III"})
+    input_mode: Literal["ramp", "step"] = field(
+        default="ramp",
+        metadata={"doc": "'ramp': plant u1 ramps with du1 over a sample (ERRATA 10); "
+                         "'step': u1 <- u1 + dt du1 at the sample, then held"})
+    directional: Literal["forward_difference", "exact"] = field(
+        default="forward_difference",
+        metadata={"doc": "Jacobian-vector products by forward differences (paper) or AD"})
+
+
+# --------------------------------------------------------------------------------------------
+SECTIONS: dict[str, type] = {
+    "robot": RobotParams,
+    "ground": GroundParams,
+    "sim": SimParams,
+    "ozc": OZCParams,
+    "nmpc": NMPCParams,
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    """Everything one run uses.  ``controller`` names an entry of the controller registry."""
+
+    model: Literal["rimless-torso", "rimless"] = "rimless-torso"
+    controller: str = "ozc"
+    robot: RobotParams = field(default_factory=RobotParams)
+    ground: GroundParams = field(default_factory=GroundParams)
+    sim: SimParams = field(default_factory=SimParams)
+    ozc: OZCParams = field(default_factory=OZCParams)
+    nmpc: NMPCParams = field(default_factory=NMPCParams)
+
+    def __post_init__(self) -> None:
+        if self.model not in get_args(get_type_hints(Config)["model"]):
+            raise ParameterError(f"model: {self.model!r} is not one of 'rimless-torso', 'rimless'")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Nested plain dict (TOML/JSON friendly)."""
+        out: dict[str, Any] = {"model": self.model, "controller": self.controller}
+        for name in SECTIONS:
+            out[name] = dataclasses.asdict(getattr(self, name))
+        return out
+
+    def flat(self) -> dict[str, Any]:
+        """``{"section.field": value}`` for every field (one row of a sweep table)."""
+        out: dict[str, Any] = {"model": self.model, "controller": self.controller}
+        for sec, d in self.to_dict().items():
+            if isinstance(d, dict):
+                for k, v in d.items():
+                    out[f"{sec}.{k}"] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    def replace(self, **overrides: Any) -> Config:
+        """Apply ``NAME=VALUE`` overrides; see :func:`apply_overrides`."""
+        return apply_overrides(self, overrides)
+
+
+def field_names() -> dict[str, list[str]]:
+    """Unqualified field name -> sections holding it."""
+    out: dict[str, list[str]] = {}
+    for sec, cls in SECTIONS.items():
+        for f in fields(cls):
+            out.setdefault(f.name, []).append(sec)
+    return out
+
+
+def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """Return ``cfg`` with overrides applied.
+
+    A key is ``field`` (every section that has the field, e.g. ``theta2d`` sets both
+    controllers' targets) or ``section.field``; ``model`` and ``controller`` are top level.
+    Unknown names raise :class:`ParameterError`.
+    """
+    top: dict[str, Any] = {}
+    per: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+    names = field_names()
+    for key, value in overrides.items():
+        if key in ("model", "controller"):
+            top[key] = value
+            continue
+        if "." in key:
+            sec, name = key.split(".", 1)
+            if sec not in SECTIONS or name not in {f.name for f in fields(SECTIONS[sec])}:
+                raise ParameterError(f"{key}: unknown parameter")
+            per[sec][name] = value
+        elif key in names:
+            for sec in names[key]:
+                per[sec][key] = value
+        else:
+            raise ParameterError(f"{key}: unknown parameter (see `rimless walk --help` or "
+                                 f"docs for the field names)")
+    kwargs: dict[str, Any] = dict(top)
+    for sec, vals in per.items():
+        if vals:
+            kwargs[sec] = dataclasses.replace(getattr(cfg, sec), **vals)
+    return dataclasses.replace(cfg, **kwargs)
+
+
+def parse_value(text: str) -> Any:
+    """Parse a ``--set`` value: TOML syntax (numbers, booleans, lists, quoted strings), or a bare
+    word as a string (``--set cost_form=literal``); ``none`` gives None."""
+    if text.strip().lower() in ("none", "null"):
+        return None
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ParameterError(f"--set {item!r}: expected NAME=VALUE")
+        k, v = item.split("=", 1)
+        out[k.strip()] = parse_value(v)
+    return out
+
+
+def _flatten_toml(data: dict[str, Any], path: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in ("model", "controller", "preset"):
+            out[k] = v
+        elif k in SECTIONS and isinstance(v, dict):
+            for kk, vv in v.items():
+                out[f"{k}.{kk}"] = vv
+        elif isinstance(v, dict):
+            raise ParameterError(f"{path}: unknown section [{k}]")
+        else:
+            out[k] = v
+    return out
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a config TOML into a flat override dict (sections ``[robot]``, ``[nmpc]``...)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ParameterError(f"{p}: cannot read config file ({e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ParameterError(f"{p}: malformed TOML ({e})") from None
+    return _flatten_toml(data, str(p))
+
+
+# --------------------------------------------------------------------------------------------
+def _paper_2d() -> Config:
+    return Config(
+        robot=RobotParams(m1=2.0, m2=1.0, l1=0.4, l2=0.6, d=0.3, I1=0.16, I2=0.0, g=9.8, n_legs=8),
+        sim=SimParams(x0=(-0.20, 0.35, 1.50, 0.00), steps=20, disturbance_dt=0.005),
+        ozc=OZCParams(kp=5000.0, kd=90.0, theta2d=0.35, dt=0.005),
+        nmpc=NMPCParams(Sf=(0, 15000, 0, 200, 0), Q=(0, 13000, 0, 150, 0), R=0.045, Tf=0.05,
+                        horizon_alpha=0.9, N=5, dt=0.005, zeta=1 / 0.005, kmax=2, fd_step=0.001,
+                        tolerance=1e-8, theta2d=0.35),
+    )
+
+
+def _paper_3d() -> Config:
+    # Table VII prints zeta = 1/dt = 100 at dt = 10 ms; that falls within a second (issue #3);
+    # zeta = 20 at 10 ms walks and is the preset.  `--set zeta=100` restores the printed value.
+    return Config(
+        robot=RobotParams(m1=0.365, m2=0.450, l1=0.180, l2=0.174, d=0.085, I1=4.07e-3,
+                          I2=2.0e-3, g=9.8, n_legs=8),
+        sim=SimParams(x0=(0.0, 0.65, 8.0, 0.0), steps=None, duration=20.0, disturbance_dt=0.01),
+        ozc=OZCParams(kp=30000.0, kd=150.0, theta2d=0.65, dt=0.001),
+        nmpc=NMPCParams(Sf=(0, 28000, 0, 4, 0), Q=(0, 26000, 0, 4, 0), R=1.0, Tf=0.05,
+                        horizon_alpha=0.9, N=3, dt=0.01, zeta=20.0, kmax=2, fd_step=0.001,
+                        tolerance=1e-8, theta2d=0.65),
+    )
+
+
+PRESETS = {"paper-2d": _paper_2d, "paper-3d": _paper_3d}
+
+
+def preset(name: str) -> Config:
+    """A named preset (``paper-2d`` or ``paper-3d``)."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ParameterError(
+            f"preset: {name!r} is not one of {', '.join(map(repr, PRESETS))}") from None
+
+
+def make_config(preset_name: str = "paper-2d", overrides: dict[str, Any] | None = None) -> Config:
+    """Preset plus overrides (a ``preset`` key in the overrides selects the preset)."""
+    overrides = dict(overrides or {})
+    name = overrides.pop("preset", preset_name)
+    cfg = preset(name)
+    try:
+        return apply_overrides(cfg, overrides)
+    except TypeError as e:  # dataclasses.replace on a wrong type path
+        raise ParameterError(str(e)) from None
+
+
+def from_flat(flat: dict[str, Any]) -> Config:
+    """Inverse of :meth:`Config.flat` (used by the sweep engine to rebuild a run)."""
+    base = Config(sim=SimParams(**{k.split(".", 1)[1]: v for k, v in flat.items()
+                                   if k.startswith("sim.")}))
+    return apply_overrides(base, {k: v for k, v in flat.items() if not k.startswith("sim.")})

@@ -1,0 +1,207 @@
+"""Event-driven simulation of a :class:`~rimless.hybrid.HybridSystem` under sampled control.
+
+The time axis is cut at every control sample (period of the controller) and every disturbance
+redraw (``sim.disturbance_dt``).  Between cuts the input ramps as the controller asked (zero-order
+hold when du = 0), the disturbance is constant, and one compiled RK4 call integrates
+[x, u, E].  When the guard crosses zero from above inside an interval the crossing time is
+located by Brent's method on the same integrator (|g| < 1e-10), the reset is applied, and the
+interval is finished from the event (ERRATA 11).  ``impact_detection="next_sample"`` applies the
+reset at the first cut where the guard is not positive instead.
+
+The simulator knows the HybridSystem and Controller protocols only.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.optimize import brentq
+
+from rimless.hybrid import HybridSystem, WalkerHybridSystem
+from rimless.model import build_model
+from rimless.params import Config, SimParams
+from rimless.sim.disturbance import disturbance_sequence
+from rimless.sim.integrator import build_stepper
+from rimless.sim.trajectory import Impact, Trajectory
+
+if TYPE_CHECKING:
+    from rimless.control import Controller
+
+GUARD_TOL = 1e-10
+_STEPPERS: dict[tuple, tuple] = {}
+
+
+def _stepper(system: HybridSystem, h_max: float, substep: float):
+    key = (id(system), round(h_max, 12), substep)
+    hit = _STEPPERS.get(key)
+    if hit is None or hit[0] is not system:
+        hit = (system, *build_stepper(system, h_max, substep))
+        _STEPPERS[key] = hit
+    return hit[1]
+
+
+def simulate(config: Config, *, controller: Controller | None = None) -> Trajectory:
+    """Build the model, hybrid system and controller of ``config`` and run it.
+
+    ``controller`` overrides the one named in the config (e.g. a remote controller)."""
+    from rimless.control import make_controller
+
+    model = build_model(config.model, config.robot, config.ground)
+    system = WalkerHybridSystem(model)
+    if controller is None:
+        controller = make_controller(config, model)
+    x0 = np.asarray(config.sim.x0[: model.n_q] + config.sim.x0[2: 2 + model.n_q], float) \
+        if model.n_q == 1 else np.asarray(config.sim.x0, float)
+    traj = run(system, controller, x0=x0, sim=config.sim)
+    traj.metadata.update({"controller": controller.name, "model": config.model,
+                          "params": config.to_dict()})
+    return traj
+
+
+def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: SimParams,
+        t0: float = 0.0, foot0: np.ndarray | None = None,
+        disturbance: np.ndarray | None = None) -> Trajectory:
+    """Simulate from ``x0`` at ``t0`` until ``sim.steps`` impacts or ``sim.duration``.
+
+    Parameters
+    ----------
+    system : HybridSystem
+    controller : Controller
+        Sampled every ``controller.period``.
+    x0 : (n_x,) array
+    sim : SimParams
+    disturbance : (k, n_w) array, optional
+        Disturbance rows held for ``sim.disturbance_dt`` each; by default drawn from
+        ``sim.seed`` with ``sim.disturbance_std_contact`` / ``sim.disturbance_std_hip``.
+    """
+    n_x, n_u, n_w = system.n_x, system.n_u, system.n_w
+    x0 = np.asarray(x0, float)
+    if x0.shape != (n_x,):
+        raise ValueError(f"x0: expected shape ({n_x},), got {x0.shape}")
+    dt_c, dt_d = float(controller.period), float(sim.disturbance_dt)
+    t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
+    n_dist = int(math.ceil((t_stop - t0) / dt_d)) + 2
+    if disturbance is None:
+        disturbance = disturbance_sequence(sim.seed, n_dist, sim.disturbance_std_contact,
+                                           sim.disturbance_std_hip)
+    if disturbance.shape[1] != n_w:
+        disturbance = disturbance[:, :n_w]
+    step = _stepper(system, min(dt_c, dt_d), sim.substep)
+    exact = sim.impact_detection == "exact"
+
+    foot = np.zeros(2) if foot0 is None else np.asarray(foot0, float)
+    xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
+    du = np.zeros(n_u)
+    t = t0
+    kc = kd = 0  # index of the next control sample / disturbance redraw
+    w = np.zeros(n_w)
+    impact_pending = False
+    T, X, U, Wl, E, H, F = [], [], [], [], [], [], []
+    sample_t, update_s, residual = [], [], []
+    impacts: list[Impact] = []
+    status = None
+    error = None
+
+    def record() -> None:
+        x = xs[:n_x]
+        T.append(t)
+        X.append(x.copy())
+        U.append(xs[n_x:n_x + n_u].copy())
+        Wl.append(w.copy())
+        E.append(xs[-1])
+        F.append(foot.copy())
+        H.append(system.base_position(x, foot))
+
+    controller.reset(t0, x0)
+    g_now = float(system.guard(xs[:n_x]))
+    while True:
+        tc, td = t0 + kc * dt_c, t0 + kd * dt_d
+        if abs(t - td) <= 1e-12 or t > td:
+            w = disturbance[min(kd, len(disturbance) - 1)]
+            kd += 1
+        if abs(t - tc) <= 1e-12 or t > tc:
+            try:
+                act = controller.update(t, xs[:n_x].copy(), impact=impact_pending)
+            except Exception as e:  # a controller that cannot produce an input
+                status = "solver_diverged"
+                record()
+                residual.append(np.nan)
+                sample_t.append(t)
+                update_s.append(np.nan)
+                error = f"{type(e).__name__}: {e}"
+                break
+            impact_pending = False
+            u_new = np.asarray(act.u, float).reshape(n_u)
+            du = np.asarray(act.du, float).reshape(n_u)
+            sample_t.append(t)
+            update_s.append(np.nan if act.update_s is None else act.update_s)
+            residual.append(np.nan if act.residual is None else act.residual)
+            if not (np.all(np.isfinite(u_new)) and np.all(np.isfinite(du))):
+                status = "solver_diverged"
+                record()
+                break
+            xs[n_x:n_x + n_u] = u_new
+            kc += 1
+        record()
+        st = system.terminal_status(xs[:n_x], foot)
+        if st is not None:
+            status = st
+            break
+        if sim.duration is not None and t >= t_stop - 1e-12:
+            status = "ok"
+            break
+        if t >= t_stop - 1e-12:
+            status = "time_limit"
+            break
+        t_next = min(t0 + kc * dt_c, t0 + kd * dt_d, t_stop)
+        h = t_next - t
+        xs_next, g_next = step.call_into((xs, du, w, np.array([h])))
+        g_next = float(g_next[0])
+        fired = False
+        if g_now > 0.0 and g_next <= 0.0 and exact:
+            def gfun(s: float) -> float:
+                return float(step.call_into((xs, du, w, np.array([s])))[1][0])
+
+            s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
+            xs_ev, g_ev = step.call_into((xs, du, w, np.array([s_ev])))
+            if abs(g_ev[0]) > GUARD_TOL:  # the bracket end is the better root
+                s_ev = h
+                xs_ev, g_ev = np.asarray(xs_next), np.array([g_next])
+            xs = np.array(xs_ev)
+            t = t + s_ev
+            fired = True
+        elif g_next <= 0.0 and g_now > 0.0 and not exact:
+            xs = np.array(xs_next)
+            t = t_next
+            fired = True
+        else:
+            xs = np.array(xs_next)
+            t = t_next
+            g_now = g_next
+        if fired:
+            record()  # pre-impact row
+            x_minus = xs[:n_x].copy()
+            rs = system.reset(x_minus, foot)
+            foot = rs.foot
+            xs[:n_x] = rs.x
+            impacts.append(Impact(t=t, index=len(T) - 1, x_minus=x_minus, x_plus=rs.x.copy(),
+                                  impulse=np.asarray(rs.info.get("impulse", np.zeros(2))),
+                                  foot=foot.copy()))
+            g_now = float(system.guard(xs[:n_x]))
+            impact_pending = True
+            if sim.steps is not None and sim.duration is None and len(impacts) >= sim.steps:
+                record()
+                status = "ok"
+                break
+    traj = Trajectory(
+        t=np.array(T), x=np.array(X).reshape(-1, n_x), u=np.array(U).reshape(-1, n_u),
+        w=np.array(Wl).reshape(-1, n_w), work=np.array(E), hub=np.array(H).reshape(-1, 2),
+        foot=np.array(F).reshape(-1, 2), impacts=impacts, status=status or "ok",
+        state_names=tuple(system.state_names), sample_t=np.array(sample_t),
+        update_s=np.array(update_s, float), residual=np.array(residual, float),
+    )
+    if error is not None:
+        traj.metadata["error"] = error
+    return traj

@@ -1,0 +1,60 @@
+"""Paper-style figures (Figs 2-5: torso angle over time)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def paper_style(ax) -> None:
+    """Thin black axes, inward ticks, grid off: the look of the paper's MATLAB figures."""
+    ax.tick_params(direction="in", top=True, right=True)
+    for s in ax.spines.values():
+        s.set_linewidth(0.8)
+
+
+def save_figure(fig, path: str | Path) -> None:
+    """Write a figure atomically (temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=130)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def plot_walk(traj, path: str | Path, *, theta2d: float | None = None, title: str | None = None
+              ) -> None:
+    """Torso angle theta2 over time (the paper's Fig. 2), with theta1 and u1 panels below."""
+    fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.4), sharex=True,
+                             gridspec_kw={"height_ratios": [2, 1, 1]})
+    t = traj.t
+    ax = axes[0]
+    ax.plot(t, traj.x[:, 1] if traj.x.shape[1] >= 4 else traj.x[:, 0], "b-", lw=1.0)
+    if theta2d is not None:
+        ax.axhline(theta2d, color="r", ls="--", lw=0.8, label=r"$\theta_{2d}$")
+        ax.legend(loc="lower right", frameon=False)
+    ax.set_ylabel(r"Torso angle $\theta_2$ [rad]")
+    if title:
+        ax.set_title(title)
+    axes[1].plot(t, traj.x[:, 0], "k-", lw=0.8)
+    axes[1].set_ylabel(r"$\theta_1$ [rad]")
+    if traj.u.shape[1]:
+        axes[2].plot(t, traj.u[:, 0], "k-", lw=0.8)
+    axes[2].set_ylabel(r"$u_1$ [N m]")
+    axes[2].set_xlabel("Time [s]")
+    for a in axes:
+        paper_style(a)
+    for imp in traj.impacts:
+        axes[1].axvline(imp.t, color="0.8", lw=0.5, zorder=0)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+__all__ = ["paper_style", "plot_walk", "save_figure"]
+_ = np

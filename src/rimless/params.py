@@ -88,6 +88,9 @@ class _Validated:
             elif tp == (int | None) or tp == (float | None):
                 if value is not None:
                     _check_number(name, value, lo, hi, lo_open, tp == (int | None))
+            elif tp is str:
+                if not isinstance(value, str):
+                    raise ParameterError(f"{name}: expected a string, got {value!r}")
             elif tp is bool:
                 if not isinstance(value, bool):
                     raise ParameterError(f"{name}: expected true or false, got {value!r}")
@@ -216,6 +219,32 @@ class NMPCParams(_Validated):
         metadata={"doc": "Jacobian-vector products by forward differences (paper) or AD"})
 
 
+@dataclass(frozen=True, kw_only=True)
+class MujocoParams(_Validated):
+    """The 3D robot and world in MuJoCo (Section 5; issue #5).  Contact only at small spheres at
+    the spoke tips; two rims joined by the hub so that the robot stands laterally."""
+
+    _section = "mujoco"
+    timestep: float = _f(0.001, "physics time step [s]", 1e-5, 0.01)
+    rim_spacing: float = _f(0.20, "lateral distance between the two rims [m]", 0.0, 2.0,
+                            lo_open=True)
+    foot_radius: float = _f(0.01, "radius of the contact sphere at each spoke tip [m]", 0.0,
+                            0.1, lo_open=True)
+    friction: float = _f(1.0, "sliding friction coefficient", 0.0, 10.0)
+    solref_timeconst: float = _f(0.004, "contact solref time constant [s]", 1e-4, 1.0)
+    solref_dampratio: float = _f(1.0, "contact solref damping ratio", 0.0, 10.0)
+    solimp_dmin: float = _f(0.9, "contact solimp d0", 0.0, 1.0)
+    solimp_dmax: float = _f(0.95, "contact solimp dwidth end", 0.0, 1.0)
+    solimp_width: float = _f(0.001, "contact solimp width [m]", 0.0, 1.0)
+    condim: int = _f(3, "contact dimensionality (1, 3, 4 or 6)", 1, 6)
+    torque_limit: float = _f(10.0, "hip motor torque limit [N m]", 0.0, None, lo_open=True)
+    terrain: str = field(default="flat", metadata={
+        "doc": "flat, 1, 2, 3 (fixed seeds at the default roughness) or seed:K"})
+    roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2)
+    roughness_correlation: float = _f(0.10, "terrain correlation length [m]", 0.001, 10.0)
+    sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1)
+
+
 # --------------------------------------------------------------------------------------------
 SECTIONS: dict[str, type] = {
     "robot": RobotParams,
@@ -223,6 +252,7 @@ SECTIONS: dict[str, type] = {
     "sim": SimParams,
     "ozc": OZCParams,
     "nmpc": NMPCParams,
+    "mujoco": MujocoParams,
 }
 
 
@@ -237,6 +267,7 @@ class Config:
     sim: SimParams = field(default_factory=SimParams)
     ozc: OZCParams = field(default_factory=OZCParams)
     nmpc: NMPCParams = field(default_factory=NMPCParams)
+    mujoco: MujocoParams = field(default_factory=MujocoParams)
 
     def __post_init__(self) -> None:
         if self.model not in get_args(get_type_hints(Config)["model"]):

@@ -11,8 +11,9 @@ coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; ERRAT
   without the ddq term, B = S = [-1, 1]^T (the hip torque acts on the torso, its reaction on the
   wheel) and W = [[1, -1], [0, 1]] mapping the disturbance torques [tau_c, tau_h] (ERRATA 13).
 * The impact map (eqs 3-5) makes the front foot's velocity zero: with J the Jacobian of the front
-  foot position with respect to q_a, dq_a+ = (I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J) dq_a-; then the
-  legs are relabelled (theta1 -> theta1 - alpha) and the stance foot jumps to the front foot.
+  foot position with respect to q_a, dq_a+ = (I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J) dq_a- and the
+  impulse lambda = -(J M_a^-1 J^T)^-1 J dq_a- (solved in KKT form); then the legs are relabelled
+  (theta1 -> theta1 - alpha) and the stance foot jumps to the front foot.
 """
 
 from __future__ import annotations
@@ -115,9 +116,15 @@ class WalkerModel:
         Ma_q = ca.substitute(Ma, foot, ca.DM.zeros(2))
         J_q = ca.substitute(J, foot, ca.DM.zeros(2))
         dqa_minus = ca.vertcat(dq, ca.DM.zeros(2))
-        X = ca.mtimes([J_q, ca.solve(Ma_q, J_q.T)])  # eq (5)
-        impulse = -ca.solve(X, ca.mtimes(J_q, dqa_minus))  # eq (3)
-        dqa_plus = dqa_minus + ca.solve(Ma_q, ca.mtimes(J_q.T, impulse))  # eq (4)
+        # Eqs (3)-(5) eliminate dq_a+ through M_a^-1; solving the equivalent KKT system
+        #   [M_a  -J^T] [dq_a+ ]   [M_a dq_a-]
+        #   [J     0  ] [lambda] = [    0    ]
+        # gives the same result and also holds when M_a is singular (a point-mass wheel with
+        # I1 = 0 has three augmented coordinates but only two degrees of freedom).
+        na = nq + 2
+        K = ca.blockcat([[Ma_q, -J_q.T], [J_q, ca.SX.zeros(2, 2)]])
+        sol = ca.solve(K, ca.vertcat(ca.mtimes(Ma_q, dqa_minus), ca.SX.zeros(2)))
+        dqa_plus, impulse = sol[:na], sol[na:]
 
         zero2 = ca.DM.zeros(2)
         self._sym = {"q": q, "dq": dq, "u": u, "w": w, "x": x, "M": M, "h": h, "B": B, "W": W,

@@ -196,7 +196,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                 status = "ok"
                 break
     traj = Trajectory(
-        t=np.array(T), x=np.array(X).reshape(-1, n_x), u=np.array(U).reshape(-1, n_u),
+        t=np.array(T), x=np.array(X).reshape(-1, n_x), u=np.array(U).reshape(len(T), n_u),
         w=np.array(Wl).reshape(-1, n_w), work=np.array(E), hub=np.array(H).reshape(-1, 2),
         foot=np.array(F).reshape(-1, 2), impacts=impacts, status=status or "ok",
         state_names=tuple(system.state_names), sample_t=np.array(sample_t),

@@ -17,6 +17,11 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                        "(Hanazawa et al. 2024).")
 
 
+@app.callback()
+def _root() -> None:
+    """rimless: limit-cycle walking of a rimless wheel with a torso (Hanazawa et al. 2024)."""
+
+
 class UsageError(Exception):
     """Bad input from the command line: reported as one line, exit status 2."""
 
@@ -138,11 +143,27 @@ def walk(
 
 
 def main() -> None:
+    """Entry point: usage errors become one line on stderr with exit status 2."""
+    try:  # typer >= 0.20 vendors click
+        from typer._click import exceptions as click_exc
+    except ImportError:  # pragma: no cover - older typer
+        from click import exceptions as click_exc
+
     try:
-        app()
+        rc = app(standalone_mode=False)
+    except click_exc.NoArgsIsHelpError as e:
+        typer.echo(e.ctx.get_help() if e.ctx else str(e), err=True)
+        sys.exit(2)
+    except click_exc.UsageError as e:
+        typer.echo(f"rimless: error: {e.format_message()}".replace("\n", " "), err=True)
+        sys.exit(2)
+    except (click_exc.Abort, typer.Abort):
+        typer.echo("rimless: interrupted", err=True)
+        sys.exit(130)
     except KeyboardInterrupt:
         typer.echo("rimless: interrupted", err=True)
         sys.exit(130)
+    sys.exit(rc if isinstance(rc, int) else 0)
 
 
 if __name__ == "__main__":

@@ -87,10 +87,9 @@ class WalkerHybridSystem:
         nq = self.model.n_q
         if not np.all(np.isfinite(x)):
             return "fell"
-        if self.model.has_torso:
-            # torso centre of mass at or below the hub, measured from the vertical
-            if abs(x[1]) >= 0.5 * np.pi:
-                return "fell"
+        # torso at or below horizontal (its centre of mass no higher than the hub)
+        if self.model.has_torso and abs(x[1]) >= 0.5 * np.pi:
+            return "fell"
         if float(self._hub_height(x)) <= 0.0:
             return "fell"
         if x[nq] < 0.0 and float(self._back(x)) <= 0.0:

@@ -161,7 +161,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         g_next = float(g_next[0])
         fired = False
         if g_now > 0.0 and g_next <= 0.0 and exact:
-            def gfun(s: float) -> float:
+            def gfun(s: float, xs=xs, du=du, w=w) -> float:
                 return float(step.call_into((xs, du, w, np.array([s])))[1][0])
 
             s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)

@@ -1,0 +1,44 @@
+# The README's two commands live here:  `make reproduce`  and  `make test`.
+# Both set everything up on a fresh machine (virtual environment, packages, system libraries).
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+OUT    ?= out
+SEEDS  ?= 5
+
+.PHONY: setup reproduce walk test test-fast lint bench clean
+
+$(BIN)/rimless: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	@touch $@
+
+setup: $(BIN)/rimless
+	@if [ -x scripts/install-system-deps.sh ]; then scripts/install-system-deps.sh; fi
+
+## the main job: the paper's 2D study (Section 4) reproduced with statistics
+reproduce: setup
+	$(BIN)/rimless reproduce 2d --seeds $(SEEDS) --out $(OUT)/reproduce-2d --workers 2
+
+## one 20-step output-zeroing walk with its figure and animation
+walk: setup
+	@mkdir -p $(OUT)
+	$(BIN)/rimless walk --preset paper-2d --controller ozc --plot $(OUT)/walk-ozc.png \
+		--animate $(OUT)/walk-ozc.gif
+
+test: setup
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/pytest -q -ra
+
+test-fast: setup
+	$(BIN)/pytest -q -m "not slow"
+
+lint: setup
+	$(BIN)/ruff check src tests benchmarks
+
+bench: setup
+	$(BIN)/rimless bench
+
+clean:
+	rm -rf $(VENV) $(OUT) build *.egg-info src/*.egg-info

@@ -243,6 +243,26 @@ class MujocoParams(_Validated):
     roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2)
     roughness_correlation: float = _f(0.10, "terrain correlation length [m]", 0.001, 10.0)
     sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1)
+    terrain_length: float = _f(22.0, "heightfield length along x [m] (20 s at 0.76 m/s plus "
+                               "margin)", 1.0, 200.0)
+    terrain_width: float = _f(4.0, "heightfield width along y [m]", 0.5, 50.0)
+    terrain_resolution: float = _f(0.02, "heightfield grid spacing [m]", 0.002, 0.5)
+    start_pad: float = _f(1.0, "flat ground ahead of the start before the terrain begins [m]",
+                          0.0, 50.0)
+    roll_limit: float = _f(0.5, "'fell' when the hub axis tilts more than this [rad]", 0.0,
+                           1.5707963, lo_open=True)
+    yaw_limit: float = _f(1.0, "'fell' when the heading turns more than this [rad]", 0.0,
+                          3.1415927, lo_open=True)
+
+    def _check(self) -> None:
+        import re
+
+        # the names rimless.sim3d.terrain.parse_terrain understands
+        if not re.fullmatch(r"flat|1|2|3|seed:\d+", self.terrain.strip()):
+            raise ParameterError(f"mujoco.terrain: {self.terrain!r} is not one of flat, 1, 2, "
+                                 f"3 or seed:K (K a non-negative integer)")
+        if self.foot_radius >= self.rim_spacing:
+            raise ParameterError("mujoco.foot_radius: must be smaller than mujoco.rim_spacing")
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,251 @@
+"""The 3D walk: MuJoCo physics, the state estimator and a sampled controller in the loop.
+
+Each physics step of ``mujoco.timestep``:
+
+1. measure the state (:class:`~rimless.sim3d.estimator.StateEstimator`), optionally delayed by
+   ``mujoco.sensing_delay`` (whole physics steps);
+2. at the controller's samples (every ``controller.period``) ask it for a
+   :class:`~rimless.control.ControlAction`, passing ``impact=True`` at the first sample after a
+   stance change;
+3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of ERRATA 10, a
+   zero-order hold when du = 0), clipped to +-``mujoco.torque_limit``;
+4. step, and add |tau * hip joint velocity| dt (mean of the velocities at both ends of the step)
+   to the actuator work (eq 33's power, with the joint's own velocity instead of
+   dtheta2 - dtheta1: they are the same quantity measured by the encoder).
+
+The controller's internal model is the nominal 2D model on level ground (the paper's Section 3.3:
+"the mathematical model for the control is defined as 2D").  The run stops with status "fell"
+when the hub or torso touches the ground, the hub axis tilts beyond ``roll_limit``, the heading
+turns beyond ``yaw_limit``, the robot leaves the terrain, or the state is not finite; "stalled"
+when the wheel rolls back onto the spoke behind; "solver_diverged" when the controller fails.
+
+The result is a :class:`rimless.sim.Trajectory` with one row per physics step, so that
+``summary()`` gives the same JSON object as ``rimless walk``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from rimless.params import Config, GroundParams
+from rimless.sim.trajectory import Impact, Trajectory
+from rimless.sim3d.builder import Robot3D, build_robot
+from rimless.sim3d.estimator import StateEstimator
+
+if TYPE_CHECKING:
+    from rimless.control import Controller
+
+STATE_NAMES = ("theta1", "theta2", "dtheta1", "dtheta2")
+PLUS_WINDOW_S = 0.03  # [s] longest wait for the old stance foot to leave (end of a soft impact)
+
+
+def controller_model(config: Config):
+    """The controller's internal model: the 2D rimless wheel with torso on level ground."""
+    from rimless.model import build_model
+
+    return build_model("rimless-torso", config.robot, GroundParams())
+
+
+def initial_state(robot: Robot3D, data: mujoco.MjData, x0: np.ndarray) -> None:
+    """Put the robot at x0 = [theta1, theta2, dtheta1, dtheta2] with spoke 0 standing at the
+    origin and the stance foot's velocity zero (the 2D model's pinned foot)."""
+    r = robot.config.robot
+    th1, th2, dth1, dth2 = (float(v) for v in x0)
+    ground = robot.terrain.height(0.0, 0.0)
+    rf = robot.config.mujoco.foot_radius
+    hub = np.array([robot.foot_offset * math.sin(th1), 0.0,
+                    ground + rf + robot.foot_offset * math.cos(th1)])
+    data.qpos[:] = 0.0
+    data.qvel[:] = 0.0
+    data.qpos[0:3] = hub
+    data.qpos[3:7] = [math.cos(0.5 * th1), 0.0, math.sin(0.5 * th1), 0.0]
+    data.qpos[robot.hip_joint_qpos] = th2 - th1
+    data.qvel[0:3] = [r.l1 * dth1 * math.cos(th1), 0.0, -r.l1 * dth1 * math.sin(th1)]
+    data.qvel[3:6] = [0.0, dth1, 0.0]
+    data.qvel[robot.hip_joint_qvel] = dth2 - dth1
+    data.time = 0.0
+    mujoco.mj_forward(robot.model, data)
+
+
+def run_walk3d(config: Config, *, controller: Controller | None = None,
+               robot: Robot3D | None = None,
+               on_step: Callable[[mujoco.MjData, int], None] | None = None) -> Trajectory:
+    """Simulate the 3D walk of ``config`` for ``config.sim.duration`` seconds.
+
+    Parameters
+    ----------
+    config : Config
+        Robot (``config.robot``), world (``config.mujoco``), controller (``config.controller``
+        with ``config.ozc`` / ``config.nmpc``), x0 and duration (``config.sim``; ``sim.steps``
+        without a duration stops after that many impacts, at most ``sim.max_duration``).
+    controller : Controller, optional
+        Overrides the one named in the config (e.g. a remote controller).
+    robot : Robot3D, optional
+        A compiled world to reuse (must be built from the same config).
+    on_step : callable(data, step), optional
+        Called after every physics step (rendering).
+
+    Returns
+    -------
+    Trajectory
+        Rows at every physics step; ``x`` is the estimate the controller saw (undelayed),
+        ``u`` the applied torque [N m], ``work`` the actuator work [J], ``hub`` (x, z) [m],
+        ``foot`` the stance foot (x, z) = hub - l1 (sin theta1, cos theta1) [m].  Metadata holds
+        the wall time, the real-time factor and the falls' reason.
+    """
+    from rimless.control import make_controller
+
+    wall0 = time.perf_counter()
+    robot = build_robot(config) if robot is None else robot
+    if controller is None:
+        controller = make_controller(config, controller_model(config))
+    mj, sim, r = config.mujoco, config.sim, config.robot
+    model = robot.model
+    data = mujoco.MjData(model)
+    x0 = np.asarray(config.sim.x0, float)
+    initial_state(robot, data, x0)
+    est = StateEstimator(robot, stance=0)
+
+    h = model.opt.timestep
+    t_stop = sim.duration if sim.duration is not None else sim.max_duration
+    n_steps = int(round(t_stop / h))
+    delay_steps = int(round(mj.sensing_delay / h))
+    lim = mj.torque_limit
+    hip_v = robot.hip_joint_qvel
+    l1 = r.l1
+    n_rows = n_steps + 1
+    T = np.zeros(n_rows)
+    X = np.zeros((n_rows, 4))
+    U = np.zeros((n_rows, 1))
+    E = np.zeros(n_rows)
+    H = np.zeros((n_rows, 2))
+    F = np.zeros((n_rows, 2))
+    YR = np.zeros((n_rows, 2))  # roll, yaw
+    sample_t: list[float] = []
+    update_s: list[float] = []
+    residual: list[float] = []
+    impacts: list[Impact] = []
+    open_impact: dict | None = None
+    period = float(controller.period)
+    t_next = 0.0
+    t_k = 0.0
+    u_k = du_k = 0.0
+    work = 0.0
+    impact_pending = False
+    status: str | None = None
+    reason = ""
+    buf: deque[np.ndarray] = deque(maxlen=delay_steps + 1)
+    wheel = robot.wheel_body
+    terrain = robot.terrain
+    controller.reset(0.0, x0.copy())
+    row = 0
+    for i in range(n_steps + 1):
+        t = i * h
+        e = est.measure(data)
+        x = e.x
+        hub_x, hub_y, hub_z = (float(v) for v in data.xpos[wheel])
+        T[row], X[row] = t, x
+        H[row] = hub_x, hub_z
+        F[row] = hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0])
+        E[row], YR[row] = work, (e.roll, e.yaw)
+        if e.switched:
+            if open_impact is not None:
+                impacts.append(_close(open_impact, x))
+            x_minus = x.copy()
+            x_minus[0] = e.theta_prev
+            open_impact = {"t": t, "index": row, "x_minus": x_minus,
+                           "foot": F[row].copy(), "old": None}
+            if e.switched > 0:
+                impact_pending = True
+            else:
+                status, reason = "stalled", "rolled back onto the spoke behind"
+        elif open_impact is not None and (e.n_contact <= 1
+                                          or t - open_impact["t"] >= PLUS_WINDOW_S):
+            impacts.append(_close(open_impact, x))
+            open_impact = None
+        if status is None:
+            status, reason = _check_fall(e, x, hub_x, hub_y, terrain, mj)
+        if status is None and sim.duration is None and sim.steps is not None \
+                and len(impacts) + (open_impact is not None) >= sim.steps:
+            status = "ok"
+        buf.append(x)
+        if status is None and t >= t_next - 1e-9 and i < n_steps:
+            x_meas = buf[0]
+            try:
+                act = controller.update(t, x_meas.copy(), impact=impact_pending)
+                u_k, du_k = float(np.ravel(act.u)[0]), float(np.ravel(act.du)[0])
+            except Exception as exc:  # a controller that cannot produce an input
+                status, reason = "solver_diverged", f"{type(exc).__name__}: {exc}"
+                act = None
+            if act is not None:
+                sample_t.append(t)
+                update_s.append(np.nan if act.update_s is None else act.update_s)
+                residual.append(np.nan if act.residual is None else act.residual)
+                if not (math.isfinite(u_k) and math.isfinite(du_k)):
+                    status, reason = "solver_diverged", "non-finite input"
+            impact_pending = False
+            t_k = t
+            t_next += period
+            while t_next <= t + 1e-9:  # a period shorter than the physics step
+                t_next += period
+        tau = min(lim, max(-lim, u_k + du_k * (t + 0.5 * h - t_k)))
+        U[row, 0] = tau
+        row += 1
+        if status is not None or i == n_steps:
+            break
+        data.ctrl[0] = tau
+        v0 = float(data.qvel[hip_v])
+        mujoco.mj_step(model, data)
+        work += abs(tau) * abs(0.5 * (v0 + float(data.qvel[hip_v]))) * h
+        if on_step is not None:
+            on_step(data, i + 1)
+    if open_impact is not None:
+        impacts.append(_close(open_impact, X[row - 1]))
+    wall = time.perf_counter() - wall0
+    traj = Trajectory(
+        t=T[:row], x=X[:row], u=U[:row], w=np.zeros((row, 2)), work=E[:row], hub=H[:row],
+        foot=F[:row], impacts=impacts, status=status or "ok", state_names=STATE_NAMES,
+        sample_t=np.array(sample_t), update_s=np.array(update_s, float),
+        residual=np.array(residual, float))
+    traj.metadata.update({
+        "controller": controller.name, "model": "mujoco-3d", "params": config.to_dict(),
+        "terrain": mj.terrain, "wall_s": wall,
+        "realtime_factor": (T[row - 1] / wall) if wall > 0 else float("nan"),
+        "roll_max_rad": float(np.max(np.abs(YR[:row, 0]))),
+        "yaw_max_rad": float(np.max(np.abs(YR[:row, 1]))),
+        "lateral_drift_m": float(data.xpos[wheel][1]),
+    })
+    if reason:
+        traj.metadata["reason"] = reason
+    return traj
+
+
+def _close(open_impact: dict, x_now: np.ndarray) -> Impact:
+    """A soft impact, from the new foot's first touch (x_minus, relative to the old spoke) to
+    the old foot's lift-off (x_plus, relative to the new spoke)."""
+    return Impact(t=open_impact["t"], index=open_impact["index"],
+                  x_minus=open_impact["x_minus"], x_plus=np.asarray(x_now, float).copy(),
+                  impulse=np.zeros(2), foot=open_impact["foot"])
+
+
+def _check_fall(e, x: np.ndarray, hub_x: float, hub_y: float, terrain, mj) -> tuple:
+    if not np.all(np.isfinite(x)):
+        return "fell", "state not finite"
+    if e.fall_contact:
+        return "fell", "hub or torso touched the ground"
+    if abs(x[1]) >= 0.5 * math.pi:
+        return "fell", "torso below horizontal"
+    if abs(e.roll) > mj.roll_limit:
+        return "fell", f"roll {e.roll:.2f} rad beyond roll_limit"
+    if abs(e.yaw) > mj.yaw_limit:
+        return "fell", f"yaw {e.yaw:.2f} rad beyond yaw_limit"
+    if not terrain.is_flat and not terrain.contains(hub_x, hub_y, margin=0.3):
+        return "fell", "left the terrain"
+    return None, ""

@@ -28,14 +28,14 @@ walk: setup
 		--animate $(OUT)/walk-ozc.gif
 
 test: setup
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/pytest -q -ra
 
 test-fast: setup
 	$(BIN)/pytest -q -m "not slow"
 
 lint: setup
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check .
 
 bench: setup
 	$(BIN)/rimless bench

@@ -52,6 +52,7 @@ def test_walk_json_object():
     (["--preset", "paper-4d"], "preset"),
     (["--controller", "pid"], "controller"),
     (["--model", "biped"], "model"),
+    (["--model", "rimless", "--controller", "ozc"], "torso"),
     (["--steps", "0"], "sim.steps"),
     (["--config", "/nonexistent/cfg.toml"], "cfg.toml"),
     (["--plot", "/nonexistent-dir/x.png"], "--plot"),

@@ -142,6 +142,91 @@ def walk(
         traj.save(save)
 
 
+Workers = Annotated[int, typer.Option("--workers", help="1: serial; N > 1: a Dask LocalCluster "
+                                                        "of N processes")]
+Scheduler = Annotated[str | None, typer.Option("--scheduler",
+                                               help="tcp://HOST:PORT of an existing Dask cluster")]
+
+
+@app.command()
+def sweep(
+    spec: Annotated[Path, typer.Argument(help="sweep spec (.toml): [base], [grid], [[list]], "
+                                              "seeds")],
+    out: Annotated[Path | None, typer.Option(help="output directory (default sweeps/NAME)")
+                   ] = None,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
+    resume: Annotated[bool, typer.Option(help="skip runs already in DIR/runs.parquet")] = False,
+    batch_size: Annotated[int | None, typer.Option(help="runs per Dask task (default: auto)")
+                          ] = None,
+    save_traj: Annotated[bool, typer.Option(help="also save DIR/traj/ID.npz per run")] = False,
+    json_: Json = False,
+) -> None:
+    """Run a sweep: every run of SPEC to DIR/runs.parquet (one row per run)."""
+    from rimless.experiments.engine import run_sweep
+    from rimless.experiments.spec import expand, load_spec
+
+    try:
+        sp = load_spec(spec)
+        runs = expand(sp)
+        result = run_sweep(runs, out or Path("sweeps") / sp.name, workers=workers,
+                           scheduler=scheduler, resume=resume, batch_size=batch_size,
+                           save_traj=save_traj, label=sp.name)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    summary = {"runs_file": str(result.path), "runs": result.n_runs, "skipped": result.n_skipped,
+               "done": result.n_done, "failed": result.n_failed, "wall_s": result.wall_s,
+               "runs_per_s": result.runs_per_s, "workers": result.workers,
+               "executor": result.executor}
+    if json_:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        typer.echo(f"rimless sweep: {result.n_done} runs done ({result.n_failed} failed, "
+                   f"{result.n_skipped} already present) in {result.wall_s:.1f} s "
+                   f"({result.runs_per_s:.2f} runs/s) -> {result.path}", err=True)
+
+
+@app.command()
+def reproduce(
+    which: Annotated[str, typer.Argument(help="2d or 3d")],
+    out: Annotated[Path | None, typer.Option(help="output directory (default repro-2d / "
+                                                  "repro-3d)")] = None,
+    seeds: Annotated[int, typer.Option(help="seeds per disturbed setting")] = 20,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
+    sigma: Annotated[float | None, typer.Option(
+        help="2d: disturbance sigma [N m] for contact and hip (skips the calibration)")] = None,
+    steps: Annotated[int, typer.Option(help="2d: impacts per walk (paper: 20)")] = 20,
+) -> None:
+    """Reproduce the paper's Section 4 (2d) or Section 5 (3d) into DIR."""
+    try:
+        if which not in ("2d", "3d"):
+            raise UsageError(f"reproduce {which}: expected 2d or 3d")
+        if seeds < 2:
+            raise UsageError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
+        if which == "3d":
+            try:
+                from rimless.sim3d.reproduce3d import reproduce_3d
+            except ModuleNotFoundError as e:
+                if not (e.name or "").startswith("rimless"):
+                    raise
+                raise UsageError("reproduce 3d: not available yet (rimless.sim3d.reproduce3d "
+                                 "is missing)") from None
+            reproduce_3d(out=out or Path("repro-3d"), seeds=seeds, workers=workers,
+                         scheduler=scheduler)
+            return
+        from rimless.experiments.reproduce2d import reproduce_2d
+
+        res = reproduce_2d(out=out or Path("repro-2d"), seeds=seeds, workers=workers,
+                           scheduler=scheduler, sigma=sigma, steps=steps)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    typer.echo(f"rimless reproduce 2d: wrote {res.out} in {res.wall_s:.1f} s "
+               f"(sigma = {res.sigma:.4g} N m); see {res.out / 'report.md'}", err=True)
+
+
 def main() -> None:
     """Entry point: usage errors become one line on stderr with exit status 2."""
     try:  # typer >= 0.20 vendors click
@@ -157,7 +242,7 @@ def main() -> None:
     except click_exc.UsageError as e:
         typer.echo(f"rimless: error: {e.format_message()}".replace("\n", " "), err=True)
         sys.exit(2)
-    except (click_exc.Abort, typer.Abort):
+    except typer.Abort:
         typer.echo("rimless: interrupted", err=True)
         sys.exit(130)
     except KeyboardInterrupt:

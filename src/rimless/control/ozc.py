@@ -18,13 +18,14 @@ import numpy as np
 
 from rimless.codegen import CompiledFunction
 from rimless.control.base import ControlAction, register_controller
-from rimless.params import Config, OZCParams
+from rimless.params import Config, OZCParams, ParameterError
 
 
 def ozc_law(model, params: OZCParams) -> ca.Function:
     """``u(x) `` of eqs 31-32 as a CasADi function of the state (n_x,) -> (n_u,)."""
     if not model.has_torso:
-        raise ValueError("controller 'ozc': needs a model with a torso (model 'rimless-torso')")
+        raise ParameterError("controller: 'ozc' needs a model with a torso "
+                             "(model 'rimless-torso')")
     s = model.symbols
     q, dq = s["q"], s["dq"]
     Minv_S = ca.solve(s["M"], s["B"])

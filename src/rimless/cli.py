@@ -227,6 +227,33 @@ def reproduce(
                f"(sigma = {res.sigma:.4g} N m); see {res.out / 'report.md'}", err=True)
 
 
+@app.command()
+def serve(
+    host: Annotated[str, typer.Option(help="address to bind; non-loopback needs --token-file")
+                    ] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port (0: any free port)")] = 8765,
+    token_file: Annotated[Path | None, typer.Option(
+        help="file holding the shared token clients send in 'hello'")] = None,
+    max_connections: Annotated[int, typer.Option(help="connections served at once")] = 64,
+    idle_timeout: Annotated[float, typer.Option(help="close a connection idle for S seconds")
+                            ] = 300.0,
+    max_message_bytes: Annotated[int, typer.Option(help="longest accepted message line")
+                                 ] = 65536,
+) -> None:
+    """Serve the controllers over TCP, newline-delimited JSON (docs/protocol.md), until
+    SIGINT/SIGTERM."""
+    from rimless.server.server import ServerConfigError, ServerSettings, load_token
+    from rimless.server.server import serve as run_server
+
+    try:
+        token = load_token(token_file) if token_file is not None else None
+        run_server(ServerSettings(host=host, port=port, token=token,
+                                  max_connections=max_connections, idle_timeout=idle_timeout,
+                                  max_message_bytes=max_message_bytes))
+    except ServerConfigError as e:
+        fail(str(e))
+
+
 def main() -> None:
     """Entry point: usage errors become one line on stderr with exit status 2."""
     try:  # typer >= 0.20 vendors click

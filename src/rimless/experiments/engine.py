@@ -1,0 +1,450 @@
+"""The sweep engine: run a list of :class:`~rimless.experiments.spec.Run` serially or on Dask.
+
+Executors
+    ``workers=1`` and no scheduler: in this process, one batch after another.
+    ``workers=N > 1``: a ``distributed.LocalCluster`` of N single-threaded worker processes,
+    started and closed by the engine.  ``scheduler="tcp://HOST:PORT"``: a ``distributed.Client``
+    on an existing cluster (the engine closes only its client).  Short runs are grouped into
+    batches (one task each), submitted with ``retries`` and collected with
+    ``distributed.as_completed``; at most a few batches per worker are in flight, so memory stays
+    bounded and a dead worker's batches are rescheduled by the scheduler.
+
+Storage (crash safety)
+    Every finished batch is written at once as its own Parquet part file
+    ``DIR/parts/*.parquet`` (temporary name, then ``os.replace``: a part is whole or absent).
+    Every ``consolidate_every_s`` seconds and at the end the parts are merged with
+    ``DIR/runs.parquet`` into a new table, de-duplicated by id, sorted by id, written to a
+    temporary file and renamed over ``runs.parquet``; only then are the merged parts deleted.
+    A crash at any point leaves ``runs.parquet`` (possibly older) and whole parts, never a
+    corrupt file; a killed sweep loses only the batches in flight.  ``resume=True`` reads the
+    ids of both and skips them.  A run whose simulation raises is a row with status "error"
+    (see :func:`rimless.experiments.runner.run_one`); a batch lost for good (a worker killed
+    more often than the scheduler allows) gives error rows too, so the sweep always ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import os
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, get_args, get_origin, get_type_hints
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from rimless.experiments.runner import METRIC_COLUMNS, run_batch
+from rimless.experiments.spec import Run
+from rimless.params import SECTIONS, ParameterError
+
+RUNS_FILE = "runs.parquet"
+PARTS_DIR = "parts"
+
+ProgressCallback = Callable[[int, int, int], None]  # (done now, to do now, failed now)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """What a sweep did.  ``runs_per_s`` counts runs executed now over the wall time."""
+
+    path: Path
+    n_runs: int
+    n_skipped: int
+    n_done: int
+    n_failed: int
+    wall_s: float
+    runs_per_s: float
+    workers: int
+    executor: str
+    batch_size: int
+
+
+# ------------------------------------------------------------------------------ schema
+_KIND = {"str": pa.string(), "int": pa.int64(), "float": pa.float64()}
+
+
+def _setting_type(key: str) -> pa.DataType:
+    if key in ("model", "controller"):
+        return pa.string()
+    sec, _, name = key.partition(".")
+    cls = SECTIONS.get(sec)
+    if cls is None:
+        return pa.string()
+    hints = get_type_hints(cls)
+    if name not in hints:
+        return pa.string()
+    tp = hints[name]
+    if tp is float or tp == (float | None):
+        return pa.float64()
+    if tp is int or tp == (int | None):
+        return pa.int64()
+    if tp is bool:
+        return pa.bool_()
+    if get_origin(tp) is tuple:  # stored as a JSON string (runner.settings_to_columns)
+        return pa.string()
+    if get_origin(tp) is not None and all(isinstance(a, str) for a in get_args(tp)):
+        return pa.string()  # Literal[...]
+    return pa.string()
+
+
+def row_schema(setting_keys: Sequence[str]) -> pa.Schema:
+    """Column order and types of a row: id, settings, seed, metrics."""
+    cols = [pa.field("id", pa.string())]
+    cols += [pa.field(k, _setting_type(k)) for k in setting_keys]
+    cols.append(pa.field("seed", pa.int64()))
+    cols += [pa.field(k, _KIND[kind]) for k, kind in METRIC_COLUMNS.items()]
+    return pa.schema(cols)
+
+
+def _default_keys() -> list[str]:
+    keys = ["model", "controller"]
+    for sec, cls in SECTIONS.items():
+        keys += [f"{sec}.{f.name}" for f in fields(cls)]
+    return keys
+
+
+# ------------------------------------------------------------------------------ storage
+def _atomic_write_table(table: pa.Table, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+
+
+class ResultStore:
+    """``DIR/runs.parquet`` plus the part files of batches finished since the last merge."""
+
+    def __init__(self, out: Path, schema: pa.Schema) -> None:
+        self.out = Path(out)
+        self.schema = schema
+        self.runs_path = self.out / RUNS_FILE
+        self.parts_dir = self.out / PARTS_DIR
+        self._counter = 0
+
+    def part_files(self) -> list[Path]:
+        if not self.parts_dir.is_dir():
+            return []
+        return sorted(p for p in self.parts_dir.glob("*.parquet") if not p.name.startswith("."))
+
+    def has_results(self) -> bool:
+        return self.runs_path.exists() or bool(self.part_files())
+
+    def existing_ids(self) -> set[str]:
+        ids: set[str] = set()
+        for p in ([self.runs_path] if self.runs_path.exists() else []) + self.part_files():
+            with contextlib.suppress(FileNotFoundError):
+                ids.update(pq.read_table(p, columns=["id"]).column("id").to_pylist())
+        return ids
+
+    def add(self, rows: list[dict[str, Any]]) -> None:
+        """Write ``rows`` as one part file (atomically)."""
+        if not rows:
+            return
+        self.parts_dir.mkdir(parents=True, exist_ok=True)
+        self._counter += 1
+        name = f"{time.time_ns():020d}-{os.getpid()}-{self._counter:06d}.parquet"
+        _atomic_write_table(pa.Table.from_pylist(rows, schema=self.schema), self.parts_dir / name)
+
+    def consolidate(self) -> int:
+        """Merge the parts into ``runs.parquet`` (dedup by id, sorted by id); return its rows."""
+        parts = self.part_files()
+        sources = ([self.runs_path] if self.runs_path.exists() else []) + parts
+        if not sources:
+            return 0
+        if not parts:
+            return pq.read_metadata(self.runs_path).num_rows
+        tables = _read_tables(sources)
+        if not tables:
+            return 0
+        table = pa.concat_tables(tables, promote_options="permissive")
+        ids = table.column("id").to_pylist()
+        first: dict[str, int] = {}
+        for i, rid in enumerate(ids):
+            first.setdefault(rid, i)
+        order = sorted(first, key=str)
+        table = table.take(pa.array([first[r] for r in order], pa.int64()))
+        _atomic_write_table(table, self.runs_path)
+        for p in parts:  # deleted only once runs.parquet holds their rows
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+        with contextlib.suppress(OSError):
+            self.parts_dir.rmdir()
+        return table.num_rows
+
+
+def _read_tables(paths: list[Path]) -> list[pa.Table]:
+    tables = []
+    for p in paths:
+        with contextlib.suppress(FileNotFoundError):  # a part merged by another process
+            tables.append(pq.read_table(p))
+    return tables
+
+
+def read_runs(out: str | Path) -> list[dict[str, Any]]:
+    """All rows of a sweep directory (``runs.parquet`` and unmerged parts), one per id."""
+    store = ResultStore(Path(out), pa.schema([]))
+    sources = ([store.runs_path] if store.runs_path.exists() else []) + store.part_files()
+    if not sources:
+        return []
+    tables = _read_tables(sources)
+    if not tables:
+        return []
+    table = pa.concat_tables(tables, promote_options="permissive")
+    rows: dict[str, dict[str, Any]] = {}
+    for r in table.to_pylist():
+        rows.setdefault(r["id"], r)
+    return [rows[k] for k in sorted(rows)]
+
+
+# ------------------------------------------------------------------------------ helpers
+def auto_batch_size(n_runs: int, workers: int) -> int:
+    """Batches of up to 8 runs (about 1-2 s of 20-step walks) but at least 4 per worker."""
+    if n_runs <= 0:
+        return 1
+    return max(1, min(8, math.ceil(n_runs / (4 * max(workers, 1)))))
+
+
+def _error_rows(batch: list[tuple[str, dict[str, Any]]], message: str) -> list[dict[str, Any]]:
+    from rimless.experiments.runner import settings_to_columns
+
+    out = []
+    for rid, s in batch:
+        row = {"id": rid, **settings_to_columns(s), "seed": int(s.get("sim.seed", 0))}
+        row.update({k: None for k in METRIC_COLUMNS})
+        row.update(status="error", steps=0, error=message[:500], wall_s=0.0)
+        out.append(row)
+    return out
+
+
+class _Progress:
+    """Rich progress bar on stderr: runs done, failed (status "error"), runs per second."""
+
+    def __init__(self, total: int, enabled: bool, label: str) -> None:
+        self.total, self.done, self.failed, self.not_ok = total, 0, 0, 0
+        self.t0 = time.perf_counter()
+        self._bar = None
+        if enabled and total > 0:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+            )
+
+            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
+                                 MofNCompleteColumn(), TextColumn("failed {task.fields[failed]}"),
+                                 TextColumn("not ok {task.fields[not_ok]}"),
+                                 TextColumn("{task.fields[rate]} runs/s"), TimeElapsedColumn(),
+                                 console=Console(stderr=True), transient=False)
+            self._bar.start()
+            self._task = self._bar.add_task(label, total=total, failed=0, not_ok=0, rate="-")
+
+    def update(self, rows: list[dict[str, Any]]) -> None:
+        self.done += len(rows)
+        self.failed += sum(r["status"] == "error" for r in rows)
+        self.not_ok += sum(r["status"] not in ("ok", "error") for r in rows)
+        if self._bar is not None:
+            rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
+            self._bar.update(self._task, completed=self.done, failed=self.failed,
+                             not_ok=self.not_ok, rate=f"{rate:.2f}")
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+@contextlib.contextmanager
+def dask_client(workers: int, scheduler: str | None):
+    """A ``distributed.Client``: on ``scheduler`` if given, else on a LocalCluster we own."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+            raise ParameterError(f"--scheduler {scheduler}: expected an address like "
+                                 f"tcp://HOST:PORT")
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise ParameterError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+# ------------------------------------------------------------------------------ engine
+def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
+              scheduler: str | None = None, resume: bool = False, batch_size: int | None = None,
+              save_traj: bool = False, progress: bool = True, retries: int = 2,
+              consolidate_every_s: float = 10.0, label: str = "sweep",
+              on_progress: ProgressCallback | None = None, client: Any = None) -> SweepResult:
+    """Run ``runs`` and stream their rows to ``out/runs.parquet``.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        From :func:`rimless.experiments.spec.expand` (ids unique).
+    out : path
+        Sweep directory (created).  Holding results already is an error unless ``resume``.
+    workers : int
+        1: serial in this process; N > 1: a LocalCluster of N processes (ignored with
+        ``scheduler``).
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask scheduler.
+    resume : bool
+        Skip runs whose id is already stored.
+    batch_size : int, optional
+        Runs per task (default :func:`auto_batch_size`).
+    save_traj : bool
+        Also save each trajectory to ``out/traj/ID.npz`` (a path the workers must be able to
+        write: local, or a shared file system for a remote cluster).
+    on_progress : callable, optional
+        Called as ``on_progress(done, total, failed)`` after every stored batch (tests use it to
+        kill a worker mid-sweep).
+    client : distributed.Client, optional
+        Use this client (not closed here) instead of ``workers``/``scheduler``: a pipeline of
+        several sweeps (reproductions, calibration) then starts its cluster once.
+    """
+    if workers < 1:
+        raise ParameterError(f"--workers: must be >= 1, got {workers}")
+    if batch_size is not None and batch_size < 1:
+        raise ParameterError(f"--batch-size: must be >= 1, got {batch_size}")
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise ParameterError(f"--out {out}: directory is not writable")
+    keys = list(runs[0].settings) if runs else _default_keys()
+    store = ResultStore(out, row_schema(keys))
+    if store.has_results() and not resume:
+        raise ParameterError(f"--out {out}: already holds {RUNS_FILE}; pass --resume to "
+                             f"continue it or choose another directory")
+    done_ids = store.existing_ids() if resume else set()
+    pending = [r for r in runs if r.id not in done_ids]
+    n_skipped = len(runs) - len(pending)
+    traj_dir = str(out / "traj") if save_traj else None
+
+    if client is not None:
+        executor = "dask-client"
+    else:
+        executor = "serial" if scheduler is None and workers == 1 else (
+            "dask-scheduler" if scheduler is not None else "dask-local")
+    def batches_for(n_workers: int) -> list[list[tuple[str, dict[str, Any]]]]:
+        size = batch_size or auto_batch_size(len(pending), n_workers)
+        return [[(r.id, r.settings) for r in pending[i:i + size]]
+                for i in range(0, len(pending), size)]
+
+    bar = _Progress(len(pending), progress, label)
+    t0 = time.perf_counter()
+    last_merge = t0
+    n_workers = 1
+    batches: list[list[tuple[str, dict[str, Any]]]] = []
+
+    def store_rows(rows: list[dict[str, Any]]) -> None:
+        nonlocal last_merge
+        store.add(rows)
+        bar.update(rows)
+        if on_progress is not None:
+            on_progress(bar.done, bar.total, bar.failed)
+        if time.perf_counter() - last_merge > consolidate_every_s:
+            store.consolidate()
+            last_merge = time.perf_counter()
+
+    try:
+        if executor == "serial" or not pending:
+            batches = batches_for(1)
+            for b in batches:
+                store_rows(run_batch(b, traj_dir))
+        else:
+            with (contextlib.nullcontext(client) if client is not None
+                  else dask_client(workers, scheduler)) as cl:
+                n_workers = len(cl.scheduler_info().get("workers", {})) or workers
+                batches = batches_for(n_workers)
+                _run_dask(cl, batches, traj_dir, retries, 3 * n_workers, store_rows)
+    finally:
+        bar.close()
+        store.consolidate()
+    wall = time.perf_counter() - t0
+    result = SweepResult(path=store.runs_path, n_runs=len(runs), n_skipped=n_skipped,
+                         n_done=bar.done, n_failed=bar.failed, wall_s=wall,
+                         runs_per_s=bar.done / wall if wall > 0 else float("nan"),
+                         workers=n_workers, executor=executor,
+                         batch_size=len(batches[0]) if batches else 0)
+    _write_json({**asdict(result), "path": str(result.path)}, out / "sweep.json")
+    return result
+
+
+def _run_dask(client, batches, traj_dir, retries: int, max_in_flight: int,
+              store_rows: Callable[[list[dict[str, Any]]], None]) -> None:
+    from distributed import as_completed
+
+    tag = uuid.uuid4().hex[:8]
+    queue = iter(enumerate(batches))
+    in_flight: dict[str, tuple[Any, list]] = {}
+    ac = as_completed()
+
+    def submit_next() -> bool:
+        try:
+            i, b = next(queue)
+        except StopIteration:
+            return False
+        fut = client.submit(run_batch, b, traj_dir, key=f"rimless-batch-{tag}-{i}", pure=False,
+                            retries=retries)
+        in_flight[fut.key] = (fut, b)
+        ac.add(fut)
+        return True
+
+    for _ in range(max_in_flight):
+        if not submit_next():
+            break
+    try:
+        for fut in ac:
+            _, batch = in_flight.pop(fut.key)
+            if fut.status == "finished":
+                rows = fut.result()
+            else:  # lost for good (e.g. KilledWorker after repeated worker deaths)
+                exc = fut.exception()
+                rows = _error_rows(batch, f"{type(exc).__name__}: {exc}")
+            fut.release()
+            store_rows(rows)
+            submit_next()
+    finally:
+        if in_flight:  # interrupted: do not leave tasks running on a cluster we do not own
+            with contextlib.suppress(Exception):
+                client.cancel([f for f, _ in in_flight.values()])
+
+
+def _write_json(obj: dict[str, Any], path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+__all__ = ["RUNS_FILE", "ResultStore", "SweepResult", "auto_batch_size", "read_runs",
+           "row_schema", "run_sweep"]

@@ -91,9 +91,8 @@ class _Validated:
             elif tp is str:
                 if not isinstance(value, str):
                     raise ParameterError(f"{name}: expected a string, got {value!r}")
-            elif tp is bool:
-                if not isinstance(value, bool):
-                    raise ParameterError(f"{name}: expected true or false, got {value!r}")
+            elif tp is bool and not isinstance(value, bool):
+                raise ParameterError(f"{name}: expected true or false, got {value!r}")
         self._check()
 
     def _check(self) -> None:
@@ -226,7 +225,10 @@ class MujocoParams(_Validated):
 
     _section = "mujoco"
     timestep: float = _f(0.001, "physics time step [s]", 1e-5, 0.01)
-    rim_spacing: float = _f(0.20, "lateral distance between the two rims [m]", 0.0, 2.0,
+    # 0.30 m, not 0.20: with rims +-0.10 m apart the robot rolls onto one rim on 3-5 mm
+    # terrain and its heading drifts by > 1 rad in 20 s; +-0.15 m halves roll and drift.  The
+    # paper gives no lateral dimension.
+    rim_spacing: float = _f(0.30, "lateral distance between the two rims [m]", 0.0, 2.0,
                             lo_open=True)
     foot_radius: float = _f(0.01, "radius of the contact sphere at each spoke tip [m]", 0.0,
                             0.1, lo_open=True)
@@ -241,18 +243,26 @@ class MujocoParams(_Validated):
     terrain: str = field(default="flat", metadata={
         "doc": "flat, 1, 2, 3 (fixed seeds at the default roughness) or seed:K"})
     roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2)
-    roughness_correlation: float = _f(0.10, "terrain correlation length [m]", 0.001, 10.0)
+    roughness_correlation: float = _f(0.20, "terrain correlation length lc [m]: covariance "
+                                      "rms^2 exp(-r^2/lc^2)", 0.001, 10.0)
     sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1)
     terrain_length: float = _f(22.0, "heightfield length along x [m] (20 s at 0.76 m/s plus "
                                "margin)", 1.0, 200.0)
-    terrain_width: float = _f(4.0, "heightfield width along y [m]", 0.5, 50.0)
+    terrain_width: float = _f(12.0, "heightfield width along y [m] (room for heading drift)",
+                              0.5, 50.0)
     terrain_resolution: float = _f(0.02, "heightfield grid spacing [m]", 0.002, 0.5)
     start_pad: float = _f(1.0, "flat ground ahead of the start before the terrain begins [m]",
                           0.0, 50.0)
     roll_limit: float = _f(0.5, "'fell' when the hub axis tilts more than this [rad]", 0.0,
                            1.5707963, lo_open=True)
-    yaw_limit: float = _f(1.0, "'fell' when the heading turns more than this [rad]", 0.0,
-                          3.1415927, lo_open=True)
+    yaw_limit: float = _f(1.5, "'fell' when the heading turns more than this [rad] (the robot "
+                          "no longer walks forward)", 0.0, 3.1415927, lo_open=True)
+
+    def __post_init__(self) -> None:
+        # `--set terrain=1` and TOML `terrain = 1` parse as integers: accept them as the name
+        if isinstance(self.terrain, int) and not isinstance(self.terrain, bool):
+            object.__setattr__(self, "terrain", str(self.terrain))
+        super().__post_init__()
 
     def _check(self) -> None:
         import re

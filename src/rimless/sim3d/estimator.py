@@ -26,18 +26,17 @@ import math
 from dataclasses import dataclass
 
 import mujoco
-import numpy as np
 
 from rimless.sim3d.builder import Robot3D
 
 ROLLBACK_S = 0.03  # [s] stance foot off the ground before a backward switch is accepted
 
 
-@dataclass
+@dataclass(slots=True)
 class Estimate:
     """One measurement.  ``x`` = [theta1, theta2, dtheta1, dtheta2] [rad, rad/s]."""
 
-    x: np.ndarray
+    x: tuple[float, float, float, float]
     stance: int  # spoke index of the stance leg
     switched: int  # 0: same stance; +1: switched to the forward spoke; -1: backwards
     theta_prev: float  # angle of the previous stance spoke (on a switch) [rad]
@@ -73,16 +72,16 @@ class StateEstimator:
     # ------------------------------------------------------------------------------------
     def pitch_angles(self, data: mujoco.MjData) -> tuple[float, float, float, float]:
         """(psi, theta2, roll, yaw): wheel pitch, torso pitch, hub-axis tilt, heading [rad]."""
-        R = data.xmat[self._wb]
-        y0, y1, y2 = float(R[1]), float(R[4]), float(R[7])
+        R = data.xmat[self._wb].tolist()
+        y0, y1, y2 = R[1], R[4], R[7]
         n = math.hypot(y0, y1)
         f0, f1 = y1 / n, -y0 / n  # f = y_w x z (normalised), f2 = 0
         # u = f x y_w
         u0, u1, u2 = f1 * y2, -f0 * y2, f0 * y1 - f1 * y0
-        ez0, ez1, ez2 = float(R[2]), float(R[5]), float(R[8])
+        ez0, ez1, ez2 = R[2], R[5], R[8]
         psi = math.atan2(ez0 * f0 + ez1 * f1, ez0 * u0 + ez1 * u1 + ez2 * u2)
-        T = data.xmat[self._tb]
-        a0, a1, a2 = float(T[2]), float(T[5]), float(T[8])
+        T = data.xmat[self._tb].tolist()
+        a0, a1, a2 = T[2], T[5], T[8]
         th2 = math.atan2(a0 * f0 + a1 * f1, a0 * u0 + a1 * u1 + a2 * u2)
         return psi, th2, math.asin(max(-1.0, min(1.0, y2))), math.atan2(f1, f0)
 
@@ -117,9 +116,7 @@ class StateEstimator:
         switched = 0
         theta_prev = float("nan")
         if spokes:
-            angles = [self.spoke_angle(psi, k) for k in spokes]
-            i = int(np.argmin(angles))
-            front, th_front = spokes[i], angles[i]
+            th_front, front = min((self.spoke_angle(psi, k), k) for k in spokes)
             th_now = self.spoke_angle(psi, self.stance)
             if self.stance in spokes:
                 self._off_since = None
@@ -140,6 +137,6 @@ class StateEstimator:
             self._off_since = t
         qvel = data.qvel
         w = float(qvel[4])  # gyro: free-joint angular velocity is in the wheel frame
-        x = np.array([self.spoke_angle(psi, self.stance), th2, w, w + float(qvel[self._hip_v])])
+        x = (self.spoke_angle(psi, self.stance), th2, w, w + float(qvel[self._hip_v]))
         return Estimate(x=x, stance=self.stance, switched=switched, theta_prev=theta_prev,
                         n_contact=len(spokes), fall_contact=fall, roll=roll, yaw=yaw)

@@ -120,14 +120,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     lim = mj.torque_limit
     hip_v = robot.hip_joint_qvel
     l1 = r.l1
-    n_rows = n_steps + 1
-    T = np.zeros(n_rows)
-    X = np.zeros((n_rows, 4))
-    U = np.zeros((n_rows, 1))
-    E = np.zeros(n_rows)
-    H = np.zeros((n_rows, 2))
-    F = np.zeros((n_rows, 2))
-    YR = np.zeros((n_rows, 2))  # roll, yaw
+    # one row per physics step: t, x (4), tau, work, hub x, hub z, roll, yaw
+    rec = np.zeros((n_steps + 1, 11))
     sample_t: list[float] = []
     update_s: list[float] = []
     residual: list[float] = []
@@ -141,27 +135,27 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     impact_pending = False
     status: str | None = None
     reason = ""
-    buf: deque[np.ndarray] = deque(maxlen=delay_steps + 1)
+    buf: deque[tuple] = deque(maxlen=delay_steps + 1)
+    xpos = data.xpos
+    qvel = data.qvel
+    ctrl = data.ctrl
     wheel = robot.wheel_body
     terrain = robot.terrain
+    check_terrain = not terrain.is_flat
+    steps_target = sim.steps if sim.duration is None else None
     controller.reset(0.0, x0.copy())
     row = 0
     for i in range(n_steps + 1):
         t = i * h
         e = est.measure(data)
         x = e.x
-        hub_x, hub_y, hub_z = (float(v) for v in data.xpos[wheel])
-        T[row], X[row] = t, x
-        H[row] = hub_x, hub_z
-        F[row] = hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0])
-        E[row], YR[row] = work, (e.roll, e.yaw)
+        hub_x, hub_y, hub_z = xpos[wheel].tolist()
         if e.switched:
             if open_impact is not None:
                 impacts.append(_close(open_impact, x))
-            x_minus = x.copy()
-            x_minus[0] = e.theta_prev
+            x_minus = (e.theta_prev, *x[1:])
             open_impact = {"t": t, "index": row, "x_minus": x_minus,
-                           "foot": F[row].copy(), "old": None}
+                           "foot": (hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0]))}
             if e.switched > 0:
                 impact_pending = True
             else:
@@ -171,16 +165,15 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             impacts.append(_close(open_impact, x))
             open_impact = None
         if status is None:
-            status, reason = _check_fall(e, x, hub_x, hub_y, terrain, mj)
-        if status is None and sim.duration is None and sim.steps is not None \
-                and len(impacts) + (open_impact is not None) >= sim.steps:
+            status, reason = _check_fall(e, hub_x, hub_y, terrain if check_terrain else None, mj)
+        if status is None and steps_target is not None \
+                and len(impacts) + (open_impact is not None) >= steps_target:
             status = "ok"
         buf.append(x)
         if status is None and t >= t_next - 1e-9 and i < n_steps:
-            x_meas = buf[0]
             try:
-                act = controller.update(t, x_meas.copy(), impact=impact_pending)
-                u_k, du_k = float(np.ravel(act.u)[0]), float(np.ravel(act.du)[0])
+                act = controller.update(t, np.array(buf[0]), impact=impact_pending)
+                u_k, du_k = float(act.u[0]), float(act.du[0])
             except Exception as exc:  # a controller that cannot produce an input
                 status, reason = "solver_diverged", f"{type(exc).__name__}: {exc}"
                 act = None
@@ -196,30 +189,33 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             while t_next <= t + 1e-9:  # a period shorter than the physics step
                 t_next += period
         tau = min(lim, max(-lim, u_k + du_k * (t + 0.5 * h - t_k)))
-        U[row, 0] = tau
+        rec[row] = (t, *x, tau, work, hub_x, hub_z, e.roll, e.yaw)
         row += 1
         if status is not None or i == n_steps:
             break
-        data.ctrl[0] = tau
-        v0 = float(data.qvel[hip_v])
+        ctrl[0] = tau
+        v0 = qvel[hip_v]
         mujoco.mj_step(model, data)
-        work += abs(tau) * abs(0.5 * (v0 + float(data.qvel[hip_v]))) * h
+        work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
         if on_step is not None:
             on_step(data, i + 1)
+    rec = rec[:row]
     if open_impact is not None:
-        impacts.append(_close(open_impact, X[row - 1]))
+        impacts.append(_close(open_impact, tuple(rec[-1, 1:5])))
     wall = time.perf_counter() - wall0
+    X, hub = rec[:, 1:5], rec[:, 7:9]
+    foot = hub - l1 * np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 0])])
     traj = Trajectory(
-        t=T[:row], x=X[:row], u=U[:row], w=np.zeros((row, 2)), work=E[:row], hub=H[:row],
-        foot=F[:row], impacts=impacts, status=status or "ok", state_names=STATE_NAMES,
-        sample_t=np.array(sample_t), update_s=np.array(update_s, float),
-        residual=np.array(residual, float))
+        t=rec[:, 0].copy(), x=X.copy(), u=rec[:, 5:6].copy(), w=np.zeros((row, 2)),
+        work=rec[:, 6].copy(), hub=hub.copy(), foot=foot, impacts=impacts,
+        status=status or "ok", state_names=STATE_NAMES, sample_t=np.array(sample_t),
+        update_s=np.array(update_s, float), residual=np.array(residual, float))
     traj.metadata.update({
         "controller": controller.name, "model": "mujoco-3d", "params": config.to_dict(),
         "terrain": mj.terrain, "wall_s": wall,
-        "realtime_factor": (T[row - 1] / wall) if wall > 0 else float("nan"),
-        "roll_max_rad": float(np.max(np.abs(YR[:row, 0]))),
-        "yaw_max_rad": float(np.max(np.abs(YR[:row, 1]))),
+        "realtime_factor": float(rec[-1, 0] / wall) if wall > 0 else float("nan"),
+        "roll_max_rad": float(np.max(np.abs(rec[:, 9]))),
+        "yaw_max_rad": float(np.max(np.abs(rec[:, 10]))),
         "lateral_drift_m": float(data.xpos[wheel][1]),
     })
     if reason:
@@ -227,16 +223,19 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     return traj
 
 
-def _close(open_impact: dict, x_now: np.ndarray) -> Impact:
+def _close(open_impact: dict, x_now) -> Impact:
     """A soft impact, from the new foot's first touch (x_minus, relative to the old spoke) to
     the old foot's lift-off (x_plus, relative to the new spoke)."""
     return Impact(t=open_impact["t"], index=open_impact["index"],
-                  x_minus=open_impact["x_minus"], x_plus=np.asarray(x_now, float).copy(),
-                  impulse=np.zeros(2), foot=open_impact["foot"])
+                  x_minus=np.array(open_impact["x_minus"], float),
+                  x_plus=np.array(x_now, float), impulse=np.zeros(2),
+                  foot=np.array(open_impact["foot"], float))
 
 
-def _check_fall(e, x: np.ndarray, hub_x: float, hub_y: float, terrain, mj) -> tuple:
-    if not np.all(np.isfinite(x)):
+def _check_fall(e, hub_x: float, hub_y: float, terrain, mj) -> tuple[str | None, str]:
+    """("fell", why) when the run must stop; ``terrain`` None skips the on-terrain test."""
+    x = e.x
+    if not all(map(math.isfinite, x)):
         return "fell", "state not finite"
     if e.fall_contact:
         return "fell", "hub or torso touched the ground"
@@ -246,6 +245,6 @@ def _check_fall(e, x: np.ndarray, hub_x: float, hub_y: float, terrain, mj) -> tu
         return "fell", f"roll {e.roll:.2f} rad beyond roll_limit"
     if abs(e.yaw) > mj.yaw_limit:
         return "fell", f"yaw {e.yaw:.2f} rad beyond yaw_limit"
-    if not terrain.is_flat and not terrain.contains(hub_x, hub_y, margin=0.3):
+    if terrain is not None and not terrain.contains(hub_x, hub_y, margin=0.3):
         return "fell", "left the terrain"
     return None, ""

@@ -16,6 +16,7 @@ the paper's "uneven terrain no. 1-3"); ``seed:K`` (any other seed K >= 0).
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from dataclasses import dataclass
@@ -41,7 +42,7 @@ def parse_terrain(name: str) -> int | None:
     return int(m.group(2)) if m.group(2) is not None else int(m.group(1))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Heightfield:
     """A height grid: ``heights[i, j]`` is the ground height [m] at
     ``(x0 + j * spacing, y0 + i * spacing)`` (rows along y, columns along x, MuJoCo's layout)."""
@@ -62,7 +63,7 @@ class Heightfield:
     def width(self) -> float:
         return (self.heights.shape[0] - 1) * self.spacing
 
-    @property
+    @functools.cached_property
     def is_flat(self) -> bool:
         return not np.any(self.heights)
 

@@ -36,7 +36,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,7 @@ __all__ = [
     "CompiledFunction",
     "cache_dir",
     "compile_functions",
+    "compile_library",
     "find_compiler",
 ]
 
@@ -115,12 +116,14 @@ def _dense_wrapper(fn: ca.Function, c_name: str) -> ca.Function:
                        list(fn.name_in()), list(fn.name_out()))
 
 
-def _build_library(wrappers: Sequence[ca.Function], compiler: list[str]) -> ctypes.CDLL:
-    """Generate one C file for ``wrappers``, compile it (or reuse the cache) and load it."""
+def _build_library(wrappers: Sequence[ca.Function], compiler: list[str],
+                   extra_source: str = "") -> ctypes.CDLL:
+    """Generate one C file for ``wrappers`` (plus ``extra_source`` appended), compile it (or
+    reuse the cache) and load it."""
     gen = ca.CodeGenerator("rimless_lib", _CODEGEN_OPTIONS)
     for w in wrappers:
         gen.add(w)
-    source = gen.dump()
+    source = gen.dump() + extra_source
     key = hashlib.sha256("\0".join([source, *compiler, *COMPILE_FLAGS]).encode()).hexdigest()
     directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
@@ -253,6 +256,41 @@ class CompiledFunction:
                 out[:] = r.full().ravel(order="F")
         return self.outputs
 
+    def bind(self, inputs: Sequence[np.ndarray],
+             outputs: Sequence[np.ndarray]) -> Callable[[], Any]:
+        """A zero-argument evaluator reading ``inputs`` and writing ``outputs`` in place.
+
+        The buffers are the caller's: contiguous float64 vectors of ``numel_in(i)`` and
+        ``numel_out(i)`` entries (checked here, once).  Several bindings of one function
+        (e.g. two that swap input and output buffers) avoid copying between calls.  The
+        evaluator shares this instance's work arrays, so bindings must not run concurrently.
+        """
+        bufs = [*inputs, *outputs]
+        sizes = [b.size for b in (*self.inputs, *self.outputs)]
+        if len(bufs) != len(sizes):
+            raise ValueError(f"{self.name}: expected {len(self.inputs)} inputs and "
+                             f"{len(self.outputs)} outputs")
+        for k, (buf, n) in enumerate(zip(bufs, sizes, strict=True)):
+            if not (isinstance(buf, np.ndarray) and buf.dtype == np.float64 and buf.size == n
+                    and buf.flags.c_contiguous and buf.flags.writeable):
+                raise ValueError(f"{self.name}: buffer {k} must be a writeable contiguous "
+                                 f"float64 array of {n} entries")
+        if not self.compiled:
+            def run_vm() -> Any:
+                res = self._dense.call([ca.DM(b.reshape(s, order="F")) for b, s in
+                                        zip(inputs, self.shape_in, strict=True)])
+                for out, r in zip(outputs, res, strict=True):
+                    out[:] = r.full().ravel(order="F")
+                return 0
+            return run_vm
+        arg = (ctypes.c_void_p * len(self._arg))(*(b.ctypes.data for b in inputs))
+        res = (ctypes.c_void_p * len(self._res))(*(b.ctypes.data for b in outputs))
+        cfun, iw, w, mem = self._cfun, self._iw, self._w, self._mem
+
+        def run(keepalive: list[np.ndarray] = bufs) -> Any:  # noqa: B006 - holds the buffers
+            return cfun(arg, res, iw, w, mem)
+        return run
+
     def call_into(self, args: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Evaluate at ``args`` and return the output buffers (views, overwritten next call).
 
@@ -286,6 +324,24 @@ def _c_name_default(fn: ca.Function) -> str:
 
 def _rebuild(serialized: str, compile: bool) -> CompiledFunction:
     return CompiledFunction(ca.Function.deserialize(serialized), compile=compile)
+
+
+def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "") -> ctypes.CDLL:
+    """Compile ``fns`` (dense wrappers named ``rl_<name>``) and hand-written C into one cached
+    library, for C that calls the generated functions directly (the native walk, issue #6).
+
+    ``extra_source`` is appended to the generated file, so it sees the ``casadi_real`` and
+    ``casadi_int`` types and the ``rl_<name>`` / ``rl_<name>_work`` functions.  Raises
+    RuntimeError when there is no compiler or compilation fails (no VM fallback here).
+    """
+    names = [_c_name_default(f) for f in fns]
+    if len(set(names)) != len(names):
+        raise ValueError(f"fns: function names must be distinct, got {[f.name() for f in fns]}")
+    compiler, reason = find_compiler()
+    if compiler is None:
+        raise RuntimeError(reason)
+    wrappers = [_dense_wrapper(f, n) for f, n in zip(fns, names, strict=True)]
+    return _build_library(wrappers, compiler, extra_source)
 
 
 def compile_functions(fns: Sequence[ca.Function], *,

@@ -294,37 +294,46 @@ class CGMRESSolver:
         self._update_fn = compiled[3] if fused else None
         self.compiled = all(c.compiled for c in compiled)
         self._t0 = 0.0
+        # State of the continuation, in buffers the compiled update reads and writes in place.
+        self._t = np.zeros(1)  # time since init of the last update or init [s]
+        self._x = np.zeros(ocp.nx)  # state of the last update or init
         self._p = np.zeros(ocp.np)
-        self._U = np.zeros(dim)
-        self._dU = np.zeros(dim)
-        self._residual_norm = math.nan
+        self._prior = np.full(1, math.nan)
+        self._pairs = [(np.zeros(dim), np.zeros(dim)) for _ in range(2)]
+        self._k = 0  # index of the pair (U, dU) holding the current solution
+        self._U, self._dU = self._pairs[0]
+        self._residual_norm: float | None = math.nan
         self.init_iterations = 0
         if fused:
-            # Bind the buffers once: update() only writes t, x (and p) and swaps nothing else.
-            inp = self._update_fn.inputs
-            self._in_t, self._in_x, self._in_U, self._in_dU, self._in_p = inp
-            self._out_U, self._out_dU, self._out_norm = self._update_fn.outputs
+            # Two bindings that swap the (U, dU) pairs: the outputs of one update are the
+            # inputs of the next without a copy.
+            self._runs = [self._update_fn.bind(
+                [self._t, self._x, *self._pairs[k], self._p], [*self._pairs[1 - k], self._prior])
+                for k in (0, 1)]
 
     # -- symbolic construction ------------------------------------------------------------
     def _build_update(self) -> ca.Function:
-        """The fused update ``(t, x, U, dU_prev, p) -> (U_new, dU, ||F(U_new, x, t)||)``."""
+        """The fused update ``(t, x, U, dU_prev, p) -> (U_new, dU, ||F(U, x, t)||)``."""
         ocp, s, hz = self.ocp, self.settings, self.horizon
         t = ca.SX.sym("t")  # time since init [s]
         x = ca.SX.sym("x", ocp.nx)
         U = ca.SX.sym("U", self.dim)
         dU0 = ca.SX.sym("dU_prev", self.dim)
         p = ca.SX.sym("p", ocp.np)
-        dU, U_new, F_new = self._update_core(t, x, U, dU0, p, hz, s, _SXOps,
-                                             ca.SX.zeros(self.dim))
+        dU, U_new, F0 = self._update_core(t, x, U, dU0, p, hz, s, _SXOps,
+                                          ca.SX.zeros(self.dim))
         return ca.Function(f"{ocp.name}_cgmres{self.N}_update", [t, x, U, dU0, p],
-                           [U_new, dU, ca.norm_2(F_new)],
-                           ["t", "x", "U", "dU_prev", "p"], ["U_new", "dU", "F_norm"],
+                           [U_new, dU, ca.norm_2(F0)], ["t", "x", "U", "dU_prev", "p"],
+                           ["U_new", "dU", "F_norm_prior"],
                            {"cse": True})
 
     def _update_core(self, t: Any, x: Any, U: Any, dU0: Any, p: Any, hz: Horizon,
                      s: SolverSettings, ops: Any, zero: Any,
-                     F: Any = None, dF: Any = None, f: Any = None) -> tuple[Any, Any, Any]:
-        """One C/GMRES step, for symbols (SX Functions) or numbers (compiled functions)."""
+                     F: Any = None, dF: Any = None,
+                     f: Any = None) -> tuple[Any, Any, Any]:
+        """One C/GMRES step, for symbols (SX Functions) or numbers (compiled functions).
+
+        Returns dU/dt, the new U and F(U, x, t)."""
         F = self._F_sx if F is None else F
         dF = self._dF_sx if dF is None else dF
         f = self.ocp.dynamics if f is None else f
@@ -347,7 +356,7 @@ class CGMRESSolver:
                 return dF(U, x, T, p, v, 0.0 * xdot, 0.0)
         dU = _gmres(matvec, b, dU0, s.kmax, ops, zero)
         U_new = U + s.sampling_time * dU
-        return dU, U_new, F(U_new, x, T, p)
+        return dU, U_new, F0
 
     # -- public interface -----------------------------------------------------------------
     def horizon_length(self, t: float) -> float:
@@ -387,7 +396,7 @@ class CGMRESSolver:
         self._t0 = float(t0)
         x0 = self._vector("x0", x0, self.ocp.nx)
         if p is not None:
-            self._p = self._vector("p", p, self.ocp.np)
+            self._p[:] = self._vector("p", p, self.ocp.np)
         U = np.zeros(self.dim) if U0 is None else self._vector("U0", U0, self.dim)
         T = self.horizon_length(t0)
         zeros_x = np.zeros(self.ocp.nx)
@@ -417,37 +426,47 @@ class CGMRESSolver:
                           f"iterations, above tolerance {self.settings.tolerance:g}",
                           RuntimeWarning, stacklevel=2)
         self.init_iterations = it
-        self._set_solution(U, np.zeros(self.dim), norm)
+        self._U[:] = U
+        self._dU[:] = 0.0
+        self._t[0] = 0.0
+        self._x[:] = x0
+        self._residual_norm = norm
+        self._prior[0] = norm
         return U.copy()
 
     def update(self, t: float, x: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
         """One C/GMRES step at time ``t`` [s] in state ``x`` (shape ``(nx,)``).
 
         Solves F_U dU = -zeta F - F_x xdot - F_t by GMRES(kmax) warm started from the previous
-        dU, then U <- U + sampling_time * dU.  Returns the new U (a copy); ``U[:nu]`` is the
-        input to apply.  ``p`` (shape ``(np,)``) replaces the parameters when given.
+        dU, with xdot = f(x, u_0) for the u_0 of the U held before the call, then
+        U <- U + sampling_time * dU.  ``p`` (shape ``(np,)``) replaces the parameters when
+        given.
+
+        Returns the new U (a copy), the continuation's estimate of the solution at
+        t + sampling_time.  Which U to apply at the sample is the caller's choice: Ohtsuka's
+        ordering (and autogenu's) applies the U held *before* the update, which is the estimate
+        for t and the input the prediction xdot assumed; ``U[:nu]`` of the returned U is the
+        other choice (see :class:`rimless.control.nmpc.NMPCController`).
         """
-        if self._update_fn is None:
-            return self._reference_update(t, x, p)
-        self._in_t[0] = t - self._t0
+        self._t[0] = t - self._t0
         try:
-            self._in_x[:] = x
+            self._x[:] = x
             if p is not None:
-                self._in_p[:] = p
-                self._p = self._in_p.copy()
+                self._p[:] = p
         except ValueError:
             raise ValueError(f"x, p: expected shapes ({self.ocp.nx},), ({self.ocp.np},), got "
                              f"{np.shape(x)}, {np.shape(p)}") from None
-        self._update_fn.eval()
-        # The outputs become the next call's inputs (U and the GMRES warm start).
-        self._in_U[:] = self._out_U
-        self._in_dU[:] = self._out_dU
-        return self._out_U.copy()
+        self._residual_norm = None  # computed on request
+        if self._update_fn is None:
+            self._reference_update()
+        else:
+            if self._runs[self._k]():
+                raise RuntimeError("CGMRESSolver.update: the compiled update failed")
+            self._k ^= 1
+            self._U, self._dU = self._pairs[self._k]
+        return self._U.copy()
 
-    def _reference_update(self, t: float, x: np.ndarray, p: np.ndarray | None) -> np.ndarray:
-        if p is not None:
-            self._p = self._vector("p", p, self.ocp.np)
-        x = self._vector("x", x, self.ocp.nx)
+    def _reference_update(self) -> None:
         zero = np.zeros(self.dim)
 
         def F(*a: Any) -> np.ndarray:
@@ -459,23 +478,12 @@ class CGMRESSolver:
         def f(*a: Any) -> np.ndarray:
             return self._f(*a)[0]
 
-        dU, U_new, F_new = self._update_core(t - self._t0, x, self._U, self._dU, self._p,
-                                             self.horizon, self.settings, _NumpyOps, zero,
-                                             F, dF, f)
-        self._set_solution(U_new, dU, float(np.linalg.norm(F_new)))
-        return U_new.copy()
-
-    def _set_solution(self, U: np.ndarray, dU: np.ndarray, norm: float) -> None:
-        self._U = np.array(U, dtype=float)
-        self._dU = np.array(dU, dtype=float)
-        self._residual_norm = norm
-        if self._update_fn is not None:
-            self._in_U[:] = U
-            self._in_dU[:] = dU
-            self._in_p[:] = self._p
-            self._out_U[:] = U
-            self._out_dU[:] = dU
-            self._out_norm[0] = norm
+        dU, U_new, F0 = self._update_core(float(self._t[0]), self._x, self._U, self._dU,
+                                          self._p, self.horizon, self.settings, _NumpyOps,
+                                          zero, F, dF, f)
+        self._U[:] = U_new
+        self._dU[:] = dU
+        self._prior[0] = float(np.linalg.norm(F0))
 
     @staticmethod
     def _vector(name: str, v: Any, n: int) -> np.ndarray:
@@ -487,16 +495,29 @@ class CGMRESSolver:
     @property
     def U(self) -> np.ndarray:
         """Current solution [u_0; ...; u_{N-1}], shape ``(N * nu,)`` (a copy)."""
-        return (self._out_U if self._update_fn is not None else self._U).copy()
+        return self._U.copy()
 
     @property
     def dU(self) -> np.ndarray:
         """dU/dt of the last update, shape ``(N * nu,)`` (a copy)."""
-        return (self._out_dU if self._update_fn is not None else self._dU).copy()
+        return self._dU.copy()
 
     @property
     def residual_norm(self) -> float:
-        """||F|| at the last update, evaluated at the returned U, the state and time given."""
-        if self._update_fn is not None:
-            return float(self._out_norm[0])
+        """||F(U, x, t)|| at the U returned by the last update (or init), its state and time.
+
+        Evaluated on the first request after an update (one residual sweep)."""
+        if self._residual_norm is None:
+            T = self.horizon.length(float(self._t[0]))
+            self._residual_norm = float(np.linalg.norm(
+                self._F(self._U, self._x, T, self._p)[0]))
         return self._residual_norm
+
+    @property
+    def prior_residual_norm(self) -> float:
+        """||F(U, x, t)|| at the U held *before* the last update and the state and time given.
+
+        In Ohtsuka's ordering that U (the continuation's estimate for this sample, predicted at
+        the previous one) is the one applied at the sample; this is its optimality residual.
+        After :meth:`init` it is the residual of the initial solution."""
+        return float(self._prior[0])

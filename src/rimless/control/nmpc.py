@@ -11,7 +11,15 @@ ERRATA 7) and the terminal cost phi = 1/2 (xa - yd)^T Sf (xa - yd) (eq 22), yd =
 code, so a sweep over R or theta2d does not recompile.
 
 The controller keeps u1 as its own integrator state (ERRATA 10).  At a sample it forms
-xa = [measured x, u1], runs one C/GMRES update and applies du1 = U[0]:
+xa = [measured x, u1], applies du1 = U[0] and runs one C/GMRES update with the measured state.
+Which U: ``apply="current"`` (default; Ohtsuka's ordering, as autogenu's simulator) applies the U
+held at the sample, the continuation's estimate for this sample's time and state, which is also
+the input its prediction xdot = f(xa, du1) assumes; the update then gives the estimate for the
+next sample.  ``apply="updated"`` applies U[0] of the U returned by this sample's update, the
+estimate for t + dt: it reacts one sample earlier to a jump, but along a no-disturbance Table III
+walk it is a median 4% from IPOPT's optimum at the sample (the current U: 0.1%), and after an
+impact the input it applies differs from the one its prediction assumed, so the continuation
+takes longer to settle.
 
 * ``input_mode="ramp"``: the plant's u1 ramps with du1 until the next sample (what the model
   predicts); the controller's u1 advances by dt du1, exactly what the plant reaches.
@@ -21,7 +29,7 @@ xa = [measured x, u1], runs one C/GMRES update and applies du1 = U[0]:
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -114,11 +122,18 @@ class NMPCController:
         Weights, horizon, C/GMRES settings, input mode.
     compile : bool
         Compile the update to C (False: CasADi's VM, for tests).
+    apply : {"current", "updated"}
+        Apply the U held at the sample (Ohtsuka's ordering) or the one this sample's update
+        returns (see the module docstring).
     """
 
     name = "nmpc"
 
-    def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True) -> None:
+    def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True,
+                 apply: Literal["current", "updated"] = "current") -> None:
+        if apply not in ("current", "updated"):
+            raise ValueError(f"apply: {apply!r} is not one of 'current', 'updated'")
+        self.apply = apply
         self.params = params
         self.period = params.dt
         self.n_u = 1
@@ -142,10 +157,17 @@ class NMPCController:
         """One C/GMRES update at the sample ``t``; ``impact`` needs no special handling (the
         continuation simply continues from the post-impact state)."""
         start = time.perf_counter()
-        U = self.solver.update(t, self._u1.augment(x))
-        u, du = self._u1.apply(float(U[0]))
+        solver = self.solver
+        if self.apply == "current":
+            du1 = float(solver.U[0])
+            solver.update(t, self._u1.augment(x))
+            residual = solver.prior_residual_norm
+        else:
+            du1 = float(solver.update(t, self._u1.augment(x))[0])
+            residual = solver.residual_norm
+        u, du = self._u1.apply(du1)
         elapsed = time.perf_counter() - start
-        return ControlAction(u=u, du=du, residual=self.solver.residual_norm, update_s=elapsed)
+        return ControlAction(u=u, du=du, residual=residual, update_s=elapsed)
 
 
 @register_controller("nmpc")

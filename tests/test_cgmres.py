@@ -266,6 +266,7 @@ def test_fused_compiled_update_equals_reference_path(directional):
     for U_f, U_r in zip(_run(fused, states, 0.005), _run(ref, states, 0.005), strict=True):
         np.testing.assert_allclose(U_f, U_r, rtol=1e-12, atol=1e-12)
     assert fused.residual_norm == pytest.approx(ref.residual_norm, rel=1e-10, abs=1e-13)
+    assert fused.prior_residual_norm == pytest.approx(ref.prior_residual_norm, rel=1e-10)
     assert fused.residual_norm == pytest.approx(
         np.linalg.norm(fused.residual(fused.U, states[-1], 0.005 * (len(states) - 1))),
         rel=1e-12)

@@ -107,6 +107,22 @@ def test_call_into_returns_internal_buffers_and_call_returns_copies():
     assert copies[2][0] == 0.0
 
 
+@pytest.mark.parametrize("compile", [True, False])
+def test_bindings_on_swapped_buffers_iterate_without_copies(compile):
+    if compile and find_compiler()[0] is None:
+        pytest.skip("no C compiler")
+    z = ca.SX.sym("z", 2)
+    step = CompiledFunction(ca.Function("halve", [z], [0.5 * z + ca.DM([1.0, 2.0])]),
+                            compile=compile)
+    a, b = np.array([8.0, 0.0]), np.zeros(2)
+    runs = [step.bind([a], [b]), step.bind([b], [a])]
+    for k in range(6):
+        assert runs[k % 2]() == 0
+    np.testing.assert_allclose(a, [2.0 + 6.0 / 64, 4.0 - 4.0 / 64], rtol=1e-15)
+    with pytest.raises(ValueError, match="buffer 0"):
+        step.bind([np.zeros(3)], [b])
+
+
 @needs_cc
 def test_pickle_round_trip_rebuilds_a_compiled_function():
     cf = CompiledFunction(_test_function())

@@ -1,0 +1,205 @@
+"""The walker's NMPC (eqs 19-26): its residual is the gradient of its cost, it walks like the
+paper's Table IV row 3, and C/GMRES follows the exact optimum IPOPT finds at the same state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from rimless.control import make_controller
+from rimless.control.ipopt_ref import IpoptReference
+from rimless.control.nmpc import NMPCController, ocp_parameters, walker_ocp
+from rimless.control.ocp import discrete_cost, residual
+from rimless.model import build_model
+from rimless.params import make_config
+from rimless.sim import simulate
+
+PAPER = make_config("paper-2d", {"controller": "nmpc"})
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_model(PAPER.model, PAPER.robot, PAPER.ground)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    """A no-disturbance 20-step NMPC walk of preset paper-2d (Table III, R = 0.045)."""
+    return simulate(PAPER)
+
+
+def _sample_states(walk, n: int = 6) -> list[np.ndarray]:
+    """Augmented states [x, u1] at samples spread over the walk (including right after an
+    impact, where the state jumped)."""
+    rows = np.linspace(5, len(walk.t) - 5, n).astype(int).tolist()
+    rows.append(walk.impacts[3].index + 1)
+    return [np.concatenate([walk.x[r], walk.u[r]]) for r in rows]
+
+
+def _central_gradient(fun, z: np.ndarray, h: float) -> np.ndarray:
+    g = np.zeros_like(z)
+    for k in range(z.size):
+        e = np.zeros_like(z)
+        e[k] = h
+        g[k] = (fun(z + e) - fun(z - e)) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("form", ["continuous", "literal"])
+def test_walker_residual_is_the_gradient_of_the_discretised_cost(model, walk, form):
+    ocp, N = walker_ocp(model), PAPER.nmpc.N
+    p = ocp_parameters(PAPER.nmpc)
+    J, F = discrete_cost(ocp, N, form), residual(ocp, N, form)
+    rng = np.random.default_rng(7)
+    for xa in _sample_states(walk):
+        for T in (0.05, 0.012):
+            U = rng.normal(size=N) * 20.0
+            grad = _central_gradient(lambda U, xa=xa, T=T: float(J(U, xa, T, p)), U, 1e-4)
+            scale = T / N if form == "continuous" else 1.0
+            got = np.asarray(F(U, xa, T, p)).ravel()
+            np.testing.assert_allclose(got, grad / scale, rtol=1e-6,
+                                       atol=1e-6 * np.abs(grad / scale).max())
+
+
+def test_walker_hamiltonian_gradients_match_finite_differences(model, walk):
+    ocp = walker_ocp(model)
+    p = ocp_parameters(PAPER.nmpc)
+    rng = np.random.default_rng(8)
+    for xa in _sample_states(walk, 3):
+        du, lam = rng.normal(size=1) * 20, rng.normal(size=5) * 50
+        Hx_fd = _central_gradient(lambda x, du=du, lam=lam: float(ocp.hamiltonian(x, du, lam, p)),
+                                  xa, 1e-6)
+        Hu_fd = _central_gradient(lambda u, xa=xa, lam=lam: float(ocp.hamiltonian(xa, u, lam, p)),
+                                  du, 1e-6)
+        np.testing.assert_allclose(np.asarray(ocp.Hx(xa, du, lam, p)).ravel(), Hx_fd,
+                                   rtol=1e-6, atol=1e-6 * np.abs(Hx_fd).max())
+        np.testing.assert_allclose(np.asarray(ocp.Hu(xa, du, lam, p)).ravel(), Hu_fd, rtol=1e-6)
+
+
+def test_augmented_dynamics_are_the_model_with_u1_as_integrator(model):
+    """Eq (19) in continuous form (ERRATA 5-6): d/dt [q, dq, u1] = [dq, ddq(q, dq, u1), du1]."""
+    ocp = walker_ocp(model)
+    xa = np.array([0.1, 0.3, 1.2, -0.4, 2.5])
+    f = np.asarray(ocp.dynamics(xa, 7.0, ocp_parameters(PAPER.nmpc))).ravel()
+    ddq = np.asarray(model.ddq(xa[:2], xa[2:4], xa[4], np.zeros(2))).ravel()
+    np.testing.assert_allclose(f, [*xa[2:4], *ddq, 7.0], rtol=1e-14)
+
+
+def test_controller_returns_finite_inputs_and_integrates_u1(model, walk):
+    ctrl = make_controller(PAPER, model)
+    assert isinstance(ctrl, NMPCController)
+    x0 = np.asarray(PAPER.sim.x0)
+    ctrl.reset(0.0, x0)
+    assert ctrl.u1 == 0.0
+    dt = PAPER.nmpc.dt
+    for k in range(40):
+        x = walk.x[min(k, len(walk.x) - 1)]
+        u1_before = ctrl.u1
+        act = ctrl.update(k * dt, x, impact=(k == 20))
+        assert np.all(np.isfinite(act.u)) and np.all(np.isfinite(act.du))
+        assert act.u.shape == (1,) and act.du.shape == (1,)
+        assert act.u[0] == u1_before  # ramp mode: the plant starts the sample at u1
+        assert ctrl.u1 == pytest.approx(u1_before + dt * act.du[0], rel=1e-15, abs=1e-15)
+        assert np.isfinite(act.residual) and act.update_s > 0
+
+
+def test_step_input_mode_applies_the_increment_at_the_sample(model):
+    params = dataclasses.replace(PAPER.nmpc, input_mode="step")
+    ctrl = NMPCController(model, params)
+    ctrl.reset(0.0, np.asarray(PAPER.sim.x0))
+    for k in range(5):
+        du1 = ctrl.solver.U[0]  # the rate the update applies (the U held at the sample)
+        before = ctrl.u1
+        act = ctrl.update(k * params.dt, np.asarray(PAPER.sim.x0))
+        assert act.du[0] == 0.0
+        assert act.u[0] == ctrl.u1 == pytest.approx(before + params.dt * du1, rel=1e-15)
+    assert ctrl.u1 != 0.0
+
+
+def test_compiled_and_vm_controllers_give_the_same_U(model, walk):
+    compiled = NMPCController(model, PAPER.nmpc)
+    vm = NMPCController(model, PAPER.nmpc, compile=False)
+    assert compiled.solver.compiled and not vm.solver.compiled
+    x0 = np.asarray(PAPER.sim.x0)
+    compiled.reset(0.0, x0)
+    vm.reset(0.0, x0)
+    for k, x in enumerate(walk.x[:60]):
+        a, b = compiled.update(k * 0.005, x), vm.update(k * 0.005, x)
+        np.testing.assert_allclose(compiled.solver.U, vm.solver.U, rtol=1e-12, atol=1e-12)
+        assert a.u[0] == pytest.approx(b.u[0], rel=1e-12, abs=1e-12)
+
+
+def test_table_iv_row_3_no_disturbance(walk, capsys):
+    """NMPC, no disturbance, R = 0.045, 20 steps: the paper reports 0.772 m/s and SR 0.076."""
+    s = walk.summary()
+    with capsys.disabled():
+        print(f"\n[Table IV row 3] speed {s['speed_mps']:.4f} m/s (paper 0.772), "
+              f"SR {s['specific_resistance']:.4f} (paper 0.076); controller update "
+              f"{s['controller_update_us']['median']:.2f} us median")
+    assert s["status"] == "ok" and s["steps"] == 20
+    assert s["speed_mps"] == pytest.approx(0.772, rel=0.05)
+    assert s["specific_resistance"] == pytest.approx(0.076, rel=0.15)
+    assert s["optimality_residual"]["median"] < 1.0
+
+
+def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys):
+    """At every sample of a no-disturbance walk, the U C/GMRES holds (and applies) is compared
+    with IPOPT's optimum of the same problem at the same state and time."""
+    ctrl = NMPCController(model, PAPER.nmpc)
+    samples = []
+    update = ctrl.update
+
+    def recording_update(t, x, *, impact=False):
+        samples.append((t, np.concatenate([x, [ctrl.u1]]), ctrl.solver.U, impact))
+        return update(t, x, impact=impact)
+
+    ctrl.update = recording_update
+    walk = simulate(PAPER, controller=ctrl)
+    assert walk.status == "ok"
+    ref = IpoptReference(ctrl.ocp, N=PAPER.nmpc.N, horizon=ctrl.solver.horizon)
+    ref.reset(0.0)
+    rel, since = [], []
+    k_since = 10**6
+    for t, xa, U, impact in samples:
+        k_since = 0 if impact else k_since + 1
+        U_opt, info = ref.solve(t, xa, ctrl.p)
+        assert info["success"]
+        if t == 0.0:
+            continue  # U = U_opt = 0 at the start (T = 0)
+        rel.append(np.linalg.norm(U - U_opt) / np.linalg.norm(U_opt))
+        since.append(k_since)
+    rel, since = np.asarray(rel), np.asarray(since)
+    settled = rel[since >= 5]
+    with capsys.disabled():
+        print(f"\n[C/GMRES vs IPOPT, relative ||U - U*||] settled (>= 5 samples after an "
+              f"impact): median {np.median(settled):.2e}, p90 {np.percentile(settled, 90):.2e}, "
+              f"max {settled.max():.2e}")
+        print("  k samples after an impact: " + ", ".join(
+            f"{k}: {np.median(rel[since == k]):.3f}" for k in range(6)))
+    assert np.median(settled) < 0.01
+
+
+def test_ipopt_controller_walks_like_cgmres(walk):
+    s_ip = simulate(dataclasses.replace(PAPER, controller="nmpc-ipopt")).summary()
+    s = walk.summary()
+    assert s_ip["status"] == "ok" and s_ip["steps"] == 20
+    assert s_ip["speed_mps"] == pytest.approx(s["speed_mps"], rel=0.02)
+    assert s_ip["specific_resistance"] == pytest.approx(s["specific_resistance"], rel=0.05)
+    assert s_ip["optimality_residual"]["max"] < 1e-6
+
+
+def test_applying_the_updated_U_also_walks(model):
+    """The alternative ordering (apply U[0] of this sample's update) walks as well."""
+    ctrl = NMPCController(model, PAPER.nmpc, apply="updated")
+    s = simulate(PAPER, controller=ctrl).summary()
+    assert s["status"] == "ok" and s["steps"] == 20
+    assert s["speed_mps"] == pytest.approx(0.772, rel=0.05)
+
+
+def test_literal_cost_form_falls_with_table_iii():
+    """ERRATA 6: eqs (21)-(25) as printed lose the input's authority; the walker falls early."""
+    traj = simulate(make_config("paper-2d", {"controller": "nmpc", "cost_form": "literal"}))
+    assert traj.status == "fell"
+    assert traj.duration < 1.0

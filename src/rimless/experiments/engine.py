@@ -446,5 +446,18 @@ def _write_json(obj: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
-__all__ = ["RUNS_FILE", "ResultStore", "SweepResult", "auto_batch_size", "read_runs",
-           "row_schema", "run_sweep"]
+
+def sweep_rows(runs: Sequence[Run], out: str | Path, **kwargs: Any) -> list[dict[str, Any]]:
+    """Run (or resume) ``runs`` in ``out`` and return their rows in the order of ``runs``.
+
+    For pipelines (calibration, reproductions): rows already stored are reused, so a
+    re-run after an interruption only simulates what is missing.
+    """
+    kwargs.setdefault("resume", True)
+    run_sweep(runs, out, **kwargs)
+    by_id = {r["id"]: r for r in read_runs(out)}
+    return [by_id[r.id] for r in runs]
+
+
+__all__ = ["RUNS_FILE", "ResultStore", "SweepResult", "auto_batch_size", "dask_client",
+           "read_runs", "row_schema", "run_sweep", "sweep_rows"]

@@ -371,7 +371,14 @@ class ControllerServer:
         self.update_pool.shutdown(wait=False, cancel_futures=True)
 
     async def _send(self, writer: asyncio.StreamWriter, reply: dict[str, Any]) -> None:
-        writer.write(encode(reply))
+        try:
+            data = encode(reply)
+        except (TypeError, ValueError) as e:  # a reply that is not plain JSON is a bug
+            log.warning("reply to %s not encodable: %s", reply.get("op"), e)
+            data = encode(error_reply(ProtocolError(
+                "server_error", f"the reply could not be encoded: {type(e).__name__}: {e}"),
+                reply.get("op")))
+        writer.write(data)
         async with asyncio.timeout(_SEND_TIMEOUT_S):
             await writer.drain()
 

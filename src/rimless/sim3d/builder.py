@@ -106,18 +106,28 @@ def build_spec(config: Config, terrain: Heightfield | None = None) -> mujoco.MjS
     solimp = [mj.solimp_dmin, mj.solimp_dmax, mj.solimp_width, 0.5, 2.0]
     friction = [mj.friction, 0.005, 0.0001]
 
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     world = spec.worldbody
     light = world.add_light()
+    light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     light.pos = [0.0, -1.0, 3.0]
-    light.dir = [0.0, 0.3, -1.0]
+    light.dir = [0.3, 0.5, -1.0]
     light.castshadow = True
+    sky = spec.add_texture()
+    sky.name = "sky"
+    sky.type = mujoco.mjtTexture.mjTEXTURE_SKYBOX
+    sky.builtin = mujoco.mjtBuiltin.mjBUILTIN_GRADIENT
+    sky.rgb1 = [0.55, 0.7, 0.9]
+    sky.rgb2 = [0.95, 0.95, 1.0]
+    sky.width = sky.height = 256
 
     tex = spec.add_texture()
     tex.name = "grid"
     tex.type = mujoco.mjtTexture.mjTEXTURE_2D
     tex.builtin = mujoco.mjtBuiltin.mjBUILTIN_CHECKER
-    tex.rgb1 = [0.35, 0.45, 0.35]
-    tex.rgb2 = [0.45, 0.55, 0.45]
+    tex.rgb1 = [0.45, 0.55, 0.45]
+    tex.rgb2 = [0.6, 0.7, 0.6]
     tex.width = tex.height = 256
     mat = spec.add_material()
     mat.name = "ground"
@@ -228,11 +238,13 @@ def build_spec(config: Config, terrain: Heightfield | None = None) -> mujoco.MjS
     act.ctrlrange = [-mj.torque_limit, mj.torque_limit]
     act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
 
-    cam = world.add_camera()
+    # In the wheel body with mode "trackcom": a fixed world-frame offset from the robot's
+    # centre of mass, a fixed orientation, so the view follows without pitching with the wheel.
+    cam = wheel.add_camera()
     cam.name = "follow"
     cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
-    cam.pos = [0.35, -1.1, r.l1 + 0.25]
-    cam.quat = _quat_from_xyaxes([1.0, 0.0, 0.0], [0.0, 0.3, 1.0])
+    cam.pos = [0.0, -1.0, 0.25]
+    cam.quat = _quat_from_xyaxes([1.0, 0.0, 0.0], [0.0, 0.25, 1.0])
     return spec
 
 

@@ -90,7 +90,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     robot : Robot3D, optional
         A compiled world to reuse (must be built from the same config).
     on_step : callable(data, step), optional
-        Called after every physics step (rendering).
+        Called with the initial state (step 0) and after every physics step (rendering).
 
     Returns
     -------
@@ -144,6 +144,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     check_terrain = not terrain.is_flat
     steps_target = sim.steps if sim.duration is None else None
     controller.reset(0.0, x0.copy())
+    if on_step is not None:
+        on_step(data, 0)
     row = 0
     for i in range(n_steps + 1):
         t = i * h

@@ -77,6 +77,20 @@ class Heightfield:
         return float((1 - a) * (1 - b) * h[i, j] + a * (1 - b) * h[i, j + 1]
                      + (1 - a) * b * h[i + 1, j] + a * b * h[i + 1, j + 1])
 
+    def crop(self, x_range: tuple[float, float], y_range: tuple[float, float], *,
+             stride: int = 1) -> Heightfield:
+        """The part of the grid covering ``x_range`` x ``y_range`` [m], every ``stride``-th
+        point (a lighter copy for rendering)."""
+        h = self.heights
+        j0 = max(int((x_range[0] - self.x0) / self.spacing), 0)
+        j1 = min(int(np.ceil((x_range[1] - self.x0) / self.spacing)) + 1, h.shape[1])
+        i0 = max(int((y_range[0] - self.y0) / self.spacing), 0)
+        i1 = min(int(np.ceil((y_range[1] - self.y0) / self.spacing)) + 1, h.shape[0])
+        sub = h[i0:i1:stride, j0:j1:stride]
+        return Heightfield(heights=sub, x0=self.x0 + j0 * self.spacing,
+                           y0=self.y0 + i0 * self.spacing, spacing=self.spacing * stride,
+                           seed=self.seed, rms=self.rms, correlation=self.correlation)
+
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
         return (self.x0 + margin <= x <= self.x0 + self.length - margin
                 and self.y0 + margin <= y <= self.y0 + self.width - margin)

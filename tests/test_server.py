@@ -154,6 +154,9 @@ WALKS = [
                          "sim.seed": 7, "sim.steps": 10}, id="ozc-set-disturbed"),
     pytest.param("nmpc", {}, id="nmpc", marks=pytest.mark.skipif(
         not HAS_NMPC, reason="rimless.control.nmpc not written yet")),
+    pytest.param("nmpc-ipopt", {"sim.steps": 2}, id="nmpc-ipopt", marks=pytest.mark.skipif(
+        importlib.util.find_spec("rimless.control.ipopt_nmpc") is None,
+        reason="rimless.control.ipopt_nmpc not written yet")),
 ]
 
 
@@ -166,6 +169,9 @@ def test_remote_walk_equals_in_process_walk(server, controller, overrides):
                                                             controller == "ozc" else
                                                             cfg.nmpc.dt, 1)
         far = simulate(cfg, controller=remote)
+        # A second walk on the same connection: reset restarts the same controller.
+        again = simulate(cfg, controller=remote)
+    assert np.array_equal(again.x, far.x) and np.array_equal(again.u, far.u)
     assert far.status == local.status == "ok"
     assert far.steps == local.steps == cfg.sim.steps
     assert far.t.shape == local.t.shape

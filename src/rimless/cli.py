@@ -142,6 +142,62 @@ def walk(
         traj.save(save)
 
 
+@app.command()
+def walk3d(
+    preset: Preset = "paper-3d",
+    terrain: Annotated[str | None, typer.Option(help="flat, 1, 2, 3 or seed:K")] = None,
+    roughness: Annotated[float | None, typer.Option(help="terrain RMS height [m]")] = None,
+    controller: Annotated[str | None, typer.Option(help="ozc, nmpc, nmpc-ipopt or none")] = None,
+    duration: Annotated[float | None, typer.Option(help="simulated seconds (default 20)")
+                        ] = None,
+    set_: Sets = None,
+    config: ConfigFile = None,
+    json_: Json = False,
+    render: Annotated[Path | None, typer.Option(help="video (.mp4 or .gif), offscreen")] = None,
+    plot: Annotated[Path | None, typer.Option(help="torso angle figure (.png)")] = None,
+    save: Annotated[Path | None, typer.Option(help="trajectory (.npz)")] = None,
+    controller_url: Annotated[str | None, typer.Option(
+        help="tcp://HOST:PORT of a `rimless serve` controller")] = None,
+) -> None:
+    """Simulate the 3D robot of Section 5 in MuJoCo and print the walk's summary."""
+    try:
+        flags: dict[str, Any] = {"controller": controller, "mujoco.terrain": terrain,
+                                 "mujoco.roughness_rms": roughness, "sim.duration": duration}
+        cfg = build_config(preset, config, set_, flags)
+        if cfg.sim.duration is None:
+            raise UsageError("--duration: walk3d needs a duration (sim.duration)")
+        check_output(render, (".mp4", ".gif"), "--render")
+        check_output(plot, (".png",), "--plot")
+        check_output(save, (".npz",), "--save")
+        import rimless.sim3d  # noqa: F401  (chooses MUJOCO_GL before mujoco is imported)
+
+        remote = None
+        if controller_url is not None:
+            from rimless.server.client import RemoteController
+
+            remote = RemoteController.connect(controller_url, cfg)
+        if render is not None:
+            from rimless.sim3d.render import walk_and_render
+
+            traj = walk_and_render(cfg, render, controller=remote)
+        else:
+            from rimless.sim3d.loop import run_walk3d
+
+            traj = run_walk3d(cfg, controller=remote)
+    except (ParameterError, UsageError, RuntimeError) as e:
+        fail(str(e))
+        return
+    emit(traj.summary(), json_)
+    if plot is not None:
+        from rimless.viz import plot_walk
+
+        section = cfg.nmpc if cfg.controller.startswith("nmpc") else cfg.ozc
+        plot_walk(traj, plot, theta2d=section.theta2d,
+                  title=f"3D {cfg.controller}, terrain {cfg.mujoco.terrain}, {traj.status}")
+    if save is not None:
+        traj.save(save)
+
+
 Workers = Annotated[int, typer.Option("--workers", help="1: serial; N > 1: a Dask LocalCluster "
                                                         "of N processes")]
 Scheduler = Annotated[str | None, typer.Option("--scheduler",

@@ -152,3 +152,18 @@ def _main(src: str, dst: str) -> None:
 
 if __name__ == "__main__":
     _main(sys.argv[1], sys.argv[2])
+
+
+def walk_and_render(config: Config, path: str | Path, *, controller=None, fps: float = 30.0,
+                    width: int = WIDTH, height: int = HEIGHT):
+    """Simulate ``config``'s 3D walk and write its video to ``path``; returns the Trajectory
+    (its metadata holds ``video_frames``)."""
+    from rimless.sim3d.loop import run_walk3d
+
+    duration = config.sim.duration if config.sim.duration is not None \
+        else config.sim.max_duration
+    rec = FrameRecorder(fps, duration)
+    traj = run_walk3d(config, controller=controller, on_step=rec)
+    traj.metadata["video_frames"] = render_walk(config, rec.frames(), path, fps=fps,
+                                                width=width, height=height)
+    return traj

@@ -321,3 +321,24 @@ def test_kmax_above_dimension_is_rejected():
     ocp, _ = lq_problem()
     with pytest.raises(ValueError, match="kmax"):
         CGMRESSolver(ocp, N=2, horizon=Horizon(Tf=0.5), settings=_settings(kmax=5))
+
+
+def test_clone_shares_the_code_but_not_the_state():
+    ocp = nonlinear_ocp()
+    kw = {"N": 4, "horizon": Horizon(Tf=0.5, alpha=2.0), "settings": _settings()}
+    a = CGMRESSolver(ocp, **kw)
+    b = a.clone()
+    states = _states()
+    a.init(0.0, states[0], VDP_P)
+    b.init(0.0, states[0], VDP_P)
+    for k, x in enumerate(states):
+        a.update(k * 0.005, x)
+        if k % 2 == 0:  # b lags: its buffers must not be touched by a's updates
+            b.update(k * 0.005, x)
+    fresh = CGMRESSolver(ocp, **kw)
+    fresh.init(0.0, states[0], VDP_P)
+    for k, x in enumerate(states):
+        if k % 2 == 0:
+            fresh.update(k * 0.005, x)
+    np.testing.assert_array_equal(b.U, fresh.U)
+    assert not np.array_equal(a.U, b.U)

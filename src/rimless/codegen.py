@@ -229,6 +229,20 @@ class CompiledFunction:
         self._lib = lib  # keeps the library loaded while the instance lives
         self.compiled = True
 
+    def clone(self) -> CompiledFunction:
+        """A new instance on the same compiled library with its own buffers (for another thread
+        or another solver); no code generation, no compilation."""
+        new = object.__new__(CompiledFunction)
+        new.fn, new.name, new._dense = self.fn, self.name, self._dense
+        new._compile_requested, new._c_name = self._compile_requested, self._c_name
+        new.shape_in, new.shape_out = self.shape_in, self.shape_out
+        new.inputs = [np.zeros_like(b) for b in self.inputs]
+        new.outputs = [np.zeros_like(b) for b in self.outputs]
+        new.compiled = False
+        if self.compiled:
+            new._bind(self._lib)
+        return new
+
     def __reduce__(self) -> tuple[Any, ...]:
         return (_rebuild, (self.fn.serialize(), self._compile_requested))
 

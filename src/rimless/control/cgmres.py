@@ -25,6 +25,7 @@ the same :func:`gmres` so that they agree to rounding.
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from dataclasses import dataclass
@@ -293,6 +294,10 @@ class CGMRESSolver:
         self._F, self._dF, self._f = compiled[:3]
         self._update_fn = compiled[3] if fused else None
         self.compiled = all(c.compiled for c in compiled)
+        self._setup_state()
+
+    def _setup_state(self) -> None:
+        ocp, dim = self.ocp, self.dim
         self._t0 = 0.0
         # State of the continuation, in buffers the compiled update reads and writes in place.
         self._t = np.zeros(1)  # time since init of the last update or init [s]
@@ -304,12 +309,28 @@ class CGMRESSolver:
         self._U, self._dU = self._pairs[0]
         self._residual_norm: float | None = math.nan
         self.init_iterations = 0
-        if fused:
+        if self._update_fn is not None:
             # Two bindings that swap the (U, dU) pairs: the outputs of one update are the
             # inputs of the next without a copy.
             self._runs = [self._update_fn.bind(
                 [self._t, self._x, *self._pairs[k], self._p], [*self._pairs[1 - k], self._prior])
                 for k in (0, 1)]
+
+    @property
+    def update_function(self) -> ca.Function | None:
+        """The fused symbolic update ``(t, x, U, dU_prev, p) -> (U_new, dU, F_norm_prior)``
+        (t is the time since init; None for ``fused=False``), e.g. for embedding in other
+        generated code."""
+        return getattr(self, "_update_sx", None)
+
+    def clone(self) -> CGMRESSolver:
+        """A fresh solver (not initialised) for the same problem and settings, sharing the
+        generated and compiled code: construction without code generation or compilation."""
+        new = copy.copy(self)
+        new._F, new._dF, new._f = self._F.clone(), self._dF.clone(), self._f.clone()
+        new._update_fn = None if self._update_fn is None else self._update_fn.clone()
+        new._setup_state()
+        return new
 
     # -- symbolic construction ------------------------------------------------------------
     def _build_update(self) -> ca.Function:

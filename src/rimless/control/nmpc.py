@@ -82,6 +82,27 @@ def horizon(params: NMPCParams) -> Horizon:
     return Horizon(Tf=params.Tf, alpha=params.horizon_alpha)
 
 
+# Solvers already generated in this process, keyed by everything the generated code depends on
+# (the weights and theta2d are run-time parameters).  A controller gets a clone: its own state
+# and buffers on the shared compiled code, so a sweep builds the code once per process.
+_PROTOTYPES: dict[tuple[Any, ...], CGMRESSolver] = {}
+_MAX_PROTOTYPES = 32
+
+
+def _solver(model: Any, params: NMPCParams, compile: bool) -> CGMRESSolver:
+    key = (type(model), model.name, model.robot, model.ground, params.N, params.Tf,
+           params.horizon_alpha, params.dt, params.zeta, params.kmax, params.fd_step,
+           params.tolerance, params.cost_form, params.directional, compile)
+    proto = _PROTOTYPES.get(key)
+    if proto is None:
+        proto = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
+                             settings=solver_settings(params), compile=compile)
+        if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
+            _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
+        _PROTOTYPES[key] = proto
+    return proto.clone()
+
+
 class U1Integrator:
     """The controller's copy of the hip torque u1, advanced by du1 as the plant is (ERRATA 10).
 
@@ -137,10 +158,9 @@ class NMPCController:
         self.params = params
         self.period = params.dt
         self.n_u = 1
-        self.ocp = walker_ocp(model)
+        self.solver = _solver(model, params, compile)
+        self.ocp = self.solver.ocp
         self.p = ocp_parameters(params)
-        self.solver = CGMRESSolver(self.ocp, N=params.N, horizon=horizon(params),
-                                   settings=solver_settings(params), compile=compile)
         self._u1 = U1Integrator(params)
 
     @property
@@ -172,4 +192,5 @@ class NMPCController:
 
 @register_controller("nmpc")
 def _make_nmpc(config: Config, model: Any) -> NMPCController:
-    return NMPCController(model, config.nmpc)
+    # `nmpc.apply` is optional in the parameters; the default is Ohtsuka's ordering.
+    return NMPCController(model, config.nmpc, apply=getattr(config.nmpc, "apply", "current"))

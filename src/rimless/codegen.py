@@ -117,14 +117,15 @@ def _dense_wrapper(fn: ca.Function, c_name: str) -> ca.Function:
 
 
 def _build_library(wrappers: Sequence[ca.Function], compiler: list[str],
-                   extra_source: str = "") -> ctypes.CDLL:
+                   extra_source: str = "", extra_flags: Sequence[str] = ()) -> ctypes.CDLL:
     """Generate one C file for ``wrappers`` (plus ``extra_source`` appended), compile it (or
     reuse the cache) and load it."""
     gen = ca.CodeGenerator("rimless_lib", _CODEGEN_OPTIONS)
     for w in wrappers:
         gen.add(w)
     source = gen.dump() + extra_source
-    key = hashlib.sha256("\0".join([source, *compiler, *COMPILE_FLAGS]).encode()).hexdigest()
+    flags = [*COMPILE_FLAGS, *extra_flags]
+    key = hashlib.sha256("\0".join([source, *compiler, *flags]).encode()).hexdigest()
     directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
     target = directory / f"{wrappers[0].name()[:40]}_{key[:24]}.so"
@@ -137,7 +138,7 @@ def _build_library(wrappers: Sequence[ca.Function], compiler: list[str],
             src = Path(tmp) / "src.c"
             src.write_text(source)
             out = Path(tmp) / "lib.so"
-            proc = subprocess.run([*compiler, *COMPILE_FLAGS, "-o", str(out), str(src), "-lm"],
+            proc = subprocess.run([*compiler, *flags, "-o", str(out), str(src), "-lm"],
                                   capture_output=True, text=True, check=False)
             if proc.returncode != 0:
                 raise RuntimeError(f"C compilation failed ({' '.join(compiler)}): "
@@ -340,13 +341,15 @@ def _rebuild(serialized: str, compile: bool) -> CompiledFunction:
     return CompiledFunction(ca.Function.deserialize(serialized), compile=compile)
 
 
-def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "") -> ctypes.CDLL:
+def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "",
+                    extra_flags: Sequence[str] = ()) -> ctypes.CDLL:
     """Compile ``fns`` (dense wrappers named ``rl_<name>``) and hand-written C into one cached
     library, for C that calls the generated functions directly (the native walk, issue #6).
 
     ``extra_source`` is appended to the generated file, so it sees the ``casadi_real`` and
     ``casadi_int`` types and the ``rl_<name>`` / ``rl_<name>_work`` functions.  Raises
     RuntimeError when there is no compiler or compilation fails (no VM fallback here).
+    ``extra_flags`` follow :data:`COMPILE_FLAGS` (and enter the cache key).
     """
     names = [_c_name_default(f) for f in fns]
     if len(set(names)) != len(names):
@@ -355,7 +358,7 @@ def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "") -> ct
     if compiler is None:
         raise RuntimeError(reason)
     wrappers = [_dense_wrapper(f, n) for f, n in zip(fns, names, strict=True)]
-    return _build_library(wrappers, compiler, extra_source)
+    return _build_library(wrappers, compiler, extra_source, extra_flags)
 
 
 def compile_functions(fns: Sequence[ca.Function], *,

@@ -16,8 +16,8 @@ with xdot = f(x, u_0), or exact directional derivatives by AD (``directional="ex
 horizon grows as T(t) = Tf (1 - exp(-alpha (t - t0))) (:class:`Horizon`).
 
 Performance.  With a fixed ``kmax`` one update is straight-line code, so it is built as ONE
-symbolic CasADi function (dynamics, kmax + 4 residual sweeps, the Arnoldi process with Givens
-rotations, the update and the new residual norm), generated as C, compiled
+symbolic CasADi function (dynamics, kmax + 3 residual sweeps, the Arnoldi process with Givens
+rotations, the update and ||F|| at the U it started from), generated as C, compiled
 (:mod:`rimless.codegen`) and called once per sample with preallocated buffers.  A plain path
 (numpy GMRES calling the compiled residual) is kept as the reference (``fused=False``); both use
 the same :func:`gmres` so that they agree to rounding.

@@ -98,7 +98,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         Rows at every physics step; ``x`` is the estimate the controller saw (undelayed),
         ``u`` the applied torque [N m], ``work`` the actuator work [J], ``hub`` (x, z) [m],
         ``foot`` the stance foot (x, z) = hub - l1 (sin theta1, cos theta1) [m].  Metadata holds
-        the wall time, the real-time factor and the falls' reason.
+        the wall times (``setup_s``, ``loop_s``), the loop's real-time factor, the largest roll
+        and yaw, the lateral drift and, for a run that stopped early, the ``reason``.
     """
     from rimless.control import make_controller
 
@@ -111,6 +112,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     data = mujoco.MjData(model)
     x0 = np.asarray(config.sim.x0, float)
     initial_state(robot, data, x0)
+    loop0 = time.perf_counter()
     est = StateEstimator(robot, stance=0)
 
     h = model.opt.timestep
@@ -204,7 +206,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     rec = rec[:row]
     if open_impact is not None:
         impacts.append(_close(open_impact, tuple(rec[-1, 1:5])))
-    wall = time.perf_counter() - wall0
+    end = time.perf_counter()
+    wall, loop_s = end - wall0, end - loop0
     X, hub = rec[:, 1:5], rec[:, 7:9]
     foot = hub - l1 * np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 0])])
     traj = Trajectory(
@@ -214,8 +217,10 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         update_s=np.array(update_s, float), residual=np.array(residual, float))
     traj.metadata.update({
         "controller": controller.name, "model": "mujoco-3d", "params": config.to_dict(),
-        "terrain": mj.terrain, "wall_s": wall,
-        "realtime_factor": float(rec[-1, 0] / wall) if wall > 0 else float("nan"),
+        "terrain": mj.terrain, "wall_s": wall, "setup_s": wall - loop_s, "loop_s": loop_s,
+        # simulated seconds per wall second of the loop (without building the world and the
+        # controller, which a sweep pays once per run as well: see setup_s)
+        "realtime_factor": float(rec[-1, 0] / loop_s) if loop_s > 0 else float("nan"),
         "roll_max_rad": float(np.max(np.abs(rec[:, 9]))),
         "yaw_max_rad": float(np.max(np.abs(rec[:, 10]))),
         "lateral_drift_m": float(data.xpos[wheel][1]),

@@ -1,0 +1,580 @@
+"""`rimless reproduce 3d`: Section 5 of the paper in MuJoCo, with the studies that explain it.
+
+Writes to ``out``:
+
+* ``table8.md``, ``table9.md``, ``table10.md`` (and ``tables.csv``): SR and speed of
+  output-zeroing control and NMPC on flat ground, on the fixed terrains 1-3, and the mean with a
+  95% confidence interval over ``seeds`` random terrains at the default roughness, next to the
+  paper's values;
+* ``fig15_16_18_19_torso.png``: torso angle on flat ground and terrain 1, both controllers;
+* ``fig21_24_input_weight.png``: NMPC's SR and speed against R on flat ground and terrain 1;
+* ``sr_vs_roughness.png``: SR (and falls) against the terrain's RMS height, both controllers;
+* ``sr_vs_control_period.png`` and ``sr_vs_sensing_delay.png``: the same against the control
+  period and a measurement delay, on flat ground and terrains 1-3;
+* ``terrain_1.png`` ... ``terrain_3.png``: the terrains;
+* every figure's data as CSV beside it, ``runs/runs.parquet`` (one row per run) and
+  ``report3d.md``: what reproduces and what explains the rest.
+
+Runs go through the sweep engine's storage (:class:`rimless.experiments.engine.ResultStore`,
+crash-safe parts, resume by run id) and its Dask client; the function shipped to workers is
+:func:`run_walk3d_row`, which calls :func:`rimless.sim3d.loop.run_walk3d`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rimless.params import ParameterError
+
+#: NMPC settings of the 3D runs on top of the paper-3d preset.  The preset's horizon grows as
+#: T(t) = Tf (1 - exp(-0.9 t)), so during the 8 rad/s start the horizon is a few milliseconds
+#: long and the NMPC has no authority: the torso swings past 1.3 rad in 0.1 s; the robot falls
+#: in the 2D model after 5 impacts and in MuJoCo on most terrains.  horizon_alpha = 10 1/s
+#: reaches the full horizon in 0.3 s; the walk after the start is the preset's.
+NMPC_3D_OVERRIDES: dict[str, Any] = {"horizon_alpha": 10.0}
+
+#: The paper's Tables VIII and IX: (SR, speed [m/s]).
+PAPER = {
+    ("ozc", "flat"): (0.383, 0.562), ("ozc", "1"): (0.445, 0.534),
+    ("ozc", "2"): (0.453, 0.545), ("ozc", "3"): (0.447, 0.536),
+    ("nmpc", "flat"): (0.266, 0.658), ("nmpc", "1"): (0.268, 0.693),
+    ("nmpc", "2"): (0.267, 0.679), ("nmpc", "3"): (0.269, 0.677),
+}
+#: Table X's NMPC ranges over the input weight R: (SR lo, hi), (speed lo, hi).
+PAPER_X = {"flat": ((0.256, 0.331), (0.497, 0.723)), "uneven": ((0.263, 0.407), (0.604, 0.693))}
+
+R_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)
+ROUGHNESS_GRID = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
+OZC_PERIODS = (0.001, 0.002, 0.003, 0.005)
+NMPC_PERIODS = (0.005, 0.01, 0.02)
+DELAYS = (0.0, 0.0005, 0.001, 0.002, 0.003)
+FIXED = ("flat", "1", "2", "3")
+RANDOM_SEED0 = 1000  # random terrains are seed:1000, seed:1001, ...
+
+#: Columns of a 3D row beyond the engine's metric columns.
+EXTRA_COLUMNS = {"roll_max_rad": "float", "yaw_max_rad": "float", "lateral_drift_m": "float",
+                 "realtime_factor": "float", "reason": "str"}
+
+
+# ------------------------------------------------------------------------------ one run
+def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> dict[str, Any]:
+    """Simulate one flattened settings dict (``Config.flat()``) in 3D; return its row.
+
+    The row has the engine's columns (:func:`rimless.experiments.runner.run_one`) plus
+    :data:`EXTRA_COLUMNS`.  Never raises: a run that fails is a row with status "error".
+    """
+    import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco)
+    from rimless.experiments.runner import (
+        METRIC_COLUMNS,
+        settings_to_columns,
+        summary_to_metrics,
+    )
+    from rimless.experiments.spec import run_id as make_id
+    from rimless.params import from_flat
+    from rimless.sim3d.loop import run_walk3d
+
+    rid = run_id or make_id(settings)
+    row: dict[str, Any] = {"id": rid, **settings_to_columns(settings),
+                           "seed": int(settings.get("sim.seed", 0))}
+    t0 = time.perf_counter()
+    try:
+        traj = run_walk3d(from_flat(settings))
+        row.update(summary_to_metrics(traj.summary()))
+        md = traj.metadata
+        row.update(error=md.get("error"), reason=md.get("reason", ""),
+                   **{k: float(md[k]) for k in ("roll_max_rad", "yaw_max_rad",
+                                                 "lateral_drift_m", "realtime_factor")})
+    except Exception as e:  # a failing run is a row, never the end of the sweep
+        row.update({k: None for k in (*METRIC_COLUMNS, *EXTRA_COLUMNS)})
+        msg = f"{type(e).__name__}: {e}".strip().splitlines()
+        row.update(status="error", steps=0, error=(msg[0] if msg else "error")[:500])
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_batch3d(batch: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """A batch of ``(id, settings)`` in order (one Dask task)."""
+    return [run_walk3d_row(s, run_id=rid) for rid, s in batch]
+
+
+def _schema(keys: Sequence[str]):
+    import pyarrow as pa
+
+    from rimless.experiments.engine import row_schema
+
+    base = row_schema(keys)
+    kinds = {"float": pa.float64(), "str": pa.string()}
+    return pa.schema(list(base) + [pa.field(k, kinds[v]) for k, v in EXTRA_COLUMNS.items()])
+
+
+def sweep3d(runs, out: Path, *, client=None, batch_size: int = 4) -> dict[str, dict[str, Any]]:
+    """Run (or resume) ``runs`` into ``out/runs.parquet``; rows by id.
+
+    Serial without a client; otherwise batches on the Dask ``client``, a few in flight per
+    worker, each stored as a part file when it finishes.
+    """
+    from rimless.experiments.engine import ResultStore, read_runs
+
+    out.mkdir(parents=True, exist_ok=True)
+    store = ResultStore(out, _schema(list(runs[0].settings)))
+    done = store.existing_ids()
+    pending = [r for r in runs if r.id not in done]
+    batches = [[(r.id, r.settings) for r in pending[i:i + batch_size]]
+               for i in range(0, len(pending), batch_size)]
+    try:
+        if client is None:
+            for b in batches:
+                store.add(run_batch3d(b))
+        else:
+            from distributed import as_completed
+
+            queue = iter(batches)
+            ac = as_completed()
+            n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
+            for b in [next(queue, None) for _ in range(3 * n_workers)]:
+                if b is not None:
+                    ac.add(client.submit(run_batch3d, b, pure=False, retries=2))
+            for fut in ac:
+                store.add(fut.result())
+                fut.release()
+                nxt = next(queue, None)
+                if nxt is not None:
+                    ac.add(client.submit(run_batch3d, nxt, pure=False, retries=2))
+    finally:
+        store.consolidate()
+    return {r["id"]: r for r in read_runs(out)}
+
+
+# ------------------------------------------------------------------------------ pipeline
+@dataclass
+class Reproduce3D:
+    """What :func:`reproduce_3d` wrote and measured."""
+
+    out: Path
+    wall_s: float
+    n_runs: int
+    tables: list[dict[str, Any]] = field(default_factory=list)
+    realtime: dict[str, float] = field(default_factory=dict)
+
+
+def _controller(name: str) -> dict[str, Any]:
+    if name == "ozc":
+        return {"controller": "ozc"}
+    if name == "nmpc":
+        return {"controller": "nmpc", **NMPC_3D_OVERRIDES}
+    if name == "nmpc-preset":
+        return {"controller": "nmpc"}
+    raise ValueError(name)
+
+
+def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
+                 scheduler: str | None = None, duration: float = 20.0) -> Reproduce3D:
+    """Run the Section 5 study into ``out`` (see the module docstring).
+
+    Parameters
+    ----------
+    out : path
+        Output directory (created; rerunning resumes the stored runs).
+    seeds : int
+        Random terrains per roughness (for the confidence intervals), >= 2.
+    workers : int
+        1: serial; N > 1: a Dask LocalCluster of N processes.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of an existing Dask cluster.
+    duration : float
+        Simulated seconds per walk (paper: 20).
+    """
+    import rimless.sim3d  # noqa: F401
+    from rimless.control.base import CONTROLLERS, _load_builtin
+    from rimless.experiments.spec import runs_from_overrides
+
+    out = Path(out)
+    if seeds < 2:
+        raise ParameterError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise ParameterError(f"--out {out}: directory is not writable")
+    _load_builtin()
+    has_nmpc = "nmpc" in CONTROLLERS
+    ctrls = ["ozc", "nmpc", "nmpc-preset"] if has_nmpc else ["ozc"]
+    t0 = time.perf_counter()
+    base = {"preset": "paper-3d", "sim.duration": float(duration)}
+    randoms = [f"seed:{RANDOM_SEED0 + i}" for i in range(seeds)]
+    groups: dict[tuple, list] = {}
+
+    def add(key: tuple, points: list[dict[str, Any]]) -> None:
+        groups[key] = runs_from_overrides(points, base=base)
+
+    for c in ctrls:
+        for terr in (*FIXED, *randoms):
+            add(("table", c, terr), [{**_controller(c), "terrain": terr}])
+    if has_nmpc:
+        for terr in ("flat", "1"):
+            for R in R_GRID:
+                add(("R", terr, R), [{**_controller("nmpc"), "terrain": terr, "R": R}])
+    for c in ctrls[:2]:
+        for rms in ROUGHNESS_GRID:
+            add(("rough", c, rms), [{**_controller(c), "terrain": terr, "roughness_rms": rms}
+                                    for terr in randoms])
+        periods = OZC_PERIODS if c == "ozc" else NMPC_PERIODS
+        for dt in periods:
+            add(("period", c, dt), [{**_controller(c), "terrain": terr, f"{c}.dt": dt}
+                                    for terr in FIXED])
+        for delay in DELAYS:
+            add(("delay", c, delay), [{**_controller(c), "terrain": terr,
+                                       "sensing_delay": delay} for terr in FIXED])
+    unique: dict[str, Any] = {}
+    for runs in groups.values():
+        for r in runs:
+            unique.setdefault(r.id, r)
+    all_runs = list(unique.values())
+
+    from rimless.experiments.engine import dask_client
+
+    cm = contextlib.nullcontext(None) if (workers == 1 and scheduler is None) \
+        else dask_client(workers, scheduler)
+    with cm as client:
+        by_id = sweep3d(all_runs, out / "runs", client=client)
+    rows = {k: [by_id[r.id] for r in runs] for k, runs in groups.items()}
+
+    res = Reproduce3D(out=out, wall_s=0.0, n_runs=len(all_runs))
+    res.tables = _tables(out, rows, ctrls, randoms)
+    res.realtime = _torso_figure(out, duration, has_nmpc)
+    _input_weight_figure(out, rows, has_nmpc)
+    studies = {
+        "roughness": _study_figure(out, rows, "rough", ctrls[:2], ROUGHNESS_GRID,
+                                   "terrain RMS height [mm]", 1e3, "sr_vs_roughness"),
+        "period": _study_figure(out, rows, "period", ctrls[:2], None, "control period [ms]",
+                                1e3, "sr_vs_control_period"),
+        "delay": _study_figure(out, rows, "delay", ctrls[:2], DELAYS, "sensing delay [ms]",
+                               1e3, "sr_vs_sensing_delay"),
+    }
+    _terrain_previews(out)
+    res.wall_s = time.perf_counter() - t0
+    _report(out, res, studies, seeds, duration, has_nmpc)
+    return res
+
+
+# ------------------------------------------------------------------------------ outputs
+def _ok(rows: list[dict[str, Any]], key: str) -> list[float]:
+    return [float(r[key]) for r in rows if r["status"] == "ok" and r[key] is not None
+            and math.isfinite(float(r[key]))]
+
+
+def _mean_ci(values: list[float]):
+    from rimless.experiments.stats import mean_ci
+
+    return mean_ci(values)
+
+
+def _f(x: float | None, fmt: str = ".3f") -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:{fmt}}"
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _tables(out: Path, rows, ctrls, randoms) -> list[dict[str, Any]]:
+    table: list[dict[str, Any]] = []
+    for c in ctrls:
+        for terr in FIXED:
+            r = rows[("table", c, terr)][0]
+            paper = PAPER.get((c.replace("-preset", ""), terr), (None, None))
+            table.append({"controller": c, "terrain": terr, "status": r["status"],
+                          "reason": r.get("reason") or "",
+                          "sr": r["specific_resistance"] if r["status"] == "ok" else None,
+                          "speed": r["speed_mps"] if r["status"] == "ok" else None,
+                          "sr_lo": None, "sr_hi": None, "speed_lo": None, "speed_hi": None,
+                          "n_ok": int(r["status"] == "ok"), "n": 1,
+                          "paper_sr": paper[0], "paper_speed": paper[1],
+                          "yaw_max_rad": r.get("yaw_max_rad"),
+                          "realtime_factor": r.get("realtime_factor")})
+        rr = [rows[("table", c, t)][0] for t in randoms]
+        sr, sp = _mean_ci(_ok(rr, "specific_resistance")), _mean_ci(_ok(rr, "speed_mps"))
+        paper = PAPER.get((c.replace("-preset", ""), "1"), (None, None))
+        reasons = sorted({r.get("reason") or "" for r in rr if r["status"] != "ok"} - {""})
+        table.append({"controller": c, "terrain": f"random x{len(randoms)}", "status":
+                      f"{sum(r['status'] == 'ok' for r in rr)}/{len(rr)} ok",
+                      "reason": "; ".join(reasons), "sr": sr.mean, "speed": sp.mean,
+                      "sr_lo": sr.lo, "sr_hi": sr.hi, "speed_lo": sp.lo, "speed_hi": sp.hi,
+                      "n_ok": sr.n, "n": len(rr), "paper_sr": paper[0],
+                      "paper_speed": paper[1], "yaw_max_rad": None,
+                      "realtime_factor": float(np.mean(_ok(rr, "realtime_factor") or [np.nan]))})
+    _write_csv(out / "tables.csv", table)
+    for name, ctrl, title in (("table8", "ozc", "Table VIII: output-zeroing control"),
+                              ("table9", "nmpc", "Table IX: NMPC (horizon_alpha = 10)")):
+        lines = [f"## {title}", "", "| terrain | SR paper | SR ours | speed paper [m/s] | "
+                 "speed ours [m/s] | status |", "|---|---|---|---|---|---|"]
+        for t in table:
+            if t["controller"] != ctrl:
+                continue
+            lines.append(f"| {t['terrain']} | {_f(t['paper_sr'])} | {_cell(t, 'sr')} | "
+                         f"{_f(t['paper_speed'])} | {_cell(t, 'speed')} | {t['status']}"
+                         f"{' (' + t['reason'] + ')' if t['reason'] else ''} |")
+        _atomic_text(out / f"{name}.md", "\n".join(lines) + "\n")
+    lines = ["## Table X: both controllers", "", "| row | SR paper | SR ours | speed paper | "
+             "speed ours |", "|---|---|---|---|---|"]
+    by = {(t["controller"], t["terrain"]): t for t in table}
+    rand = f"random x{len(randoms)}"
+    for label, key, pap in (("Output-zeroing control (flat)", ("ozc", "flat"), (0.383, 0.562)),
+                            ("Output-zeroing control (uneven)", ("ozc", rand), (0.445, 0.534)),
+                            ("NMPC (flat)", ("nmpc", "flat"), PAPER_X["flat"]),
+                            ("NMPC (uneven)", ("nmpc", rand), PAPER_X["uneven"])):
+        t = by.get(key)
+        if t is None:
+            continue
+        ps = pap[0] if isinstance(pap[0], float) else f"{pap[0][0]}-{pap[0][1]}"
+        pv = pap[1] if isinstance(pap[1], float) else f"{pap[1][0]}-{pap[1][1]}"
+        lines.append(f"| {label} | {ps} | {_cell(t, 'sr')} | {pv} | {_cell(t, 'speed')} |")
+    _atomic_text(out / "table10.md", "\n".join(lines) + "\n")
+    return table
+
+
+def _cell(t: dict[str, Any], key: str) -> str:
+    if t[key] is None:
+        return "fell"
+    if t.get(f"{key}_lo") is not None and math.isfinite(t[f"{key}_lo"]):
+        return f"{t[key]:.3f} [{t[key + '_lo']:.3f}, {t[key + '_hi']:.3f}]"
+    return f"{t[key]:.3f}"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _torso_figure(out: Path, duration: float, has_nmpc: bool) -> dict[str, float]:
+    """Figs 15, 16, 18, 19 (torso angle, flat and terrain 1) and the real-time factors."""
+    from rimless.params import make_config
+    from rimless.sim3d.loop import run_walk3d
+    from rimless.viz.figures import paper_style, save_figure
+
+    plt = _plt()
+    ctrls = ["ozc", "nmpc"] if has_nmpc else ["ozc"]
+    fig, axes = plt.subplots(len(ctrls), 2, figsize=(9, 2.8 * len(ctrls)), squeeze=False,
+                             sharey=True)
+    realtime: dict[str, float] = {}
+    data: list[dict[str, Any]] = []
+    for i, c in enumerate(ctrls):
+        for j, terr in enumerate(("flat", "1")):
+            cfg = make_config("paper-3d", {**_controller(c), "terrain": terr,
+                                           "sim.duration": duration})
+            traj = run_walk3d(cfg)
+            theta2d = cfg.nmpc.theta2d if c == "nmpc" else cfg.ozc.theta2d
+            if terr == "flat":
+                realtime[c] = float(traj.metadata["realtime_factor"])
+            ax = axes[i][j]
+            ax.plot(traj.t, traj.x[:, 1], "b-", lw=0.6)
+            ax.axhline(theta2d, color="r", ls="--", lw=0.8)
+            ax.set_title(f"{'OZC' if c == 'ozc' else 'NMPC'}, "
+                         f"{'flat' if terr == 'flat' else 'terrain no. 1'} ({traj.status})",
+                         fontsize=9)
+            ax.set_xlabel("Time [s]")
+            paper_style(ax)
+            k = max(1, len(traj.t) // 2000)
+            data += [{"controller": c, "terrain": terr, "t": float(t), "theta2": float(x)}
+                     for t, x in zip(traj.t[::k], traj.x[::k, 1], strict=True)]
+        axes[i][0].set_ylabel(r"Torso angle $\theta_2$ [rad]")
+    fig.tight_layout()
+    save_figure(fig, out / "fig15_16_18_19_torso.png")
+    _write_csv(out / "fig15_16_18_19_torso.csv", data)
+    return realtime
+
+
+def _input_weight_figure(out: Path, rows, has_nmpc: bool) -> None:
+    if not has_nmpc:
+        return
+    from rimless.viz.figures import paper_style, save_figure
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    data = []
+    for terr, mk in (("flat", "o-"), ("1", "s--")):
+        sr, sp = [], []
+        for R in R_GRID:
+            r = rows[("R", terr, R)][0]
+            ok = r["status"] == "ok"
+            sr.append(r["specific_resistance"] if ok else np.nan)
+            sp.append(r["speed_mps"] if ok else np.nan)
+            data.append({"terrain": terr, "R": R, "status": r["status"], "sr": sr[-1],
+                         "speed": sp[-1]})
+        label = "flat" if terr == "flat" else "terrain no. 1"
+        axes[0].semilogx(R_GRID, sr, mk, label=label)
+        axes[1].semilogx(R_GRID, sp, mk, label=label)
+    axes[0].set_ylabel("SR")
+    axes[1].set_ylabel("Speed [m/s]")
+    for ax in axes:
+        ax.set_xlabel("Input weight R")
+        ax.legend(frameon=False, fontsize=8)
+        paper_style(ax)
+    fig.suptitle("NMPC in MuJoCo against the input weight (Figs 21-24)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, out / "fig21_24_input_weight.png")
+    _write_csv(out / "fig21_24_input_weight.csv", data)
+
+
+def _study_figure(out: Path, rows, kind: str, ctrls, grid, xlabel: str, scale: float,
+                  name: str) -> list[dict[str, Any]]:
+    from rimless.viz.figures import paper_style, save_figure
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    data: list[dict[str, Any]] = []
+    for c, mk in zip(ctrls, ("o-", "s--"), strict=False):
+        xs = grid if grid is not None else (OZC_PERIODS if c == "ozc" else NMPC_PERIODS)
+        m, lo, hi, fall = [], [], [], []
+        for x in xs:
+            rr = rows[(kind, c, x)]
+            ci = _mean_ci(_ok(rr, "specific_resistance"))
+            sp = _mean_ci(_ok(rr, "speed_mps"))
+            n_fell = sum(r["status"] != "ok" for r in rr)
+            m.append(ci.mean)
+            lo.append(ci.lo)
+            hi.append(ci.hi)
+            fall.append(n_fell / len(rr))
+            flat = [r for r in rr if r["mujoco.terrain"] == "flat"]
+            data.append({"controller": c, "x": x, "sr_mean": ci.mean, "sr_lo": ci.lo,
+                         "sr_hi": ci.hi, "speed_mean": sp.mean, "n_ok": ci.n, "n": len(rr),
+                         "fell": n_fell,
+                         "sr_flat": (flat[0]["specific_resistance"]
+                                     if flat and flat[0]["status"] == "ok" else None)})
+        xx = np.asarray(xs) * scale
+        label = "OZC" if c == "ozc" else "NMPC"
+        axes[0].plot(xx, m, mk, label=label)
+        axes[0].fill_between(xx, lo, hi, alpha=0.2)
+        axes[1].plot(xx, fall, mk, label=label)
+    axes[0].set_ylabel("SR (mean, 95% CI, walks that did not fall)")
+    axes[1].set_ylabel("fraction of walks that fell")
+    for ax in axes:
+        ax.set_xlabel(xlabel)
+        ax.legend(frameon=False, fontsize=8)
+        paper_style(ax)
+    fig.tight_layout()
+    save_figure(fig, out / f"{name}.png")
+    _write_csv(out / f"{name}.csv", data)
+    return data
+
+
+def _terrain_previews(out: Path) -> None:
+    from rimless.params import make_config
+    from rimless.sim3d.terrain import make_terrain, save_preview
+
+    for terr in ("1", "2", "3"):
+        cfg = make_config("paper-3d", {"terrain": terr})
+        save_preview(make_terrain(cfg.mujoco), out / f"terrain_{terr}.png")
+
+
+def _report(out: Path, res: Reproduce3D, studies, seeds: int, duration: float,
+            has_nmpc: bool) -> None:
+    from rimless.params import make_config
+    from rimless.sim import simulate
+
+    by = {(t["controller"], t["terrain"]): t for t in res.tables}
+    rand = f"random x{seeds}"
+    cfg = make_config("paper-3d", {"sim.duration": duration})
+    s2 = simulate(cfg).summary()
+    s2n = simulate(make_config("paper-3d", {"sim.duration": duration, **_controller("nmpc")})
+                   ).summary() if has_nmpc else None
+    oz_flat, oz_rand = by[("ozc", "flat")], by[("ozc", rand)]
+    per = {d["x"]: d for d in studies["period"] if d["controller"] == "ozc"}
+    rough = {d["x"]: d for d in studies["roughness"] if d["controller"] == "ozc"}
+    lines = [
+        "# Section 5 in MuJoCo: what reproduces and what explains the rest", "",
+        f"{duration:g} s walks of the Table V robot (MuJoCo, soft contact, 1 ms physics), "
+        f"controllers from the registry with the 2D model as their internal model; random "
+        f"terrains: Gaussian fields, RMS {cfg.mujoco.roughness_rms * 1e3:g} mm, correlation "
+        f"length {cfg.mujoco.roughness_correlation:g} m, {seeds} seeds for the intervals "
+        f"(95% t-intervals over the walks that did not fall). "
+        f"{res.n_runs} runs in {res.wall_s:.0f} s.", "",
+        (out / "table8.md").read_text(), (out / "table9.md").read_text() if has_nmpc else "",
+        (out / "table10.md").read_text(), "",
+        "## Findings", "",
+        f"* **3D against 2D (same parameters, OZC at 1 ms).** Flat-ground speed "
+        f"{_f(oz_flat['speed'])} m/s in MuJoCo, {s2['speed_mps']:.3f} m/s in the rigid-impact "
+        f"2D model ({_pct(oz_flat['speed'], s2['speed_mps'])}); SR {_f(oz_flat['sr'])} "
+        f"against {s2['specific_resistance']:.3f}. The soft contact spreads each impact over "
+        f"a few milliseconds, and the spherical feet roll: every step is longer by about "
+        f"r alpha = {cfg.mujoco.foot_radius * cfg.robot.inter_leg_angle * 1e3:.1f} mm.",
+        f"* **OZC's SR in the paper is twice the model's.** Paper: {PAPER[('ozc', 'flat')][0]}"
+        f" on flat ground; ours at 1 ms: {_f(oz_flat['sr'])}. With the torque recomputed "
+        f"every 2, 3, 5 ms (zero-order hold) the mean SR over flat and terrains 1-3 is "
+        + ", ".join(_f(per[dt]["sr_mean"]) for dt in OZC_PERIODS[1:] if dt in per)
+        + f" (1 ms: {_f(per[OZC_PERIODS[0]]['sr_mean'])}): sampling, not the terrain, brings "
+        f"OZC to the paper's 0.38-0.45. A measurement delay acts the same way and faster "
+        f"(Kp = 30000 leaves no phase margin): see sr_vs_sensing_delay.png.",
+        f"* **Terrain.** OZC's SR on random terrain {_f(oz_rand['sr'])} vs flat "
+        f"{_f(oz_flat['sr'])} ({_pct(oz_rand['sr'], oz_flat['sr'])}; paper +16%). Against the"
+        f" RMS height (sr_vs_roughness.png) the SR of the walks that survive stays within "
+        + ", ".join(_f(rough[x]["sr_mean"]) for x in ROUGHNESS_GRID if x in rough)
+        + " while the fraction that falls grows: rough ground ends walks (roll onto one rim, "
+        "then heading drift) before it costs energy.",
+    ]
+    if has_nmpc:
+        nm_flat, nm_rand = by[("nmpc", "flat")], by[("nmpc", rand)]
+        pre = [by[("nmpc-preset", t)] for t in FIXED]
+        lines += [
+            f"* **NMPC against OZC.** Flat: NMPC SR {_f(nm_flat['sr'])} vs OZC "
+            f"{_f(oz_flat['sr'])} ({_pct(nm_flat['sr'], oz_flat['sr'])}); random terrain: "
+            f"{_f(nm_rand['sr'])} vs {_f(oz_rand['sr'])} "
+            f"({_pct(nm_rand['sr'], oz_rand['sr'])}). Paper: NMPC 30-40% lower. In the 2D "
+            f"model the same NMPC reaches SR "
+            f"{_f(s2n['specific_resistance']) if s2n else 'n/a'} ({s2n['status'] if s2n else ''})"
+            f" against OZC's {s2['specific_resistance']:.3f}: the paper's gap is OZC's sampled "
+            f"SR (previous point), not a better NMPC.",
+            "* **NMPC preset.** With the paper-3d preset's horizon growth (horizon_alpha = 0.9) "
+            "the walks on flat, 1, 2, 3 end: "
+            + ", ".join(f"{t['terrain']} {t['status']}" for t in pre)
+            + "; the same preset falls in the 2D model after 5 impacts. The tables use "
+            f"{NMPC_3D_OVERRIDES}.",
+        ]
+    lines += [
+        "* **Falls.** Every fall is the robot rolling onto one rim and its heading drifting "
+        "(yaw_max, lateral drift in runs/runs.parquet): a rimless wheel has no way to steer.",
+        "",
+        "## Speed", "",
+        "Simulated seconds per wall second, 20 s walk on flat ground, one core: "
+        + ", ".join(f"{c} {v:.0f}x" for c, v in res.realtime.items()) + ".",
+        "",
+        "## Files", "",
+        "table8.md, table9.md, table10.md, tables.csv; fig15_16_18_19_torso.png, "
+        "fig21_24_input_weight.png, sr_vs_roughness.png, sr_vs_control_period.png, "
+        "sr_vs_sensing_delay.png (each with its CSV); terrain_1-3.png; runs/runs.parquet.",
+    ]
+    _atomic_text(out / "report3d.md", "\n".join(lines) + "\n")
+
+
+def _pct(a: float | None, b: float | None) -> str:
+    if a is None or b is None or not (math.isfinite(a) and math.isfinite(b)) or b == 0:
+        return "n/a"
+    return f"{a / b - 1:+.0%}"

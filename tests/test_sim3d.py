@@ -1,0 +1,212 @@
+"""The 3D robot in MuJoCo (issue #5): model laws, estimator, walking, rendering, CLI contract."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco is imported)
+from rimless.control.base import CONTROLLERS, _load_builtin
+from rimless.params import ParameterError, make_config
+from rimless.sim3d.builder import build_robot
+from rimless.sim3d.loop import run_walk3d
+from rimless.sim3d.reproduce3d import NMPC_3D_OVERRIDES
+from rimless.sim3d.terrain import gaussian_field, make_terrain
+
+mujoco = pytest.importorskip("mujoco")
+
+
+def _cfg(**ov):
+    return make_config("paper-3d", ov)
+
+
+# ------------------------------------------------------------------------------ model and world
+def test_masses_and_inertias_are_table_v():
+    cfg = _cfg()
+    r = cfg.robot
+    rb = build_robot(cfg)
+    m = rb.model
+    assert m.body_mass[rb.wheel_body] == pytest.approx(r.m1)
+    assert m.body_mass[rb.torso_body] == pytest.approx(r.m2)
+    # wheel inertia about the hub axis (y) is I1; the torso's pitch inertia about its COM is I2
+    assert m.body_inertia[rb.wheel_body][1] == pytest.approx(r.I1)
+    assert m.body_inertia[rb.torso_body][1] == pytest.approx(r.I2)
+    assert np.allclose(m.body_ipos[rb.torso_body], [0, 0, r.d])
+    assert np.allclose(m.body_ipos[rb.wheel_body], 0.0)
+    # only the foot spheres, the hub and the torso collide; two rims of n_legs feet
+    colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i]]
+    assert sum(n.startswith("foot") for n in colliding) == 2 * r.n_legs
+    assert set(n for n in colliding if not n.startswith("foot")) == {"hub", "torso"}
+    assert m.actuator_ctrlrange[rb.actuator].tolist() == [-cfg.mujoco.torque_limit,
+                                                          cfg.mujoco.torque_limit]
+
+
+def test_standing_spoke_puts_the_hub_l1_above_the_ground():
+    """Spoke 0 vertical, at rest: after settling the hub is at l1 minus the contact's
+    compliance (MuJoCo's soft contact under the robot's weight: well under a millimetre)."""
+    from rimless.sim3d.loop import initial_state
+
+    cfg = _cfg()
+    rb = build_robot(cfg)
+    d = mujoco.MjData(rb.model)
+    initial_state(rb, d, np.zeros(4))
+    for _ in range(200):  # hold the torso upright with a stiff hip
+        d.ctrl[0] = -50 * d.qpos[rb.hip_joint_qpos] - 2 * d.qvel[rb.hip_joint_qvel]
+        mujoco.mj_step(rb.model, d)
+    assert d.qpos[2] == pytest.approx(cfg.robot.l1, abs=1e-3)
+
+
+# ------------------------------------------------------------------------------ terrain laws
+def test_gaussian_field_has_unit_rms_and_the_stated_correlation():
+    rng = np.random.default_rng(0)
+    dx, lc = 0.02, 0.2
+    f = gaussian_field(rng, (400, 1200), dx, lc)
+    assert f.std() == pytest.approx(1.0)
+    # E[h(x) h(x + r)] = exp(-r^2 / lc^2): check at r = lc / 2 and lc along x
+    for lag_m in (0.5 * lc, lc):
+        k = int(round(lag_m / dx))
+        rho = np.mean(f[:, :-k] * f[:, k:])
+        assert rho == pytest.approx(math.exp(-(lag_m / lc) ** 2), abs=0.05)
+
+
+def test_terrain_has_its_rms_and_a_flat_start_pad():
+    cfg = _cfg(terrain="2", roughness_rms=0.004)
+    t = make_terrain(cfg.mujoco)
+    x = t.x0 + t.spacing * np.arange(t.heights.shape[1])
+    assert np.all(t.heights[:, x < cfg.mujoco.start_pad] == 0.0)
+    beyond = t.heights[:, x > cfg.mujoco.start_pad + 1.0]
+    assert beyond.std() == pytest.approx(0.004, rel=0.05)
+    assert t.length >= cfg.mujoco.terrain_length - t.spacing
+    # same seed, same ground; another seed, another ground
+    assert np.array_equal(make_terrain(cfg.mujoco).heights, t.heights)
+    other = make_terrain(_cfg(terrain="seed:7", roughness_rms=0.004).mujoco)
+    assert not np.array_equal(other.heights, t.heights)
+
+
+def test_terrain_names_are_checked():
+    for bad in ("bumpy", "seed:-1", "4", "seed:"):
+        with pytest.raises(ParameterError, match="mujoco.terrain"):
+            _cfg(terrain=bad)
+    assert _cfg(terrain=3).mujoco.terrain == "3"  # `--set terrain=3` parses as an integer
+
+
+# ------------------------------------------------------------------------------ estimator
+def test_estimator_matches_generalised_coordinates_between_impacts():
+    """On flat ground (no roll, no yaw) theta1 = wheel pitch + k alpha of the lowest foot and
+    theta2 = wheel pitch + hip angle, from qpos; the rates from qvel; within 1e-6 rad."""
+    cfg = _cfg(**{"sim.duration": 2.0})
+    rb = build_robot(cfg)
+    alpha = cfg.robot.inter_leg_angle
+    foot_ids = [rb.model.geom(f"footL{k}").id for k in range(cfg.robot.n_legs)]
+    rows = []
+
+    def check(d, step):
+        qw, qy = d.qpos[3], d.qpos[5]
+        psi = 2.0 * math.atan2(qy, qw)  # pure pitch about y
+        k = int(np.argmin([d.geom_xpos[g][2] for g in foot_ids]))
+        th1 = (psi + k * alpha + math.pi) % (2 * math.pi) - math.pi
+        th2 = psi + d.qpos[rb.hip_joint_qpos]
+        rows.append((d.time, th1, th2, d.qvel[4], d.qvel[4] + d.qvel[rb.hip_joint_qvel]))
+
+    traj = run_walk3d(cfg, robot=rb, on_step=check)
+    assert traj.status == "ok"
+    gc = np.array(rows)
+    assert np.allclose(gc[:, 0], traj.t)
+    t_imp = np.array([i.t for i in traj.impacts])
+    away = np.array([np.min(np.abs(t - t_imp)) > 0.03 if len(t_imp) else True for t in traj.t])
+    assert away.sum() > 0.5 * len(away)
+    err = np.abs(traj.x[away] - gc[away, 1:])
+    assert err.max() < 1e-6, err.max(axis=0)
+
+
+# ------------------------------------------------------------------------------ walking
+def test_flat_ozc_is_periodic_and_within_15_percent_of_2d():
+    from rimless.sim import simulate
+
+    cfg = _cfg(controller="ozc")
+    traj = run_walk3d(cfg)
+    assert traj.status == "ok"
+    s3 = traj.summary()
+    s2 = simulate(cfg).summary()
+    # periodic: the last ten steps repeat (period and pre-impact rate)
+    late = [i for i in traj.impacts if i.t > 10.0]
+    periods = np.diff([i.t for i in late])
+    rates = np.array([i.x_minus[2] for i in late])
+    assert len(periods) >= 10
+    assert np.std(periods[-10:]) < 0.01 * np.mean(periods[-10:])
+    assert np.std(rates[-10:]) < 0.01 * np.abs(np.mean(rates[-10:]))
+    rel = s3["speed_mps"] / s2["speed_mps"] - 1.0
+    print(f"3D speed {s3['speed_mps']:.4f} m/s, 2D {s2['speed_mps']:.4f} m/s: {rel:+.1%}; "
+          f"step 3D {s3['step_length_m']:.4f} m, 2D {s2['step_length_m']:.4f} m")
+    assert abs(rel) < 0.15
+
+
+def test_passive_torso_falls_and_says_so():
+    traj = run_walk3d(_cfg(controller="none", **{"sim.duration": 5.0}))
+    assert traj.status == "fell"
+    assert traj.metadata["reason"]
+    assert traj.t[-1] < 5.0
+
+
+def _nmpc_available() -> bool:
+    _load_builtin()
+    return "nmpc" in CONTROLLERS
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain", ["flat", "1", "2", "3"])
+@pytest.mark.parametrize("controller", ["ozc", "nmpc"])
+def test_both_controllers_walk_20_s(controller, terrain):
+    if controller == "nmpc" and not _nmpc_available():
+        pytest.skip("controller 'nmpc' is not registered (rimless.control.nmpc missing)")
+    ov = dict(NMPC_3D_OVERRIDES) if controller == "nmpc" else {}
+    traj = run_walk3d(_cfg(controller=controller, terrain=terrain, **ov))
+    s = traj.summary()
+    assert traj.status == "ok", traj.metadata.get("reason")
+    assert s["duration_s"] == pytest.approx(20.0)
+    assert s["steps"] > 80
+    assert s["speed_mps"] > 0.5
+
+
+# ------------------------------------------------------------------------------ render, CLI
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_render_has_the_expected_frame_count(tmp_path, suffix):
+    import imageio.v3 as iio
+
+    from rimless.sim3d.render import walk_and_render
+
+    duration, fps = 0.8, 15.0
+    path = tmp_path / f"walk{suffix}"
+    traj = walk_and_render(_cfg(**{"sim.duration": duration}), path, fps=fps, width=160,
+                           height=96)
+    expected = round(duration * fps)
+    assert traj.metadata["video_frames"] == expected
+    frames = iio.imread(path, index=None)
+    assert frames.shape[0] == expected
+    assert frames.shape[1:3] == (96, 160)
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_cli_walk3d_json_and_errors(tmp_path):
+    exe = [sys.executable, "-m", "rimless.cli"]
+    res = subprocess.run([*exe, "walk3d", "--duration", "1", "--terrain", "1", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    for key in ("status", "steps", "duration_s", "speed_mps", "specific_resistance",
+                "mean_power_w", "controller", "params", "impacts"):
+        assert key in out
+    assert out["params"]["mujoco"]["terrain"] == "1"
+    for args, word in ((["--terrain", "bumpy"], "mujoco.terrain"),
+                       (["--render", str(tmp_path / "x.avi")], "--render"),
+                       (["--set", "nope=1"], "nope")):
+        res = subprocess.run([*exe, "walk3d", "--duration", "0.1", *args],
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2
+        assert word in res.stderr and "Traceback" not in res.stderr
+        assert res.stdout == ""

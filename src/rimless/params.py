@@ -9,8 +9,8 @@ Presets (Hanazawa et al. 2024):
 * ``paper-2d``: Table I robot, Table II output-zeroing gains, Table III NMPC settings, dt = 5 ms,
   theta2d = 0.35 rad, X0 = [-0.20, 0.35, 1.50, 0.00].
 * ``paper-3d``: Table V robot (with I2), Table VI gains (output-zeroing sampled at 1 ms, which the
-  paper does not state), Table VII NMPC settings (see ``NMPCParams`` for the zeta deviation),
-  theta2d = 0.65 rad, x0 = [0, 0.65, 8.0, 0].
+  paper does not state), Table VII NMPC settings as printed, theta2d = 0.65 rad,
+  x0 = [0, 0.65, 8.0, 0].
 """
 
 from __future__ import annotations
@@ -216,6 +216,10 @@ class NMPCParams(_Validated):
     directional: Literal["forward_difference", "exact"] = field(
         default="forward_difference",
         metadata={"doc": "Jacobian-vector products by forward differences (paper) or AD"})
+    apply: Literal["current", "updated"] = field(
+        default="current",
+        metadata={"doc": "'current': apply U[0] held at the sample, then update (Ohtsuka's "
+                         "ordering); 'updated': apply U[0] of this sample's update"})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -250,7 +254,8 @@ class MujocoParams(_Validated):
                                "margin)", 1.0, 200.0)
     terrain_width: float = _f(12.0, "heightfield width along y [m] (room for heading drift)",
                               0.5, 50.0)
-    terrain_resolution: float = _f(0.02, "heightfield grid spacing [m]", 0.002, 0.5)
+    terrain_resolution: float = _f(0.04, "heightfield grid spacing [m] (lc / 5 at the default "
+                                   "correlation; finer grids cost contacts)", 0.002, 0.5)
     start_pad: float = _f(1.0, "flat ground ahead of the start before the terrain begins [m]",
                           0.0, 50.0)
     roll_limit: float = _f(0.5, "'fell' when the hub axis tilts more than this [rad]", 0.0,
@@ -428,15 +433,15 @@ def _paper_2d() -> Config:
 
 
 def _paper_3d() -> Config:
-    # Table VII prints zeta = 1/dt = 100 at dt = 10 ms; that falls within a second (issue #3);
-    # zeta = 20 at 10 ms walks and is the preset.  `--set zeta=100` restores the printed value.
+    # Table VII as printed (zeta = 1/dt = 100 at dt = 10 ms) walks with Ohtsuka's ordering
+    # (apply = "current"); it falls with apply = "updated", where zeta = 20 walks instead.
     return Config(
         robot=RobotParams(m1=0.365, m2=0.450, l1=0.180, l2=0.174, d=0.085, I1=4.07e-3,
                           I2=2.0e-3, g=9.8, n_legs=8),
         sim=SimParams(x0=(0.0, 0.65, 8.0, 0.0), steps=None, duration=20.0, disturbance_dt=0.01),
         ozc=OZCParams(kp=30000.0, kd=150.0, theta2d=0.65, dt=0.001),
         nmpc=NMPCParams(Sf=(0, 28000, 0, 4, 0), Q=(0, 26000, 0, 4, 0), R=1.0, Tf=0.05,
-                        horizon_alpha=0.9, N=3, dt=0.01, zeta=20.0, kmax=2, fd_step=0.001,
+                        horizon_alpha=0.9, N=3, dt=0.01, zeta=100.0, kmax=2, fd_step=0.001,
                         tolerance=1e-8, theta2d=0.65),
     )
 

@@ -39,7 +39,8 @@ def test_masses_and_inertias_are_table_v():
     assert np.allclose(m.body_ipos[rb.torso_body], [0, 0, r.d])
     assert np.allclose(m.body_ipos[rb.wheel_body], 0.0)
     # only the foot spheres, the hub and the torso collide; two rims of n_legs feet
-    colliding = [m.geom(i).name for i in range(m.ngeom) if m.geom_contype[i]]
+    colliding = [m.geom(i).name for i in range(m.ngeom)
+                 if m.geom_contype[i] and i != rb.ground_geom]
     assert sum(n.startswith("foot") for n in colliding) == 2 * r.n_legs
     assert set(n for n in colliding if not n.startswith("foot")) == {"hub", "torso"}
     assert m.actuator_ctrlrange[rb.actuator].tolist() == [-cfg.mujoco.torque_limit,
@@ -97,20 +98,22 @@ def test_terrain_names_are_checked():
 
 # ------------------------------------------------------------------------------ estimator
 def test_estimator_matches_generalised_coordinates_between_impacts():
-    """On flat ground (no roll, no yaw) theta1 = wheel pitch + k alpha of the lowest foot and
-    theta2 = wheel pitch + hip angle, from qpos; the rates from qvel; within 1e-6 rad."""
+    """On flat ground (no roll, no yaw) theta1 = wheel pitch + k alpha of the spoke nearest the
+    vertical (the lowest foot) and theta2 = wheel pitch + hip angle, from qpos; the rates from
+    qvel; within 1e-6 rad."""
     cfg = _cfg(**{"sim.duration": 2.0})
     rb = build_robot(cfg)
     alpha = cfg.robot.inter_leg_angle
-    foot_ids = [rb.model.geom(f"footL{k}").id for k in range(cfg.robot.n_legs)]
     rows = []
+
+    def wrap(a):
+        return (a + math.pi) % (2 * math.pi) - math.pi
 
     def check(d, step):
         qw, qy = d.qpos[3], d.qpos[5]
         psi = 2.0 * math.atan2(qy, qw)  # pure pitch about y
-        k = int(np.argmin([d.geom_xpos[g][2] for g in foot_ids]))
-        th1 = (psi + k * alpha + math.pi) % (2 * math.pi) - math.pi
-        th2 = psi + d.qpos[rb.hip_joint_qpos]
+        th1 = min((wrap(psi + k * alpha) for k in range(cfg.robot.n_legs)), key=abs)
+        th2 = wrap(psi + d.qpos[rb.hip_joint_qpos])
         rows.append((d.time, th1, th2, d.qvel[4], d.qvel[4] + d.qvel[rb.hip_joint_qvel]))
 
     traj = run_walk3d(cfg, robot=rb, on_step=check)

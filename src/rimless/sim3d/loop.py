@@ -2,14 +2,15 @@
 
 Each physics step of ``mujoco.timestep``:
 
-1. measure the state (:class:`~rimless.sim3d.estimator.StateEstimator`), optionally delayed by
+1. ``mj_step1`` (positions, contacts), then measure the state
+   (:class:`~rimless.sim3d.estimator.StateEstimator`), optionally delayed by
    ``mujoco.sensing_delay`` (whole physics steps);
 2. at the controller's samples (every ``controller.period``) ask it for a
    :class:`~rimless.control.ControlAction`, passing ``impact=True`` at the first sample after a
    stance change;
 3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of ERRATA 10, a
    zero-order hold when du = 0), clipped to +-``mujoco.torque_limit``;
-4. step, and add |tau * hip joint velocity| dt (mean of the velocities at both ends of the step)
+4. ``mj_step2`` (integrate), and add |tau * hip joint velocity| dt (mean of the velocities at both ends of the step)
    to the actuator work (eq 33's power, with the joint's own velocity instead of
    dtheta2 - dtheta1: they are the same quantity measured by the encoder).
 
@@ -151,6 +152,10 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     row = 0
     for i in range(n_steps + 1):
         t = i * h
+        if i:
+            # mj_step1: kinematics and contacts of the current state (after mj_step, xpos and
+            # xmat would still be those of the state before the step); mj_step2 integrates.
+            mujoco.mj_step1(model, data)
         e = est.measure(data)
         x = e.x
         hub_x, hub_y, hub_z = xpos[wheel].tolist()
@@ -199,7 +204,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             break
         ctrl[0] = tau
         v0 = qvel[hip_v]
-        mujoco.mj_step(model, data)
+        mujoco.mj_step2(model, data)
         work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
         if on_step is not None:
             on_step(data, i + 1)

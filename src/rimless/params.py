@@ -252,16 +252,16 @@ class MujocoParams(_Validated):
     sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1)
     terrain_length: float = _f(22.0, "heightfield length along x [m] (20 s at 0.76 m/s plus "
                                "margin)", 1.0, 200.0)
-    terrain_width: float = _f(12.0, "heightfield width along y [m] (room for heading drift)",
-                              0.5, 50.0)
+    terrain_width: float = _f(24.0, "heightfield width along y [m] (room for heading drift)",
+                              0.5, 100.0)
     terrain_resolution: float = _f(0.04, "heightfield grid spacing [m] (lc / 5 at the default "
                                    "correlation; finer grids cost contacts)", 0.002, 0.5)
     start_pad: float = _f(1.0, "flat ground ahead of the start before the terrain begins [m]",
                           0.0, 50.0)
     roll_limit: float = _f(0.5, "'fell' when the hub axis tilts more than this [rad]", 0.0,
                            1.5707963, lo_open=True)
-    yaw_limit: float = _f(1.5, "'fell' when the heading turns more than this [rad] (the robot "
-                          "no longer walks forward)", 0.0, 3.1415927, lo_open=True)
+    yaw_limit: float = _f(1.5708, "'fell' when the heading turns more than this [rad] (the "
+                          "robot no longer walks forward)", 0.0, 3.1415927, lo_open=True)
 
     def __post_init__(self) -> None:
         # `--set terrain=1` and TOML `terrain = 1` parse as integers: accept them as the name

@@ -10,9 +10,9 @@ Each physics step of ``mujoco.timestep``:
    stance change;
 3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of ERRATA 10, a
    zero-order hold when du = 0), clipped to +-``mujoco.torque_limit``;
-4. ``mj_step2`` (integrate), and add |tau * hip joint velocity| dt (mean of the velocities at both ends of the step)
-   to the actuator work (eq 33's power, with the joint's own velocity instead of
-   dtheta2 - dtheta1: they are the same quantity measured by the encoder).
+4. ``mj_step2`` (integrate), and add |tau * hip joint velocity| dt (mean of the velocities at
+   both ends of the step) to the actuator work (eq 33's power, with the joint's own velocity
+   instead of dtheta2 - dtheta1: the same quantity, measured by the encoder).
 
 The controller's internal model is the nominal 2D model on level ground (the paper's Section 3.3:
 "the mathematical model for the control is defined as 2D").  The run stops with status "fell"
@@ -135,6 +135,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     t_k = 0.0
     u_k = du_k = 0.0
     work = 0.0
+    heading_dist = 0.0
     impact_pending = False
     status: str | None = None
     reason = ""
@@ -206,6 +207,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         v0 = qvel[hip_v]
         mujoco.mj_step2(model, data)
         work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
+        # progress along the robot's own heading (the free joint's linear velocity is in world)
+        heading_dist += (qvel[0] * math.cos(e.yaw) + qvel[1] * math.sin(e.yaw)) * h
         if on_step is not None:
             on_step(data, i + 1)
     rec = rec[:row]
@@ -228,7 +231,10 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         "realtime_factor": float(rec[-1, 0] / loop_s) if loop_s > 0 else float("nan"),
         "roll_max_rad": float(np.max(np.abs(rec[:, 9]))),
         "yaw_max_rad": float(np.max(np.abs(rec[:, 10]))),
-        "lateral_drift_m": float(data.xpos[wheel][1]),
+        "lateral_drift_m": float(data.qpos[1]),
+        # speed along the robot's heading; speed_mps of the summary is along x (the paper's
+        # walking direction), which a turning robot makes less of
+        "heading_speed_mps": heading_dist / rec[-1, 0] if rec[-1, 0] > 0 else float("nan"),
     })
     if reason:
         traj.metadata["reason"] = reason

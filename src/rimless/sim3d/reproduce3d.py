@@ -63,7 +63,7 @@ RANDOM_SEED0 = 1000  # random terrains are seed:1000, seed:1001, ...
 
 #: Columns of a 3D row beyond the engine's metric columns.
 EXTRA_COLUMNS = {"roll_max_rad": "float", "yaw_max_rad": "float", "lateral_drift_m": "float",
-                 "realtime_factor": "float", "reason": "str"}
+                 "heading_speed_mps": "float", "realtime_factor": "float", "reason": "str"}
 
 
 # ------------------------------------------------------------------------------ one run
@@ -93,7 +93,8 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> di
         md = traj.metadata
         row.update(error=md.get("error"), reason=md.get("reason", ""),
                    **{k: float(md[k]) for k in ("roll_max_rad", "yaw_max_rad",
-                                                 "lateral_drift_m", "realtime_factor")})
+                                                 "lateral_drift_m", "heading_speed_mps",
+                                                 "realtime_factor")})
     except Exception as e:  # a failing run is a row, never the end of the sweep
         row.update({k: None for k in (*METRIC_COLUMNS, *EXTRA_COLUMNS)})
         msg = f"{type(e).__name__}: {e}".strip().splitlines()

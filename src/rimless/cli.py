@@ -254,6 +254,8 @@ def reproduce(
     sigma: Annotated[float | None, typer.Option(
         help="2d: disturbance sigma [N m] for contact and hip (skips the calibration)")] = None,
     steps: Annotated[int, typer.Option(help="2d: impacts per walk (paper: 20)")] = 20,
+    sigma_ratio: Annotated[float, typer.Option(
+        help="2d: hip sigma / contact sigma (ERRATA 13: 1)")] = 1.0,
 ) -> None:
     """Reproduce the paper's Section 4 (2d) or Section 5 (3d) into DIR."""
     try:
@@ -275,7 +277,8 @@ def reproduce(
         from rimless.experiments.reproduce2d import reproduce_2d
 
         res = reproduce_2d(out=out or Path("repro-2d"), seeds=seeds, workers=workers,
-                           scheduler=scheduler, sigma=sigma, steps=steps)
+                           scheduler=scheduler, sigma=sigma, steps=steps,
+                           sigma_ratio=sigma_ratio)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

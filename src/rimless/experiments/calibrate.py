@@ -114,13 +114,14 @@ def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float = TARGE
     grid = sorted(float(s) for s in sigma_grid)
 
     def curve_rows(sigmas: Sequence[float], ctrls: Sequence[str], where: str, label: str):
-        pts = [{**base, "controller": c, **sigma_overrides(s, ratio)} for c in ctrls
-               for s in sigmas]
-        runs = runs_from_overrides(pts, seeds)
-        rows = sweep_rows(runs, out / where, label=label, **sweep_kwargs)
-        k = len(seeds)
-        return {(c, s): rows[i * k:(i + 1) * k]
-                for i, (c, s) in enumerate((c, s) for c in ctrls for s in sigmas)}
+        # without disturbance every seed gives the same walk: run it once (n = 1, no CI)
+        keys = [(c, s) for c in ctrls for s in sigmas]
+        per = {k: runs_from_overrides([{**base, "controller": k[0],
+                                        **sigma_overrides(k[1], ratio)}],
+                                      seeds[:1] if k[1] == 0 else seeds) for k in keys}
+        runs = [r for k in keys for r in per[k]]
+        rows = {r["id"]: r for r in sweep_rows(runs, out / where, label=label, **sweep_kwargs)}
+        return {k: [rows[r.id] for r in per[k]] for k in keys}
 
     table = curve_rows(grid, list(controllers), "curve", "calibration curve")
     ozc_mean = [_mean_sr(table[("ozc", s)])[0] for s in grid]

@@ -301,7 +301,9 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
               scheduler: str | None = None, resume: bool = False, batch_size: int | None = None,
               save_traj: bool = False, progress: bool = True, retries: int = 2,
               consolidate_every_s: float = 10.0, label: str = "sweep",
-              on_progress: ProgressCallback | None = None, client: Any = None) -> SweepResult:
+              on_progress: ProgressCallback | None = None, client: Any = None,
+              batch_fn: Callable[..., list[dict[str, Any]]] = run_batch,
+              extra_columns: dict[str, str] | None = None) -> SweepResult:
     """Run ``runs`` and stream their rows to ``out/runs.parquet``.
 
     Parameters
@@ -328,6 +330,13 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     client : distributed.Client, optional
         Use this client (not closed here) instead of ``workers``/``scheduler``: a pipeline of
         several sweeps (reproductions, calibration) then starts its cluster once.
+    batch_fn : callable
+        ``batch_fn(batch)`` (or ``batch_fn(batch, traj_dir)`` with ``save_traj``) runs a list
+        of ``(id, settings)`` and returns their rows; default
+        :func:`rimless.experiments.runner.run_batch`.  Another simulator (3D) plugs in here.
+    extra_columns : dict, optional
+        Row columns beyond :data:`~rimless.experiments.runner.METRIC_COLUMNS`, name -> kind
+        (``"float"``, ``"int"``, ``"str"``), that ``batch_fn`` adds.
     """
     if workers < 1:
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
@@ -341,7 +350,11 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     if not os.access(out, os.W_OK):
         raise ParameterError(f"--out {out}: directory is not writable")
     keys = list(runs[0].settings) if runs else _default_keys()
-    store = ResultStore(out, row_schema(keys))
+    schema = row_schema(keys)
+    if extra_columns:
+        schema = pa.schema(list(schema) + [pa.field(k, _KIND[v])
+                                           for k, v in extra_columns.items()])
+    store = ResultStore(out, schema)
     if store.has_results() and not resume:
         raise ParameterError(f"--out {out}: already holds {RUNS_FILE}; pass --resume to "
                              f"continue it or choose another directory")
@@ -380,13 +393,14 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
         if executor == "serial" or not pending:
             batches = batches_for(1)
             for b in batches:
-                store_rows(run_batch(b, traj_dir))
+                store_rows(batch_fn(b) if traj_dir is None else batch_fn(b, traj_dir))
         else:
             with (contextlib.nullcontext(client) if client is not None
                   else dask_client(workers, scheduler)) as cl:
                 n_workers = len(cl.scheduler_info().get("workers", {})) or workers
                 batches = batches_for(n_workers)
-                _run_dask(cl, batches, traj_dir, retries, 3 * n_workers, store_rows)
+                _run_dask(cl, batch_fn, batches, traj_dir, retries, 3 * n_workers,
+                          store_rows)
     finally:
         bar.close()
         store.consolidate()
@@ -400,7 +414,7 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     return result
 
 
-def _run_dask(client, batches, traj_dir, retries: int, max_in_flight: int,
+def _run_dask(client, batch_fn, batches, traj_dir, retries: int, max_in_flight: int,
               store_rows: Callable[[list[dict[str, Any]]], None]) -> None:
     from distributed import as_completed
 
@@ -414,7 +428,8 @@ def _run_dask(client, batches, traj_dir, retries: int, max_in_flight: int,
             i, b = next(queue)
         except StopIteration:
             return False
-        fut = client.submit(run_batch, b, traj_dir, key=f"rimless-batch-{tag}-{i}", pure=False,
+        args = (b,) if traj_dir is None else (b, traj_dir)
+        fut = client.submit(batch_fn, *args, key=f"rimless-batch-{tag}-{i}", pure=False,
                             retries=retries)
         in_flight[fut.key] = (fut, b)
         ac.add(fut)

@@ -170,6 +170,10 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
         raise ParameterError(f"--sigma: must be a number >= 0, got {sigma}")
     if steps < 2:
         raise ParameterError(f"--steps: must be >= 2, got {steps}")
+    if not (math.isfinite(sigma_ratio) and sigma_ratio >= 0):
+        raise ParameterError(f"--sigma-ratio: must be a number >= 0, got {sigma_ratio}")
+    if workers < 1:
+        raise ParameterError(f"--workers: must be >= 1, got {workers}")
     _check_out(out)
     has_nmpc = "nmpc" in _known_controllers()
     controllers = ["ozc", "nmpc"] if has_nmpc else ["ozc"]
@@ -229,7 +233,8 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     t0 = time.perf_counter()
     table = _table4(groups, has_nmpc, r_grid, table_r, r_ref, len(eval_seeds))
     _write_table4(out, table, sigma, len(eval_seeds), table_r, r_ref)
-    figs = _figures(out, groups, has_nmpc, r_grid, r_ref, sigma, sigma_ratio, steps, cal)
+    figs = _figures(out, groups, has_nmpc, r_grid, table_r, r_ref, sigma, sigma_ratio, steps,
+                    cal)
     pair = _paired(out, groups, has_nmpc, r_ref, eval_seeds)
     gains = _gain_sweep(out, groups, has_nmpc, r_grid, kp_grid, kd_grid, len(eval_seeds), r_ref)
     timings["outputs_s"] = time.perf_counter() - t0
@@ -259,6 +264,7 @@ def _table4(groups, has_nmpc: bool, r_grid, table_r, r_ref, n_seeds: int) -> lis
                         "ours_range_lo": None, "ours_range_hi": None,
                         "difference": ci.mean - paper, "n": len(rows), "n_ok": ci.n,
                         "reproduces": _reproduces(paper, paper, ci, None),
+                        "reproduces_at_R": None,
                         "note": "deterministic (no disturbance), one run" if deterministic
                         else f"mean and 95% CI over {n_seeds} seeds"})
 
@@ -288,7 +294,8 @@ def _table4(groups, has_nmpc: bool, r_grid, table_r, r_ref, n_seeds: int) -> lis
                         "ours_range_lo": rlo, "ours_range_hi": rhi,
                         "difference": ref.mean - p_ref,
                         "n": len(groups[(row, r_ref)]), "n_ok": ref.n,
-                        "reproduces": _reproduces(plo, phi, ref, (rlo, rhi)), "note": note})
+                        "reproduces": _reproduces(plo, phi, ref, (rlo, rhi)),
+                        "reproduces_at_R": _reproduces(p_ref, p_ref, ref, None), "note": note})
     return out
 
 
@@ -308,7 +315,7 @@ def _write_table4(out: Path, table, sigma: float, n_seeds: int, table_r, r_ref) 
 
     cols = ["row", "quantity", "paper", "paper_lo", "paper_hi", "paper_at_R", "ours",
             "ours_ci_lo", "ours_ci_hi", "ours_range_lo", "ours_range_hi", "difference", "n",
-            "n_ok", "reproduces", "note"]
+            "n_ok", "reproduces", "reproduces_at_R", "note"]
     write_csv(out / "table4.csv", cols, [[r[c] for c in cols] for r in table])
     _write_text(out / "table4.md", table4_markdown(table, sigma, n_seeds, table_r, r_ref))
 
@@ -376,7 +383,7 @@ def _series(groups, row: str, r_grid, key: str) -> list[dict[str, Any]]:
     return out
 
 
-def _figures(out: Path, groups, has_nmpc, r_grid, r_ref, sigma, ratio, steps,
+def _figures(out: Path, groups, has_nmpc, r_grid, table_r, r_ref, sigma, ratio, steps,
              cal: Calibration | None) -> list[str]:
     from rimless.viz import paper_figs as pf
 
@@ -421,7 +428,7 @@ def _figures(out: Path, groups, has_nmpc, r_grid, r_ref, sigma, ratio, steps,
             pf.versus_r(out / f"{name}.png", _series(groups, row, r_grid, key), ylabel=ylabel,
                         title=title, reference=ref(base[short], groups[
                             "ozc_dist" if dist else "ozc"]),
-                        paper_range=PAPER[row][i])
+                        paper_range=PAPER[row][i], paper_span=table_r)
             written.append(f"{name}.png")
         bars = []
         for label, ctrl, rows, pk in (("OZC", "ozc", groups["ozc"], "ozc"),
@@ -541,7 +548,13 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
       f"tolerance).\n")
     for r in table:
         p, o, d = _cell(r)
-        w(f"- {r['row']}, {r['quantity']}: paper {p}, ours {o} ({d}): "
+        at_r = "" if r["reproduces_at_R"] is None else (
+            f"; the value at R = {r_ref:g} against the paper's {_fmt(r['paper_at_R'])} "
+            f"**{_verdict(r['reproduces_at_R'])}**")
+        w(f"- {r['row']}, {r['quantity']}: paper {p}, ours {o} ({d}): range "
+          f"**{_verdict(r['reproduces'])}**{at_r}; n_ok = {r['n_ok']}/{r['n']}. {r['note']}."
+          if r["reproduces_at_R"] is not None else
+          f"- {r['row']}, {r['quantity']}: paper {p}, ours {o} ({d}): "
           f"**{_verdict(r['reproduces'])}**; n_ok = {r['n_ok']}/{r['n']}. {r['note']}.")
     w("")
     # calibration
@@ -674,12 +687,16 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
         w("")
     ozc_n, ozc_d = _ci(groups["ozc"], "speed_mps"), _ci(groups["ozc_dist"], "speed_mps")
     w("## Known differences and why\n")
+    nm_n = _ci(groups[("nmpc", r_ref)], "speed_mps") if has_nmpc else None
+    nm_d = _ci(groups[("nmpc_dist", r_ref)], "speed_mps") if has_nmpc else None
     w(f"- Disturbed walking speed: the paper reports that the disturbance *raises* the speed "
-      f"(OZC 0.757 -> 0.806 m/s, NMPC 0.772 -> 0.824 m/s); with zero-mean torques redrawn "
-      f"every 5 ms (ERRATA 13) ours goes {ozc_n.mean:.3f} -> {ozc_d.text('.3f')} m/s for "
-      f"OZC.  Zero-mean noise gives no net push; the paper's disturbance (magnitude, "
-      f"redraw period, possible bias) is not stated, so this is not reproducible from its "
-      f"text.")
+      f"(OZC 0.757 -> 0.806 m/s, NMPC 0.772 -> 0.824 m/s, +6-7%); with zero-mean torques "
+      f"redrawn every 5 ms (ERRATA 13) ours goes {ozc_n.mean:.3f} -> {ozc_d.text('.3f')} m/s "
+      f"for OZC"
+      + (f" and {nm_n.mean:.3f} -> {nm_d.text('.3f')} m/s for NMPC" if nm_n else "")
+      + ".  The paper does not state its disturbance's magnitude, redraw period or whether "
+        "it has a bias, so the cause of its speed-up cannot be recovered from the text; a "
+        "zero-mean disturbance as specified by ERRATA 13 does not produce it here.")
     w("- The undisturbed numbers depend only on the model and controllers (no noise), so "
       "their differences from the paper come from the model, the impact handling (ERRATA "
       "11-12) and the NMPC's cost scaling (ERRATA 6), not from statistics.")

@@ -69,13 +69,15 @@ def torso_angle(path: str | Path, t: np.ndarray, theta2: np.ndarray, *, theta2d:
 
 
 def versus_r(path: str | Path, series: Sequence[dict[str, Any]], *, ylabel: str, title: str,
-             reference: dict[str, Any] | None = None, paper_range: tuple[float, float] | None
-             = None) -> None:
+             reference: dict[str, Any] | None = None,
+             paper_range: tuple[float, float] | None = None,
+             paper_span: tuple[float, float] | None = None) -> None:
     """Figs 6-9: a quantity against R (log axis).
 
     ``series``: dicts with ``R``, ``mean``, ``lo``, ``hi``, ``n``, ``n_ok`` (lo/hi NaN for a
     single deterministic run).  ``reference``: OZC's value (``mean``, ``lo``, ``hi``) drawn as a
-    horizontal line with its band.  ``paper_range``: the paper's Table IV range, shaded.
+    horizontal line with its band.  ``paper_range``: the paper's Table IV range, shaded over
+    the R span ``paper_span`` (the whole axis if None).
     """
     path = Path(path)
     fig, ax = _fig()
@@ -92,8 +94,12 @@ def versus_r(path: str | Path, series: Sequence[dict[str, Any]], *, ylabel: str,
         if math.isfinite(reference.get("lo", math.nan)):
             ax.axhspan(reference["lo"], reference["hi"], color=COLORS["ozc"], alpha=0.12, lw=0)
     if paper_range is not None:
-        ax.axhspan(*paper_range, color="0.5", alpha=0.15, lw=0, hatch="//",
-                   label="paper, Table IV range")
+        if paper_span is None:
+            ax.axhspan(*paper_range, color="0.5", alpha=0.15, lw=0, hatch="//",
+                       label="paper, Table IV range")
+        else:
+            ax.fill_between(list(paper_span), *paper_range, color="0.5", alpha=0.15, lw=0,
+                            hatch="//", label="paper, Table IV range")
     ax.set_xscale("log")
     ax.set_xlabel("Input weight R")
     ax.set_ylabel(ylabel)

@@ -139,7 +139,12 @@ def test_common_random_numbers_same_disturbance_for_both_controllers(tmp_path):
 
 # ------------------------------------------------------------------------------ executors
 def test_serial_and_two_worker_local_cluster_give_the_same_rows(tmp_path):
-    runs = runs_from_overrides([{**SHORT, "kp": kp} for kp in (4000.0, 5000.0)], [1, 2, 3, 4])
+    from rimless.experiments.spec import _known_controllers
+
+    pts = [{**SHORT, "kp": kp} for kp in (4000.0, 5000.0)]
+    if "nmpc" in _known_controllers():
+        pts.append({**SHORT, "controller": "nmpc"})
+    runs = runs_from_overrides(pts, [1, 2, 3, 4])
     a = run_sweep(runs, tmp_path / "serial", workers=1, progress=False)
     b = run_sweep(runs, tmp_path / "dask", workers=2, batch_size=2, progress=False)
     assert (a.executor, b.executor, b.workers) == ("serial", "dask-local", 2)

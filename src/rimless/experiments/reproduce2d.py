@@ -700,9 +700,14 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
     w("- The undisturbed numbers depend only on the model and controllers (no noise), so "
       "their differences from the paper come from the model, the impact handling (ERRATA "
       "11-12) and the NMPC's cost scaling (ERRATA 6), not from statistics.")
+    spd = next((r for r in table if r["key"] == "nmpc" and r["quantity"] == "speed_mps"),
+               None)
     w(f"- Table IV's NMPC ranges depend on which R the paper swept, which it does not state; "
-      f"ours span R in [{table_r[0]:g}, {table_r[1]:g}] (the widest span whose undisturbed "
-      f"range is close to the paper's); the figures extend to R = {max(r_grid):g}.")
+      f"ours span R in [{table_r[0]:g}, {table_r[1]:g}], chosen because over it our "
+      f"undisturbed NMPC speed range"
+      + (f" ({_fmt(spd['ours_range_lo'])} - {_fmt(spd['ours_range_hi'])} m/s)" if spd else "")
+      + f" brackets the paper's (0.759 - 0.782 m/s), and NMPC falls for R <= 0.03; the "
+        f"figures extend to R = {max(r_grid):g}.")
     w("")
     w("## Files\n")
     w("`table4.csv`, `table4.md`, " + ", ".join(f"`{f}`" for f in figs)

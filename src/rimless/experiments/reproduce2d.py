@@ -43,8 +43,9 @@ from rimless.experiments.spec import Run, _known_controllers, runs_from_override
 from rimless.experiments.stats import MeanCI, mean_ci, paired
 from rimless.params import ParameterError
 
-#: NMPC input weights of Figs 6-9 (NMPC falls for R <= 0.03 with Table III's other settings).
-R_GRID = (0.035, 0.04, 0.045, 0.06, 0.08, 0.1, 0.2, 0.5, 1.0)
+#: NMPC input weights of Figs 6-9.  R = 0.03 is included to show the lower limit: with Table
+#: III's other settings NMPC falls there (and at 0.025) within two steps.
+R_GRID = (0.03, 0.035, 0.04, 0.045, 0.06, 0.08, 0.1, 0.2, 0.5, 1.0)
 #: The R values whose range makes Table IV's NMPC rows (the paper's undisturbed range,
 #: SR 0.073-0.078 and speed 0.759-0.782, is matched by ours over about this span).
 TABLE_R = (0.035, 0.1)
@@ -706,8 +707,8 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
       f"ours span R in [{table_r[0]:g}, {table_r[1]:g}], chosen because over it our "
       f"undisturbed NMPC speed range"
       + (f" ({_fmt(spd['ours_range_lo'])} - {_fmt(spd['ours_range_hi'])} m/s)" if spd else "")
-      + f" brackets the paper's (0.759 - 0.782 m/s), and NMPC falls for R <= 0.03; the "
-        f"figures extend to R = {max(r_grid):g}.")
+      + f" brackets the paper's (0.759 - 0.782 m/s); the figures span R = "
+        f"{min(r_grid):g} - {max(r_grid):g}.")
     w("")
     w("## Files\n")
     w("`table4.csv`, `table4.md`, " + ", ".join(f"`{f}`" for f in figs)

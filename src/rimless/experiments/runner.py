@@ -62,11 +62,17 @@ def _num(v: Any) -> float | None:
 
 
 def _simulate(settings: dict[str, Any]):
-    """Rebuild the Config and simulate it.  The dispatch point for a native fast path."""
+    """Rebuild the Config and simulate it: natively (one C call, :mod:`rimless.native`) where
+    that applies, unless ``RIMLESS_NATIVE=0``; else with the Python simulator."""
     from rimless.params import from_flat
     from rimless.sim import simulate
 
-    return simulate(from_flat(settings))
+    config = from_flat(settings)
+    import rimless.native as native
+
+    if native.native_enabled() and native.native_supported(config):
+        return native.simulate_native(config)
+    return simulate(config)
 
 
 def summary_to_metrics(summary: dict[str, Any]) -> dict[str, Any]:

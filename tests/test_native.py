@@ -1,0 +1,186 @@
+"""The native fast path (issue #6): the same walk through the Python simulator and through one
+native call gives the same trajectory and impacts; the exported controller C computes the
+Python controller's inputs."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from rimless.params import make_config
+from rimless.sim import simulate
+
+native = pytest.importorskip("rimless.native")
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                                reason="no C compiler")
+
+TOL = 1e-9
+
+
+def assert_same_walk(a, b):
+    """Trajectories equal to 1e-9, the same impacts (count, rows, times), the same JSON."""
+    assert a.status == b.status
+    assert a.t.shape == b.t.shape and a.x.shape == b.x.shape
+    for name in ("t", "x", "u", "w", "work", "hub", "foot", "sample_t"):
+        np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=TOL,
+                                   err_msg=name)
+    np.testing.assert_allclose(b.residual, a.residual, rtol=TOL, atol=TOL, equal_nan=True)
+    assert np.isnan(a.update_s).all() == np.isnan(b.update_s).all()
+    assert len(a.impacts) == len(b.impacts)
+    for ia, ib in zip(a.impacts, b.impacts, strict=True):
+        assert ia.index == ib.index
+        assert abs(ia.t - ib.t) <= TOL
+        for f in ("x_minus", "x_plus", "impulse", "foot"):
+            np.testing.assert_allclose(getattr(ib, f), getattr(ia, f), rtol=0, atol=TOL)
+    sa, sb = a.summary(), b.summary()
+    for s in (sa, sb):
+        s.pop("controller_update_us", None)
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        if isinstance(sa[k], float):
+            assert sb[k] == pytest.approx(sa[k], rel=1e-9, abs=1e-12), k
+        elif k != "impacts":
+            assert sb[k] == sa[k], k
+
+
+DISTURBED = {"disturbance_std_contact": 0.3, "disturbance_std_hip": 0.3, "sim.seed": 11}
+#: The passive wheel rolls down a 0.1 rad slope: impacts without a controller.
+PASSIVE = {"model": "rimless", "controller": "none", "slope": 0.1,
+           "sim.x0": [0.1 - math.pi / 8, 0.0, 1.2, 0.0], "sim.steps": 8}
+
+
+@pytest.mark.parametrize("overrides", [
+    {"controller": "ozc"},
+    {"controller": "ozc", **DISTURBED},
+    {"controller": "nmpc"},
+    {"controller": "nmpc", **DISTURBED},
+    PASSIVE,
+    {**PASSIVE, **DISTURBED},
+    {"controller": "none"},  # the torso falls: a terminal status, no impact
+], ids=["ozc", "ozc-disturbed", "nmpc", "nmpc-disturbed", "none", "none-disturbed",
+        "none-falls"])
+def test_native_equals_python(overrides):
+    cfg = make_config("paper-2d", overrides)
+    assert native.native_supported(cfg)
+    a, b = simulate(cfg), native.simulate_native(cfg)
+    assert b.metadata["simulator"] == "native"
+    assert_same_walk(a, b)
+    if cfg.controller != "none" or cfg.model == "rimless":
+        assert a.steps == b.steps == cfg.sim.steps
+    else:
+        assert a.status == "fell" and b.steps == 0
+    if cfg.controller in ("ozc", "nmpc"):  # the update is timed inside the native loop
+        assert np.all(np.isfinite(b.update_s)) and np.all(b.update_s > 0)
+
+
+@pytest.mark.parametrize("overrides", [
+    {"controller": "ozc", "sim.impact_detection": "next_sample", "sim.steps": 5},
+    {"controller": "nmpc", "sim.steps": None, "sim.duration": 1.3, "disturbance_dt": 0.002,
+     **DISTURBED},
+], ids=["next-sample", "duration-finer-disturbance"])
+def test_native_equals_python_variants(overrides):
+    """Impacts applied at the next sample; a run of fixed duration whose disturbance is redrawn
+    between control samples (cuts of both grids)."""
+    cfg = make_config("paper-2d", overrides)
+    a, b = simulate(cfg), native.simulate_native(cfg)
+    assert_same_walk(a, b)
+    assert a.status == "ok"
+
+
+def test_native_draws_more_disturbance_when_needed(monkeypatch):
+    """A run longer than the first batch of disturbance rows draws the whole sequence and still
+    equals the Python path (the rows of a seeded sequence do not depend on its length)."""
+    from rimless.native import walk
+
+    monkeypatch.setattr(walk, "_FIRST_DRAW", 16)
+    cfg = make_config("paper-2d", {"controller": "ozc", "sim.steps": 3, **DISTURBED})
+    assert_same_walk(simulate(cfg), native.simulate_native(cfg))
+
+
+def test_native_support_and_dispatch(monkeypatch):
+    assert not native.native_supported(make_config("paper-2d", {"controller": "nmpc-ipopt"}))
+    cfg = make_config("paper-2d", {"controller": "nmpc-ipopt"})
+    with pytest.raises(native.NativeUnsupportedError, match="controller"):
+        native.simulate_native(cfg)
+    monkeypatch.setenv("RIMLESS_NO_COMPILE", "1")
+    assert not native.native_supported(make_config("paper-2d", {"controller": "ozc"}))
+    monkeypatch.delenv("RIMLESS_NO_COMPILE")
+    monkeypatch.setenv("RIMLESS_NATIVE", "0")
+    assert not native.native_enabled()
+    monkeypatch.setenv("RIMLESS_NATIVE", "1")
+    assert native.native_enabled()
+
+
+def test_sweep_runner_uses_native(monkeypatch):
+    """The sweep engine's run function takes the native path where it applies, and the
+    Python one with RIMLESS_NATIVE=0; both rows agree."""
+    from rimless.experiments.runner import run_one
+
+    settings = make_config("paper-2d", {"controller": "ozc", "sim.steps": 3}).flat()
+    calls = []
+    real = native.simulate_native
+    monkeypatch.setattr("rimless.native.simulate_native",
+                        lambda cfg: calls.append(cfg) or real(cfg))
+    fast = run_one(settings)
+    assert len(calls) == 1
+    monkeypatch.setenv("RIMLESS_NATIVE", "0")
+    slow = run_one(settings)
+    assert len(calls) == 1
+    assert (fast["status"], fast["steps"]) == (slow["status"], slow["steps"]) == ("ok", 3)
+    for k in ("speed_mps", "specific_resistance", "mean_power_w"):
+        assert fast[k] == pytest.approx(slow[k], rel=1e-9), k
+
+
+# ------------------------------------------------------------------------------ export-c
+@pytest.mark.parametrize("overrides", [
+    {"controller": "nmpc"},
+    # fixed horizon: the Newton-GMRES initialisation iterates (T(t0) = Tf > 0)
+    {"controller": "nmpc", "horizon_alpha": 0.0, "input_mode": "step"},
+    {"controller": "ozc", "kp": 3000.0, "u_max": 8.0},
+], ids=["nmpc", "nmpc-fixed-horizon-step", "ozc"])
+def test_export_c_matches_python_controller(overrides, tmp_path):
+    from rimless.control import make_controller
+    from rimless.model import build_model
+    from rimless.native.export import export_c
+
+    cfg = make_config("paper-2d", overrides)
+    out = tmp_path / "export"
+    files = {p.name for p in export_c(cfg, out, samples=300)}
+    name = f"rimless_{cfg.controller}"
+    assert {f"{name}.h", f"{name}.c", "example_main.c", "states.txt"} <= files
+    source = (out / f"{name}.c").read_text()
+    includes = {line.split()[1] for line in source.splitlines() if line.startswith("#include")}
+    assert includes <= {"<math.h>", f'"{name}.h"'}  # dependency-free
+    cc = shutil.which("cc") or shutil.which("gcc")
+    exe = out / "example"
+    subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), str(out / "example_main.c"),
+                    str(out / f"{name}.c"), "-lm"], check=True, capture_output=True)
+    printed = subprocess.run([str(exe), str(out / "states.txt")], check=True,
+                             capture_output=True, text=True).stdout
+    got = np.array([[float(v) for v in line.split()] for line in printed.splitlines()])
+    states = np.loadtxt(out / "states.txt")
+    assert got.shape[0] == states.shape[0] == 300
+    model = build_model(cfg.model, cfg.robot, cfg.ground)
+    ctrl = make_controller(cfg, model)
+    ctrl.reset(states[0, 0], states[0, 1:].copy())
+    want = []
+    for row in states:
+        act = ctrl.update(float(row[0]), row[1:].copy())
+        want.append([act.u[0], act.du[0]])
+    want = np.array(want)
+    np.testing.assert_array_equal(got[:, 0], states[:, 0])
+    np.testing.assert_allclose(got[:, 1:3], want, rtol=TOL, atol=TOL)
+    assert np.ptp(want[:, 0]) > 0.1  # the inputs do vary over the recorded states
+
+
+def test_export_c_rejects_unexportable(tmp_path):
+    from rimless.native.export import export_c
+    from rimless.params import ParameterError
+
+    with pytest.raises(ParameterError, match="--controller"):
+        export_c(make_config("paper-2d", {"controller": "nmpc-ipopt"}), tmp_path / "x")
+    assert not (tmp_path / "x").exists()

@@ -7,7 +7,8 @@ Executors
     on an existing cluster (the engine closes only its client).  Short runs are grouped into
     batches (one task each), submitted with ``retries`` and collected with
     ``distributed.as_completed``; at most a few batches per worker are in flight, so memory stays
-    bounded and a dead worker's batches are rescheduled by the scheduler.
+    bounded and a dead worker's batches are rescheduled by the scheduler.  Batches are sized
+    to about a second of measured work each (:class:`Batcher`).
 
 Storage (crash safety)
     Every finished batch is written at once as its own Parquet part file
@@ -31,6 +32,7 @@ import math
 import os
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -62,7 +64,8 @@ class SweepResult:
     runs_per_s: float
     workers: int
     executor: str
-    batch_size: int
+    batch_size: int  # the largest batch
+    n_batches: int
 
 
 # ------------------------------------------------------------------------------ schema
@@ -208,11 +211,47 @@ def read_runs(out: str | Path) -> list[dict[str, Any]]:
 
 
 # ------------------------------------------------------------------------------ helpers
-def auto_batch_size(n_runs: int, workers: int) -> int:
-    """Batches of up to 8 runs (about 1-2 s of 20-step walks) but at least 4 per worker."""
-    if n_runs <= 0:
-        return 1
-    return max(1, min(8, math.ceil(n_runs / (4 * max(workers, 1)))))
+class Batcher:
+    """Cut the pending runs into batches of about ``target_s`` seconds of work each.
+
+    A run's cost is unknown before it runs (a native 20-step walk takes ~10 ms, a Python one
+    ~0.3 s, a 3D one seconds), so the first batches hold one run each and later ones are sized
+    from a moving average of the measured ``wall_s`` of finished runs.  A batch never holds
+    more than ``1 / (2 workers)`` of the runs left, so the last batches still spread over the
+    workers.  ``fixed`` (``--batch-size``) turns this off.
+    """
+
+    def __init__(self, runs: Sequence[Run], *, workers: int, fixed: int | None = None,
+                 target_s: float = 1.0, max_size: int = 256) -> None:
+        self._queue = list(reversed(runs))
+        self.workers, self.fixed, self.target_s, self.max_size = workers, fixed, target_s, \
+            max_size
+        self.per_run_s: float | None = None
+        self.sizes: list[int] = []
+
+    def __len__(self) -> int:
+        return len(self._queue)
+
+    def next(self) -> list[tuple[str, dict[str, Any]]] | None:
+        if not self._queue:
+            return None
+        if self.fixed is not None:
+            n = self.fixed
+        else:
+            n = 1 if self.per_run_s is None else round(self.target_s / max(self.per_run_s,
+                                                                            1e-6))
+            n = max(1, min(n, self.max_size,
+                           math.ceil(len(self._queue) / (2 * max(self.workers, 1)))))
+        batch = [self._queue.pop() for _ in range(min(n, len(self._queue)))]
+        self.sizes.append(len(batch))
+        return [(r.id, r.settings) for r in batch]
+
+    def observe(self, rows: list[dict[str, Any]]) -> None:
+        walls = [r.get("wall_s") for r in rows if isinstance(r.get("wall_s"), int | float)]
+        if not walls:
+            return
+        w = float(sorted(walls)[len(walls) // 2])
+        self.per_run_s = w if self.per_run_s is None else 0.7 * self.per_run_s + 0.3 * w
 
 
 def _error_rows(batch: list[tuple[str, dict[str, Any]]], message: str) -> list[dict[str, Any]]:
@@ -284,8 +323,11 @@ def dask_client(workers: int, scheduler: str | None):
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    with warnings.catch_warnings():
+        # the scheduler's HTTP endpoints move off port 8787 when another cluster holds it
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         client = Client(cluster)
         try:
@@ -299,6 +341,7 @@ def dask_client(workers: int, scheduler: str | None):
 # ------------------------------------------------------------------------------ engine
 def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
               scheduler: str | None = None, resume: bool = False, batch_size: int | None = None,
+              task_s: float = 1.0,
               save_traj: bool = False, progress: bool = True, retries: int = 2,
               consolidate_every_s: float = 10.0, label: str = "sweep",
               on_progress: ProgressCallback | None = None, client: Any = None,
@@ -320,7 +363,10 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     resume : bool
         Skip runs whose id is already stored.
     batch_size : int, optional
-        Runs per task (default :func:`auto_batch_size`).
+        Runs per task (default: sized to about ``task_s`` seconds of work, see
+        :class:`Batcher`).
+    task_s : float
+        Target work per task [s] for the automatic batch size.
     save_traj : bool
         Also save each trajectory to ``out/traj/ID.npz`` (a path the workers must be able to
         write: local, or a shared file system for a remote cluster).
@@ -368,16 +414,12 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     else:
         executor = "serial" if scheduler is None and workers == 1 else (
             "dask-scheduler" if scheduler is not None else "dask-local")
-    def batches_for(n_workers: int) -> list[list[tuple[str, dict[str, Any]]]]:
-        size = batch_size or auto_batch_size(len(pending), n_workers)
-        return [[(r.id, r.settings) for r in pending[i:i + size]]
-                for i in range(0, len(pending), size)]
 
     bar = _Progress(len(pending), progress, label)
     t0 = time.perf_counter()
     last_merge = t0
     n_workers = 1
-    batches: list[list[tuple[str, dict[str, Any]]]] = []
+    batcher = Batcher(pending, workers=1, fixed=batch_size, target_s=task_s)
 
     def store_rows(rows: list[dict[str, Any]]) -> None:
         nonlocal last_merge
@@ -391,15 +433,16 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
 
     try:
         if executor == "serial" or not pending:
-            batches = batches_for(1)
-            for b in batches:
-                store_rows(batch_fn(b) if traj_dir is None else batch_fn(b, traj_dir))
+            while (b := batcher.next()) is not None:
+                rows = batch_fn(b) if traj_dir is None else batch_fn(b, traj_dir)
+                batcher.observe(rows)
+                store_rows(rows)
         else:
             with (contextlib.nullcontext(client) if client is not None
                   else dask_client(workers, scheduler)) as cl:
                 n_workers = len(cl.scheduler_info().get("workers", {})) or workers
-                batches = batches_for(n_workers)
-                _run_dask(cl, batch_fn, batches, traj_dir, retries, 3 * n_workers,
+                batcher.workers = n_workers
+                _run_dask(cl, batch_fn, batcher, traj_dir, retries, 3 * n_workers,
                           store_rows)
     finally:
         bar.close()
@@ -409,28 +452,27 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
                          n_done=bar.done, n_failed=bar.failed, wall_s=wall,
                          runs_per_s=bar.done / wall if wall > 0 else float("nan"),
                          workers=n_workers, executor=executor,
-                         batch_size=len(batches[0]) if batches else 0)
+                         batch_size=max(batcher.sizes, default=0),
+                         n_batches=len(batcher.sizes))
     _write_json({**asdict(result), "path": str(result.path)}, out / "sweep.json")
     return result
 
 
-def _run_dask(client, batch_fn, batches, traj_dir, retries: int, max_in_flight: int,
+def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in_flight: int,
               store_rows: Callable[[list[dict[str, Any]]], None]) -> None:
     from distributed import as_completed
 
     tag = uuid.uuid4().hex[:8]
-    queue = iter(enumerate(batches))
     in_flight: dict[str, tuple[Any, list]] = {}
     ac = as_completed()
 
     def submit_next() -> bool:
-        try:
-            i, b = next(queue)
-        except StopIteration:
+        b = batcher.next()
+        if b is None:
             return False
         args = (b,) if traj_dir is None else (b, traj_dir)
-        fut = client.submit(batch_fn, *args, key=f"rimless-batch-{tag}-{i}", pure=False,
-                            retries=retries)
+        fut = client.submit(batch_fn, *args, key=f"rimless-batch-{tag}-{len(batcher.sizes)}",
+                            pure=False, retries=retries)
         in_flight[fut.key] = (fut, b)
         ac.add(fut)
         return True
@@ -447,6 +489,7 @@ def _run_dask(client, batch_fn, batches, traj_dir, retries: int, max_in_flight: 
                 exc = fut.exception()
                 rows = _error_rows(batch, f"{type(exc).__name__}: {exc}")
             fut.release()
+            batcher.observe([r for r in rows if r.get("status") != "error"])
             store_rows(rows)
             submit_next()
     finally:
@@ -474,5 +517,5 @@ def sweep_rows(runs: Sequence[Run], out: str | Path, **kwargs: Any) -> list[dict
     return [by_id[r.id] for r in runs]
 
 
-__all__ = ["RUNS_FILE", "ResultStore", "SweepResult", "auto_batch_size", "dask_client",
+__all__ = ["RUNS_FILE", "Batcher", "ResultStore", "SweepResult", "dask_client",
            "read_runs", "row_schema", "run_sweep", "sweep_rows"]

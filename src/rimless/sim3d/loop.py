@@ -235,10 +235,26 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         # speed along the robot's heading; speed_mps of the summary is along x (the paper's
         # walking direction), which a turning robot makes less of
         "heading_speed_mps": heading_dist / rec[-1, 0] if rec[-1, 0] > 0 else float("nan"),
+        "specific_resistance_late": _late_sr(rec, r.m1 + r.m2, r.g),
     })
     if reason:
         traj.metadata["reason"] = reason
     return traj
+
+
+def _late_sr(rec: np.ndarray, mass: float, g: float) -> float:
+    """SR (eq 33) over the walk after its start transient: from t = min(5 s, T / 2) on."""
+    from rimless.metrics import specific_resistance
+
+    t = rec[:, 0]
+    if len(t) < 3 or t[-1] <= 0:
+        return float("nan")
+    i = int(np.searchsorted(t, min(5.0, 0.5 * t[-1])))
+    T = t[-1] - t[i]
+    if T <= 0:
+        return float("nan")
+    return specific_resistance((rec[-1, 6] - rec[i, 6]) / T, mass, g,
+                               (rec[-1, 7] - rec[i, 7]) / T)
 
 
 def _close(open_impact: dict, x_now) -> Impact:

@@ -15,19 +15,17 @@ Writes to ``out``:
 * every figure's data as CSV beside it, ``runs/runs.parquet`` (one row per run) and
   ``report3d.md``: what reproduces and what explains the rest.
 
-Runs go through the sweep engine's storage (:class:`rimless.experiments.engine.ResultStore`,
-crash-safe parts, resume by run id) and its Dask client; the function shipped to workers is
-:func:`run_walk3d_row`, which calls :func:`rimless.sim3d.loop.run_walk3d`.
+Runs go through the sweep engine (:func:`rimless.experiments.engine.run_sweep`: serial or Dask,
+crash-safe Parquet parts, resume by run id) with :func:`run_batch3d` as its batch function; each
+run is :func:`run_walk3d_row`, which calls :func:`rimless.sim3d.loop.run_walk3d`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import math
 import os
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,11 +34,13 @@ import numpy as np
 
 from rimless.params import ParameterError
 
-#: NMPC settings of the 3D runs on top of the paper-3d preset.  The preset's horizon grows as
-#: T(t) = Tf (1 - exp(-0.9 t)), so during the 8 rad/s start the horizon is a few milliseconds
-#: long and the NMPC has no authority: the torso swings past 1.3 rad in 0.1 s; the robot falls
-#: in the 2D model after 5 impacts and in MuJoCo on most terrains.  horizon_alpha = 10 1/s
-#: reaches the full horizon in 0.3 s; the walk after the start is the preset's.
+#: NMPC settings of the 3D runs on top of the paper-3d preset (Table VII).  The preset's horizon
+#: grows as T(t) = Tf (1 - exp(-0.9 t)): during the 8 rad/s start it is a few milliseconds long,
+#: the NMPC has little authority, the torso swings far forward and the hip torque chatters; in
+#: MuJoCo the walk stalls on some terrains at 0.6 s, and where it survives the start costs most
+#: of the 20 s walk's energy (SR 0.38 on flat ground against 0.17 after 5 s).  With
+#: horizon_alpha = 10 1/s the full horizon is reached in 0.3 s; the walk after the start is the
+#: preset's (same SR after 5 s).  The preset's own rows are reported beside these.
 NMPC_3D_OVERRIDES: dict[str, Any] = {"horizon_alpha": 10.0}
 
 #: The paper's Tables VIII and IX: (SR, speed [m/s]).
@@ -57,13 +57,14 @@ R_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)
 ROUGHNESS_GRID = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
 OZC_PERIODS = (0.001, 0.002, 0.003, 0.005)
 NMPC_PERIODS = (0.005, 0.01, 0.02)
-DELAYS = (0.0, 0.0005, 0.001, 0.002, 0.003)
+DELAYS = (0.0, 0.001, 0.002, 0.003, 0.005)  # whole physics steps
 FIXED = ("flat", "1", "2", "3")
 RANDOM_SEED0 = 1000  # random terrains are seed:1000, seed:1001, ...
 
 #: Columns of a 3D row beyond the engine's metric columns.
 EXTRA_COLUMNS = {"roll_max_rad": "float", "yaw_max_rad": "float", "lateral_drift_m": "float",
-                 "heading_speed_mps": "float", "realtime_factor": "float", "reason": "str"}
+                 "heading_speed_mps": "float", "specific_resistance_late": "float",
+                 "realtime_factor": "float", "reason": "str"}
 
 
 # ------------------------------------------------------------------------------ one run
@@ -92,9 +93,7 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> di
         row.update(summary_to_metrics(traj.summary()))
         md = traj.metadata
         row.update(error=md.get("error"), reason=md.get("reason", ""),
-                   **{k: float(md[k]) for k in ("roll_max_rad", "yaw_max_rad",
-                                                 "lateral_drift_m", "heading_speed_mps",
-                                                 "realtime_factor")})
+                   **{k: float(md[k]) for k in EXTRA_COLUMNS if k != "reason"})
     except Exception as e:  # a failing run is a row, never the end of the sweep
         row.update({k: None for k in (*METRIC_COLUMNS, *EXTRA_COLUMNS)})
         msg = f"{type(e).__name__}: {e}".strip().splitlines()
@@ -106,54 +105,6 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> di
 def run_batch3d(batch: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
     """A batch of ``(id, settings)`` in order (one Dask task)."""
     return [run_walk3d_row(s, run_id=rid) for rid, s in batch]
-
-
-def _schema(keys: Sequence[str]):
-    import pyarrow as pa
-
-    from rimless.experiments.engine import row_schema
-
-    base = row_schema(keys)
-    kinds = {"float": pa.float64(), "str": pa.string()}
-    return pa.schema(list(base) + [pa.field(k, kinds[v]) for k, v in EXTRA_COLUMNS.items()])
-
-
-def sweep3d(runs, out: Path, *, client=None, batch_size: int = 4) -> dict[str, dict[str, Any]]:
-    """Run (or resume) ``runs`` into ``out/runs.parquet``; rows by id.
-
-    Serial without a client; otherwise batches on the Dask ``client``, a few in flight per
-    worker, each stored as a part file when it finishes.
-    """
-    from rimless.experiments.engine import ResultStore, read_runs
-
-    out.mkdir(parents=True, exist_ok=True)
-    store = ResultStore(out, _schema(list(runs[0].settings)))
-    done = store.existing_ids()
-    pending = [r for r in runs if r.id not in done]
-    batches = [[(r.id, r.settings) for r in pending[i:i + batch_size]]
-               for i in range(0, len(pending), batch_size)]
-    try:
-        if client is None:
-            for b in batches:
-                store.add(run_batch3d(b))
-        else:
-            from distributed import as_completed
-
-            queue = iter(batches)
-            ac = as_completed()
-            n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
-            for b in [next(queue, None) for _ in range(3 * n_workers)]:
-                if b is not None:
-                    ac.add(client.submit(run_batch3d, b, pure=False, retries=2))
-            for fut in ac:
-                store.add(fut.result())
-                fut.release()
-                nxt = next(queue, None)
-                if nxt is not None:
-                    ac.add(client.submit(run_batch3d, nxt, pure=False, retries=2))
-    finally:
-        store.consolidate()
-    return {r["id"]: r for r in read_runs(out)}
 
 
 # ------------------------------------------------------------------------------ pipeline
@@ -243,12 +194,12 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
             unique.setdefault(r.id, r)
     all_runs = list(unique.values())
 
-    from rimless.experiments.engine import dask_client
+    from rimless.experiments.engine import sweep_rows
 
-    cm = contextlib.nullcontext(None) if (workers == 1 and scheduler is None) \
-        else dask_client(workers, scheduler)
-    with cm as client:
-        by_id = sweep3d(all_runs, out / "runs", client=client)
+    stored = sweep_rows(all_runs, out / "runs", workers=workers, scheduler=scheduler,
+                        batch_fn=run_batch3d, extra_columns=EXTRA_COLUMNS,
+                        label="reproduce 3d")
+    by_id = {r.id: row for r, row in zip(all_runs, stored, strict=True)}
     rows = {k: [by_id[r.id] for r in runs] for k, runs in groups.items()}
 
     res = Reproduce3D(out=out, wall_s=0.0, n_runs=len(all_runs))
@@ -265,7 +216,7 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
     }
     _terrain_previews(out)
     res.wall_s = time.perf_counter() - t0
-    _report(out, res, studies, seeds, duration, has_nmpc)
+    _report(out, res, studies, rows, seeds, duration, has_nmpc)
     return res
 
 
@@ -315,6 +266,8 @@ def _tables(out: Path, rows, ctrls, randoms) -> list[dict[str, Any]]:
                           "sr_lo": None, "sr_hi": None, "speed_lo": None, "speed_hi": None,
                           "n_ok": int(r["status"] == "ok"), "n": 1,
                           "paper_sr": paper[0], "paper_speed": paper[1],
+                          "sr_late": (r.get("specific_resistance_late")
+                                      if r["status"] == "ok" else None),
                           "yaw_max_rad": r.get("yaw_max_rad"),
                           "realtime_factor": r.get("realtime_factor")})
         rr = [rows[("table", c, t)][0] for t in randoms]
@@ -326,22 +279,37 @@ def _tables(out: Path, rows, ctrls, randoms) -> list[dict[str, Any]]:
                       "reason": "; ".join(reasons), "sr": sr.mean, "speed": sp.mean,
                       "sr_lo": sr.lo, "sr_hi": sr.hi, "speed_lo": sp.lo, "speed_hi": sp.hi,
                       "n_ok": sr.n, "n": len(rr), "paper_sr": paper[0],
-                      "paper_speed": paper[1], "yaw_max_rad": None,
+                      "paper_speed": paper[1],
+                      "sr_late": _mean_ci(_ok(rr, "specific_resistance_late")).mean,
+                      "yaw_max_rad": None,
                       "realtime_factor": float(np.mean(_ok(rr, "realtime_factor") or [np.nan]))})
     _write_csv(out / "tables.csv", table)
-    for name, ctrl, title in (("table8", "ozc", "Table VIII: output-zeroing control"),
-                              ("table9", "nmpc", "Table IX: NMPC (horizon_alpha = 10)")):
-        lines = [f"## {title}", "", "| terrain | SR paper | SR ours | speed paper [m/s] | "
-                 "speed ours [m/s] | status |", "|---|---|---|---|---|---|"]
+    labels = {"ozc": "OZC", "nmpc": f"NMPC {NMPC_3D_OVERRIDES}",
+              "nmpc-preset": "NMPC, Table VII as printed"}
+    for name, cs, title in (("table8", ("ozc",), "Table VIII: output-zeroing control"),
+                            ("table9", ("nmpc", "nmpc-preset"), "Table IX: NMPC")):
+        lines = [f"## {title}", "", "| controller | terrain | SR paper | SR ours | SR ours "
+                 "after 5 s | speed paper [m/s] | speed ours [m/s] | status |",
+                 "|---|---|---|---|---|---|---|---|"]
         for t in table:
-            if t["controller"] != ctrl:
+            if t["controller"] not in cs:
                 continue
-            lines.append(f"| {t['terrain']} | {_f(t['paper_sr'])} | {_cell(t, 'sr')} | "
-                         f"{_f(t['paper_speed'])} | {_cell(t, 'speed')} | {t['status']}"
+            lines.append(f"| {labels[t['controller']]} | {t['terrain']} | {_f(t['paper_sr'])} "
+                         f"| {_cell(t, 'sr')} | {_f(t['sr_late'])} | {_f(t['paper_speed'])} | "
+                         f"{_cell(t, 'speed')} | {t['status']}"
                          f"{' (' + t['reason'] + ')' if t['reason'] else ''} |")
         _atomic_text(out / f"{name}.md", "\n".join(lines) + "\n")
     lines = ["## Table X: both controllers", "", "| row | SR paper | SR ours | speed paper | "
-             "speed ours |", "|---|---|---|---|---|"]
+             "speed ours | ours over R = " + ", ".join(f"{R:g}" for R in R_GRID)
+             + " (SR; speed) |", "|---|---|---|---|---|---|"]
+
+    def over_r(terr: str) -> str:
+        rr = [rows[("R", terr, R)][0] for R in R_GRID if ("R", terr, R) in rows]
+        sr, sp = _ok(rr, "specific_resistance"), _ok(rr, "speed_mps")
+        if not sr:
+            return "n/a"
+        return (f"{min(sr):.3f}-{max(sr):.3f}; {min(sp):.3f}-{max(sp):.3f} "
+                f"({len(sr)}/{len(rr)} walked)")
     by = {(t["controller"], t["terrain"]): t for t in table}
     rand = f"random x{len(randoms)}"
     for label, key, pap in (("Output-zeroing control (flat)", ("ozc", "flat"), (0.383, 0.562)),
@@ -353,14 +321,16 @@ def _tables(out: Path, rows, ctrls, randoms) -> list[dict[str, Any]]:
             continue
         ps = pap[0] if isinstance(pap[0], float) else f"{pap[0][0]}-{pap[0][1]}"
         pv = pap[1] if isinstance(pap[1], float) else f"{pap[1][0]}-{pap[1][1]}"
-        lines.append(f"| {label} | {ps} | {_cell(t, 'sr')} | {pv} | {_cell(t, 'speed')} |")
+        rng = over_r("flat" if "flat" in label else "1") if key[0] == "nmpc" else ""
+        lines.append(f"| {label} | {ps} | {_cell(t, 'sr')} | {pv} | {_cell(t, 'speed')} | "
+                     f"{rng} |")
     _atomic_text(out / "table10.md", "\n".join(lines) + "\n")
     return table
 
 
 def _cell(t: dict[str, Any], key: str) -> str:
     if t[key] is None:
-        return "fell"
+        return "n/a"
     if t.get(f"{key}_lo") is not None and math.isfinite(t[f"{key}_lo"]):
         return f"{t[key]:.3f} [{t[key + '_lo']:.3f}, {t[key + '_hi']:.3f}]"
     return f"{t[key]:.3f}"
@@ -496,8 +466,9 @@ def _terrain_previews(out: Path) -> None:
         save_preview(make_terrain(cfg.mujoco), out / f"terrain_{terr}.png")
 
 
-def _report(out: Path, res: Reproduce3D, studies, seeds: int, duration: float,
+def _report(out: Path, res: Reproduce3D, studies, rows, seeds: int, duration: float,
             has_nmpc: bool) -> None:
+    """report3d.md: the tables and what the numbers say (every claim computed here)."""
     from rimless.params import make_config
     from rimless.sim import simulate
 
@@ -505,66 +476,127 @@ def _report(out: Path, res: Reproduce3D, studies, seeds: int, duration: float,
     rand = f"random x{seeds}"
     cfg = make_config("paper-3d", {"sim.duration": duration})
     s2 = simulate(cfg).summary()
-    s2n = simulate(make_config("paper-3d", {"sim.duration": duration, **_controller("nmpc")})
-                   ).summary() if has_nmpc else None
     oz_flat, oz_rand = by[("ozc", "flat")], by[("ozc", rand)]
-    per = {d["x"]: d for d in studies["period"] if d["controller"] == "ozc"}
-    rough = {d["x"]: d for d in studies["roughness"] if d["controller"] == "ozc"}
+    st = {k: {(d["controller"], d["x"]): d for d in v} for k, v in studies.items()}
+
+    def sr_at(kind: str, c: str, x: float) -> str:
+        d = st[kind].get((c, x))
+        if d is None:
+            return "n/a"
+        falls = f", {d['fell']}/{d['n']} fell" if d["fell"] else ""
+        return f"{_f(d['sr_mean'])}{falls}"
+
+    flat_row = rows[("table", "ozc", "flat")][0]
     lines = [
         "# Section 5 in MuJoCo: what reproduces and what explains the rest", "",
-        f"{duration:g} s walks of the Table V robot (MuJoCo, soft contact, 1 ms physics), "
-        f"controllers from the registry with the 2D model as their internal model; random "
+        f"{duration:g} s walks of the Table V robot (MuJoCo, soft contact, "
+        f"{cfg.mujoco.timestep * 1e3:g} ms physics, rims {cfg.mujoco.rim_spacing:g} m apart), "
+        f"the registry's controllers with the 2D model as their internal model. Random "
         f"terrains: Gaussian fields, RMS {cfg.mujoco.roughness_rms * 1e3:g} mm, correlation "
-        f"length {cfg.mujoco.roughness_correlation:g} m, {seeds} seeds for the intervals "
-        f"(95% t-intervals over the walks that did not fall). "
-        f"{res.n_runs} runs in {res.wall_s:.0f} s.", "",
+        f"length {cfg.mujoco.roughness_correlation:g} m; terrains 1-3 are seeds 1-3, the "
+        f"intervals are 95% t-intervals over {seeds} further seeds (walks that did not fall). "
+        f"Speeds are along x, the walking direction at the start. {res.n_runs} runs in "
+        f"{res.wall_s:.0f} s.", "",
         (out / "table8.md").read_text(), (out / "table9.md").read_text() if has_nmpc else "",
         (out / "table10.md").read_text(), "",
-        "## Findings", "",
-        f"* **3D against 2D (same parameters, OZC at 1 ms).** Flat-ground speed "
-        f"{_f(oz_flat['speed'])} m/s in MuJoCo, {s2['speed_mps']:.3f} m/s in the rigid-impact "
-        f"2D model ({_pct(oz_flat['speed'], s2['speed_mps'])}); SR {_f(oz_flat['sr'])} "
-        f"against {s2['specific_resistance']:.3f}. The soft contact spreads each impact over "
-        f"a few milliseconds, and the spherical feet roll: every step is longer by about "
-        f"r alpha = {cfg.mujoco.foot_radius * cfg.robot.inter_leg_angle * 1e3:.1f} mm.",
-        f"* **OZC's SR in the paper is twice the model's.** Paper: {PAPER[('ozc', 'flat')][0]}"
-        f" on flat ground; ours at 1 ms: {_f(oz_flat['sr'])}. With the torque recomputed "
-        f"every 2, 3, 5 ms (zero-order hold) the mean SR over flat and terrains 1-3 is "
-        + ", ".join(_f(per[dt]["sr_mean"]) for dt in OZC_PERIODS[1:] if dt in per)
-        + f" (1 ms: {_f(per[OZC_PERIODS[0]]['sr_mean'])}): sampling, not the terrain, brings "
-        f"OZC to the paper's 0.38-0.45. A measurement delay acts the same way and faster "
-        f"(Kp = 30000 leaves no phase margin): see sr_vs_sensing_delay.png.",
-        f"* **Terrain.** OZC's SR on random terrain {_f(oz_rand['sr'])} vs flat "
-        f"{_f(oz_flat['sr'])} ({_pct(oz_rand['sr'], oz_flat['sr'])}; paper +16%). Against the"
-        f" RMS height (sr_vs_roughness.png) the SR of the walks that survive stays within "
-        + ", ".join(_f(rough[x]["sr_mean"]) for x in ROUGHNESS_GRID if x in rough)
-        + " while the fraction that falls grows: rough ground ends walks (roll onto one rim, "
-        "then heading drift) before it costs energy.",
+        "## What the numbers say", "",
+        f"* **3D against 2D, same parameters (OZC at 1 ms, flat).** Speed "
+        f"{_f(oz_flat['speed'])} m/s in MuJoCo against {s2['speed_mps']:.3f} m/s in the "
+        f"rigid-impact 2D model ({_pct(oz_flat['speed'], s2['speed_mps'])}); SR "
+        f"{_f(oz_flat['sr'])} against {s2['specific_resistance']:.3f}. Step length "
+        f"{_f(flat_row['step_length_m'], '.4f')} m against {s2['step_length_m']:.4f} m: the "
+        f"spherical feet roll, which lengthens a step by r alpha = "
+        f"{cfg.mujoco.foot_radius * cfg.robot.inter_leg_angle * 1e3:.1f} mm; the soft contact "
+        f"spreads each impact over a few milliseconds of double support instead of an "
+        f"instantaneous inelastic collision.",
+        f"* **OZC and sampling.** The paper's flat-ground OZC SR is "
+        f"{PAPER[('ozc', 'flat')][0]}; ours with the torque recomputed every 1 ms is "
+        f"{_f(oz_flat['sr'])}. Mean SR over flat and terrains 1-3 against the control period "
+        f"(zero-order hold): " + "; ".join(f"{dt * 1e3:g} ms {sr_at('period', 'ozc', dt)}"
+                                           for dt in OZC_PERIODS)
+        + ". Against a measurement delay (1 ms control): "
+        + "; ".join(f"{dl * 1e3:g} ms {sr_at('delay', 'ozc', dl)}" for dl in DELAYS)
+        + f". The terrain changes OZC's SR by {_pct(oz_rand['sr'], oz_flat['sr'])} (paper "
+        f"+16%); sampling and delay of a few milliseconds change it by far more, up to the "
+        f"paper's level, before the walk fails (Kp = 30000, Kd = 150 leave little phase "
+        f"margin). A MATLAB-Unity link that samples or delays the state by a few milliseconds "
+        f"would explain the paper's OZC SR; the paper does not state its rate.",
     ]
+    rough = [st["roughness"].get(("ozc", x)) for x in ROUGHNESS_GRID]
+    rough = [d for d in rough if d is not None]
+    if rough:
+        srs = [d["sr_mean"] for d in rough if d["sr_mean"] is not None
+               and math.isfinite(d["sr_mean"])]
+        lines.append(
+            f"* **OZC and roughness.** From RMS 0 to {ROUGHNESS_GRID[-1] * 1e3:g} mm the mean SR "
+            f"of the walks that did not fall spans {_f(min(srs))}-{_f(max(srs))}; "
+            + ", ".join(f"{d['fell']}/{d['n']}" for d in rough)
+            + " walks fell; the x-speed drops from "
+            f"{_f(rough[0]['speed_mean'])} to {_f(rough[-1]['speed_mean'])} m/s. Rough ground "
+            f"turns the robot (no steering) more than it costs energy.")
     if has_nmpc:
+        s2n = simulate(make_config("paper-3d", {"sim.duration": duration,
+                                                **_controller("nmpc")})).summary()
+        s2p = simulate(make_config("paper-3d", {"sim.duration": duration,
+                                                **_controller("nmpc-preset")})).summary()
         nm_flat, nm_rand = by[("nmpc", "flat")], by[("nmpc", rand)]
         pre = [by[("nmpc-preset", t)] for t in FIXED]
         lines += [
             f"* **NMPC against OZC.** Flat: NMPC SR {_f(nm_flat['sr'])} vs OZC "
-            f"{_f(oz_flat['sr'])} ({_pct(nm_flat['sr'], oz_flat['sr'])}); random terrain: "
+            f"{_f(oz_flat['sr'])} ({_pct(nm_flat['sr'], oz_flat['sr'])}); random terrain "
             f"{_f(nm_rand['sr'])} vs {_f(oz_rand['sr'])} "
-            f"({_pct(nm_rand['sr'], oz_rand['sr'])}). Paper: NMPC 30-40% lower. In the 2D "
-            f"model the same NMPC reaches SR "
-            f"{_f(s2n['specific_resistance']) if s2n else 'n/a'} ({s2n['status'] if s2n else ''})"
-            f" against OZC's {s2['specific_resistance']:.3f}: the paper's gap is OZC's sampled "
-            f"SR (previous point), not a better NMPC.",
-            "* **NMPC preset.** With the paper-3d preset's horizon growth (horizon_alpha = 0.9) "
-            "the walks on flat, 1, 2, 3 end: "
+            f"({_pct(nm_rand['sr'], oz_rand['sr'])}). Paper: NMPC "
+            f"{_pct(PAPER[('nmpc', 'flat')][0], PAPER[('ozc', 'flat')][0])} on flat ground; "
+            f"NMPC at 10 ms against OZC at 5 ms here: "
+            f"{_pct(_sr_mean(st, 'nmpc', 0.01), _sr_mean(st, 'ozc', 0.005))}. In "
+            f"the 2D model the same NMPC has SR {_f(s2n['specific_resistance'])} "
+            f"({s2n['status']}) against OZC's {s2['specific_resistance']:.3f}. NMPC against its"
+            f" own period: " + "; ".join(f"{dt * 1e3:g} ms {sr_at('period', 'nmpc', dt)}"
+                                          for dt in NMPC_PERIODS)
+            + "; against a delay: " + "; ".join(f"{dl * 1e3:g} ms {sr_at('delay', 'nmpc', dl)}"
+                                               for dl in DELAYS)
+            + ". The ranking of the paper (NMPC below OZC) holds here only when OZC is sampled "
+            "or delayed by a few milliseconds.",
+            "* **NMPC input weight (Figs 21-24).** SR against R on flat / terrain 1: "
+            + "; ".join(f"R = {R:g}: " + " / ".join(
+                _f(rows[("R", t, R)][0]["specific_resistance"])
+                if rows[("R", t, R)][0]["status"] == "ok" else rows[("R", t, R)][0]["status"]
+                for t in ("flat", "1")) for R in R_GRID) + ".",
+            "* **NMPC preset.** With the paper-3d preset's horizon growth (horizon_alpha = "
+            f"{cfg.nmpc.horizon_alpha:g} 1/s) the walks on flat, 1, 2, 3: "
             + ", ".join(f"{t['terrain']} {t['status']}" for t in pre)
-            + "; the same preset falls in the 2D model after 5 impacts. The tables use "
-            f"{NMPC_3D_OVERRIDES}.",
+            + f"; in the 2D model the preset ends '{s2p['status']}' after {s2p['steps']} "
+            f"impacts (SR {_f(s2p['specific_resistance'])}). Flat-ground SR of the preset in 3D:"
+            f" {_f(by[('nmpc-preset', 'flat')]['sr'])} over the whole walk, "
+            f"{_f(by[('nmpc-preset', 'flat')]['sr_late'])} after 5 s (with "
+            f"{NMPC_3D_OVERRIDES}: {_f(nm_flat['sr'])}, {_f(nm_flat['sr_late'])}): with a horizon"
+            f" of a few milliseconds the 8 rad/s start costs most of the energy. The steady walk "
+            f"is the same; the rows marked NMPC {NMPC_3D_OVERRIDES} reach the full horizon in "
+            f"0.3 s.",
         ]
+    failed = [r for rr in rows.values() for r in rr if r["status"] != "ok"]
+    reasons: dict[str, int] = {}
+    for r in {r["id"]: r for r in failed}.values():
+        key = (r.get("reason") or r["status"]).split(" rad")[0].split(" -")[0].split(" 1")[0]
+        reasons[key] = reasons.get(key, 0) + 1
+    ok_rows = [r for rr in rows.values() for r in rr if r["status"] == "ok"
+               and r["mujoco.terrain"] != "flat" and r.get("heading_speed_mps")]
+    if ok_rows:
+        ratio = float(np.mean([r["speed_mps"] / r["heading_speed_mps"] for r in ok_rows]))
+        yaw = float(np.median([r["yaw_max_rad"] for r in ok_rows]))
+        lines.append(
+            f"* **Heading.** On uneven ground the robot turns (median largest yaw {yaw:.2f} rad "
+            f"over the walks that did not fall); its x-speed is on average {ratio:.0%} of its "
+            f"speed along its own heading, and SR = p / (M g v_x) rises by the inverse. Runs "
+            f"that ended early, by reason: "
+            + ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) + ".")
     lines += [
-        "* **Falls.** Every fall is the robot rolling onto one rim and its heading drifting "
-        "(yaw_max, lateral drift in runs/runs.parquet): a rimless wheel has no way to steer.",
+        "* **Not explained.** The paper's speeds (0.53-0.69 m/s) are below the 2D model's "
+        f"({s2['speed_mps']:.2f} m/s) and ours at every control period; Unity's contact model "
+        "and feet are not described.",
         "",
         "## Speed", "",
-        "Simulated seconds per wall second, 20 s walk on flat ground, one core: "
+        "Simulated seconds per wall second of the loop, 20 s walk on flat ground, one core: "
         + ", ".join(f"{c} {v:.0f}x" for c, v in res.realtime.items()) + ".",
         "",
         "## Files", "",
@@ -573,6 +605,10 @@ def _report(out: Path, res: Reproduce3D, studies, seeds: int, duration: float,
         "sr_vs_sensing_delay.png (each with its CSV); terrain_1-3.png; runs/runs.parquet.",
     ]
     _atomic_text(out / "report3d.md", "\n".join(lines) + "\n")
+
+
+def _sr_mean(st, c: str, dt: float) -> float | None:
+    return st["period"].get((c, dt), {}).get("sr_mean")
 
 
 def _pct(a: float | None, b: float | None) -> str:

@@ -10,6 +10,18 @@ of ``mj_step`` on flat ground and on the heightfield.  One process, one core.
     .venv/bin/python benchmarks/bench_sim3d.py [--repeats 3] [--json]
 
 Target: at least 20x real time.
+
+Recorded (2 shared cores, load average 4.5 from other jobs, ``--repeats 3``)::
+
+    ozc   flat  ok   45.2x real time (loop),  44.0x with set-up 13 ms; 3D 0.45 s vs 2D 1.84 s
+    ozc   1     ok   42.5x real time (loop),  38.5x with set-up 56 ms; 3D 0.52 s vs 2D 1.33 s
+    nmpc  flat  ok   62.0x real time (loop),  59.8x with set-up 13 ms; 3D 0.33 s vs 2D 0.29 s
+    nmpc  1     ok   52.8x real time (loop),  47.3x with set-up 47 ms; 3D 0.42 s vs 2D 0.31 s
+    mj_step: flat 7.1 us, heightfield 32.7 us
+
+OZC is updated every 1 ms (every physics step), NMPC every 10 ms: the loop's Python per step
+(estimator, bookkeeping) and the controller call cost more than ``mj_step`` on flat ground; on
+the heightfield each foot sphere makes several contacts and ``mj_step`` is 4-5 times dearer.
 """
 
 from __future__ import annotations

@@ -213,3 +213,26 @@ def test_cli_walk3d_json_and_errors(tmp_path):
         assert res.returncode == 2
         assert word in res.stderr and "Traceback" not in res.stderr
         assert res.stdout == ""
+
+
+@pytest.mark.slow
+def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
+    from rimless.sim3d.reproduce3d import reproduce_3d
+
+    res = reproduce_3d(out=tmp_path, seeds=2, duration=1.0)
+    for name in ("table8.md", "table9.md", "table10.md", "tables.csv", "report3d.md",
+                 "fig15_16_18_19_torso.png", "fig21_24_input_weight.png",
+                 "sr_vs_roughness.png", "sr_vs_roughness.csv", "sr_vs_control_period.png",
+                 "sr_vs_sensing_delay.png", "terrain_1.png", "runs/runs.parquet"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert "| OZC | flat | 0.383 |" in (tmp_path / "table8.md").read_text()
+    assert not list(tmp_path.glob(".*tmp*"))
+    # a second call finds every run stored (resume by run id) and simulates none again
+    from rimless.experiments.engine import read_runs
+
+    n = len(read_runs(tmp_path / "runs"))
+    assert n == res.n_runs
+    reproduce_3d(out=tmp_path, seeds=2, duration=1.0)
+    assert len(read_runs(tmp_path / "runs")) == n
+    sweep = json.loads((tmp_path / "runs" / "sweep.json").read_text())
+    assert sweep["n_done"] == 0 and sweep["n_skipped"] == n

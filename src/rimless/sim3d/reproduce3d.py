@@ -204,7 +204,7 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
 
     res = Reproduce3D(out=out, wall_s=0.0, n_runs=len(all_runs))
     res.tables = _tables(out, rows, ctrls, randoms)
-    res.realtime = _torso_figure(out, duration, has_nmpc)
+    res.realtime, paths = _torso_figure(out, duration, has_nmpc)
     _input_weight_figure(out, rows, has_nmpc)
     studies = {
         "roughness": _study_figure(out, rows, "rough", ctrls[:2], ROUGHNESS_GRID,
@@ -214,7 +214,7 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
         "delay": _study_figure(out, rows, "delay", ctrls[:2], DELAYS, "sensing delay [ms]",
                                1e3, "sr_vs_sensing_delay"),
     }
-    _terrain_previews(out)
+    _terrain_previews(out, paths.get("ozc"))
     res.wall_s = time.perf_counter() - t0
     _report(out, res, studies, rows, seeds, duration, has_nmpc)
     return res
@@ -345,8 +345,9 @@ def _plt():
     return plt
 
 
-def _torso_figure(out: Path, duration: float, has_nmpc: bool) -> dict[str, float]:
-    """Figs 15, 16, 18, 19 (torso angle, flat and terrain 1) and the real-time factors."""
+def _torso_figure(out: Path, duration: float, has_nmpc: bool):
+    """Figs 15, 16, 18, 19 (torso angle, flat and terrain 1); returns the real-time factors on
+    flat ground and the OZC hub path (x, y) on terrain 1, by controller."""
     from rimless.params import make_config
     from rimless.sim3d.loop import run_walk3d
     from rimless.viz.figures import paper_style, save_figure
@@ -356,12 +357,21 @@ def _torso_figure(out: Path, duration: float, has_nmpc: bool) -> dict[str, float
     fig, axes = plt.subplots(len(ctrls), 2, figsize=(9, 2.8 * len(ctrls)), squeeze=False,
                              sharey=True)
     realtime: dict[str, float] = {}
+    paths: dict[str, np.ndarray] = {}
     data: list[dict[str, Any]] = []
     for i, c in enumerate(ctrls):
         for j, terr in enumerate(("flat", "1")):
             cfg = make_config("paper-3d", {**_controller(c), "terrain": terr,
                                            "sim.duration": duration})
-            traj = run_walk3d(cfg)
+            path: list[tuple[float, float]] = []
+
+            def keep_path(data, step, path=path):
+                if step % 50 == 0:
+                    path.append((float(data.qpos[0]), float(data.qpos[1])))
+
+            traj = run_walk3d(cfg, on_step=keep_path)
+            if terr == "1":
+                paths[c] = np.array(path)
             theta2d = cfg.nmpc.theta2d if c == "nmpc" else cfg.ozc.theta2d
             if terr == "flat":
                 realtime[c] = float(traj.metadata["realtime_factor"])
@@ -380,7 +390,7 @@ def _torso_figure(out: Path, duration: float, has_nmpc: bool) -> dict[str, float
     fig.tight_layout()
     save_figure(fig, out / "fig15_16_18_19_torso.png")
     _write_csv(out / "fig15_16_18_19_torso.csv", data)
-    return realtime
+    return realtime, paths
 
 
 def _input_weight_figure(out: Path, rows, has_nmpc: bool) -> None:
@@ -457,13 +467,15 @@ def _study_figure(out: Path, rows, kind: str, ctrls, grid, xlabel: str, scale: f
     return data
 
 
-def _terrain_previews(out: Path) -> None:
+def _terrain_previews(out: Path, path_1: np.ndarray | None) -> None:
+    """terrain_1-3.png; terrain 1 with the OZC walk's hub path."""
     from rimless.params import make_config
     from rimless.sim3d.terrain import make_terrain, save_preview
 
     for terr in ("1", "2", "3"):
         cfg = make_config("paper-3d", {"terrain": terr})
-        save_preview(make_terrain(cfg.mujoco), out / f"terrain_{terr}.png")
+        save_preview(make_terrain(cfg.mujoco), out / f"terrain_{terr}.png",
+                     path_xy=path_1 if terr == "1" else None)
 
 
 def _report(out: Path, res: Reproduce3D, studies, rows, seeds: int, duration: float,

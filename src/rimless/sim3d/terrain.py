@@ -154,7 +154,9 @@ def save_preview(terrain: Heightfield, path: str | Path, *, path_xy: np.ndarray 
 
     path = Path(path)
     h = terrain.heights * 1e3
-    fig, ax = plt.subplots(figsize=(10, 2.8), constrained_layout=True)
+    aspect = terrain.width / max(terrain.length, 1e-9)
+    fig, ax = plt.subplots(figsize=(8.0, min(max(8.0 * aspect, 2.2), 9.0) + 0.6),
+                           constrained_layout=True)
     lim = max(float(np.abs(h).max()), 1e-6)
     im = ax.imshow(h, origin="lower", cmap="terrain", vmin=-lim, vmax=lim, aspect="equal",
                    extent=(terrain.x0, terrain.x0 + terrain.length, terrain.y0,

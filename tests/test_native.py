@@ -184,3 +184,42 @@ def test_export_c_rejects_unexportable(tmp_path):
     with pytest.raises(ParameterError, match="--controller"):
         export_c(make_config("paper-2d", {"controller": "nmpc-ipopt"}), tmp_path / "x")
     assert not (tmp_path / "x").exists()
+
+
+# ------------------------------------------------------------------------------ CLI, bench
+def test_cli_export_c_and_bench_errors(tmp_path):
+    """Bad input: exit status 2, one line on stderr naming the option, nothing written."""
+    import sys
+
+    for args, needle in [
+        (["export-c", "--controller", "nmpc-ipopt", "--out", str(tmp_path / "a")],
+         "--controller"),
+        (["export-c", "--out", str(tmp_path / "b"), "--set", "R=-1"], "nmpc.R"),
+        (["bench", "--mc-runs", "-1"], "--mc-runs"),
+    ]:
+        proc = subprocess.run([sys.executable, "-m", "rimless.cli", *args], capture_output=True,
+                              text=True, check=False)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], proc.stderr
+        assert proc.stdout == ""
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_bench_figures_and_ratios():
+    """`rimless bench` measures every figure and each ratio is the quotient of its figures."""
+    from rimless.native.bench import BenchSettings, run_bench
+
+    res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
+                                  mc_runs=0))
+    upd = res["cgmres_update_us"]
+    for k in ("native_loop", "python_controller", "python_solver"):
+        assert upd[k]["n"] > 1000 and 0 < upd[k]["median"] <= upd[k]["p99"]
+    walks = res["walk_20_steps_ms"]
+    assert set(walks) == {"ozc/native", "ozc/python", "nmpc/native", "nmpc/python"}
+    r = res["walk_ratios"]
+    assert r["nmpc/python"]["nmpc/native"] == pytest.approx(
+        walks["nmpc/python"] / walks["nmpc/native"])
+    assert r["nmpc/python"]["nmpc/native"] > 1  # the native path is the fast one
+    assert res["cgmres_update_ratios"]["python_controller"]["native_loop"] == pytest.approx(
+        upd["python_controller"]["median"] / upd["native_loop"]["median"])

@@ -313,6 +313,58 @@ def serve(
         fail(str(e))
 
 
+@app.command()
+def bench(
+    json_: Json = False,
+    mc_runs: Annotated[int, typer.Option(help="walks per Monte Carlo sweep (0: skip)")] = 200,
+    native_repeats: Annotated[int, typer.Option(help="native 20-step walks timed per case")
+                              ] = 20,
+    python_repeats: Annotated[int, typer.Option(help="Python 20-step walks timed per case")
+                              ] = 3,
+    ipopt_repeats: Annotated[int, typer.Option(help="IPOPT NMPC walks timed (0: skip)")] = 1,
+    sigma: Annotated[float, typer.Option(help="Monte Carlo disturbance sigma [N m]")] = 1.0,
+) -> None:
+    """Time the C/GMRES update, 20-step walks (native and Python) and a Monte Carlo sweep."""
+    from rimless.native.bench import BenchSettings, format_report, run_bench
+
+    try:
+        settings = BenchSettings(mc_runs=mc_runs, native_repeats=native_repeats,
+                                 python_repeats=python_repeats, ipopt_repeats=ipopt_repeats,
+                                 sigma=sigma)
+        res = run_bench(settings, log=lambda m: typer.echo(f"rimless bench: {m}", err=True))
+    except ParameterError as e:
+        fail(str(e))
+        return
+    except RuntimeError as e:  # no compiler: the native path cannot be measured
+        fail(str(e).splitlines()[0])
+        return
+    if json_:
+        sys.stdout.write(json.dumps(res) + "\n")
+    else:
+        typer.echo(format_report(res), err=True)
+
+
+@app.command("export-c")
+def export_c(
+    out: Annotated[Path, typer.Option(help="output directory (created)")],
+    preset: Preset = "paper-2d",
+    controller: Annotated[str, typer.Option(help="nmpc or ozc")] = "nmpc",
+    samples: Annotated[int, typer.Option(help="recorded samples in states.txt")] = 400,
+    set_: Sets = None,
+    config: ConfigFile = None,
+) -> None:
+    """Write the controller's update as dependency-free C (header, source, example main)."""
+    from rimless.native.export import export_c as write_export
+
+    try:
+        cfg = build_config(preset, config, set_, {"controller": controller})
+        files = write_export(cfg, out, samples=samples)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    typer.echo(f"rimless export-c: wrote {', '.join(f.name for f in files)} to {out}", err=True)
+
+
 def main() -> None:
     """Entry point: usage errors become one line on stderr with exit status 2."""
     try:  # typer >= 0.20 vendors click

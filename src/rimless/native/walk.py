@@ -174,9 +174,9 @@ class NativeProgram:
         self.layout = _Layout(system.n_x, system.n_u, system.n_w, model.n_q)
         n_x, n_u, n_q = system.n_x, system.n_u, model.n_q
         self.period = float(self.controller.period)
-        self.h_max = min(self.period, float(config.sim.disturbance_dt))
-        self.disturbance_dt = float(config.sim.disturbance_dt)
-        step = build_stepper(system, self.h_max, config.sim.substep)[0].fn
+        # The integrator of the Python path: same interval bound, same substeps, same code.
+        h_max = min(self.period, float(config.sim.disturbance_dt))
+        step = build_stepper(system, h_max, config.sim.substep)[0].fn
 
         x = ca.SX.sym("x", n_x)
         q, dq = x[:n_q], x[n_q:]
@@ -194,14 +194,12 @@ class NativeProgram:
         ctrl, defines = self._controller_function(config, x)
         defines.update(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
                        NW_HAS_TORSO=int(model.has_torso), NW_GUARD_TOL=repr(GUARD_TOL))
-        exact_defines = {}
+        # One library per impact detection mode (compiled on first use).
+        self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
-        for exact in (True, False):
-            exact_defines[exact] = {**defines, "NW_EXACT": int(exact)}
         self._functions = [ca.Function("nw_step", step.sx_in(), step.call(step.sx_in()),
                                        ["xs", "du", "w", "h"], ["xs_next", "g"]),
                            guard, aux, impact, ctrl]
-        self._defines = exact_defines
         self._lock = threading.Lock()
 
     # -- construction ------------------------------------------------------------------

@@ -152,11 +152,20 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
         from rimless.experiments import read_runs
 
         rows = read_runs(tmp)
+    start_s = None
+    if workers > 1:  # what the sweep's wall time spends before the first walk
+        from rimless.experiments.engine import dask_client
+
+        t0 = time.perf_counter()
+        with dask_client(workers, None) as client:
+            client.run(lambda: None)
+        start_s = time.perf_counter() - t0
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
     return {"workers": workers, "runs": runs, "wall_s": wall, "runs_per_s": runs / wall,
-            "engine_runs_per_s": res.runs_per_s, "executor": res.executor, "status": statuses}
+            "engine_runs_per_s": res.runs_per_s, "executor": res.executor, "status": statuses,
+            "cluster_start_stop_s": start_s}
 
 
 def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict[str, Any]:
@@ -268,8 +277,10 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"  nmpc-ipopt python / nmpc native = "
                      f"{wr['nmpc-ipopt/python']['nmpc/native']:.0f}x")
     for w, mc in res.get("monte_carlo", {}).items():
+        start = mc.get("cluster_start_stop_s")
         lines.append(f"Monte Carlo, {mc['runs']} walks, {w} worker(s): {mc['wall_s']:.2f} s, "
-                     f"{mc['runs_per_s']:.1f} runs/s ({mc['status']})")
+                     f"{mc['runs_per_s']:.1f} runs/s ({mc['status']})"
+                     + (f"; an empty cluster starts and stops in {start:.2f} s" if start else ""))
     for k, v in res.get("monte_carlo_ratios", {}).items():
         lines.append(f"  {k}: " + ", ".join(f"{b} {x:.2f}x" for b, x in v.items()))
     return "\n".join(lines)

@@ -19,7 +19,7 @@ change the generated code.  ``update_s`` is measured in C around the controller'
 from __future__ import annotations
 
 import ctypes
-import json
+import dataclasses
 import math
 import os
 import threading
@@ -94,8 +94,6 @@ class NativeUnsupportedError(ValueError):
 
 def unsupported_reason(config: Config) -> str | None:
     """Why ``config`` cannot run natively, or None when it can."""
-    from rimless.codegen import find_compiler
-
     if config.model not in ("rimless-torso", "rimless"):
         return f"model {config.model!r} has no native implementation"
     if config.controller not in NATIVE_CONTROLLERS:
@@ -108,10 +106,21 @@ def unsupported_reason(config: Config) -> str | None:
             import rimless.control.nmpc  # noqa: F401
         except ImportError:
             return "controller 'nmpc' is not available"
-    compiler, reason = find_compiler()
-    if compiler is None:
-        return reason
-    return None
+    return _compiler_reason()
+
+
+_COMPILER: dict[tuple[str, ...], str | None] = {}
+
+
+def _compiler_reason() -> str | None:
+    """Why there is no compiler (None: there is one), looked up once per environment."""
+    from rimless.codegen import find_compiler
+
+    env = tuple(os.environ.get(k, "") for k in ("RIMLESS_NO_COMPILE", "CC", "PATH"))
+    if env not in _COMPILER:
+        compiler, reason = find_compiler()
+        _COMPILER[env] = reason if compiler is None else None
+    return _COMPILER[env]
 
 
 def native_enabled() -> bool:
@@ -125,16 +134,14 @@ def native_supported(config: Config) -> bool:
     return unsupported_reason(config) is None
 
 
-def _program_key(config: Config) -> str:
-    d = config.to_dict()
-    d.pop("mujoco", None)
-    for k in _RUNTIME_SIM_FIELDS:
-        d["sim"].pop(k, None)
-    if config.controller != "ozc":
-        d.pop("ozc")
-    if config.controller != "nmpc":
-        d.pop("nmpc")
-    return json.dumps(d, sort_keys=True)
+def _program_key(config: Config) -> tuple:
+    """The settings that change the generated code (hashable; the run-time settings of
+    ``_RUNTIME_SIM_FIELDS`` are left out)."""
+    sim = tuple((f.name, getattr(config.sim, f.name)) for f in dataclasses.fields(config.sim)
+                if f.name not in _RUNTIME_SIM_FIELDS)
+    return (config.model, config.controller, config.robot, config.ground, sim,
+            config.ozc if config.controller == "ozc" else None,
+            config.nmpc if config.controller == "nmpc" else None)
 
 
 @dataclass(frozen=True)
@@ -257,7 +264,7 @@ class NativeProgram:
         return np.ascontiguousarray(d[:, :self.layout.n_w])
 
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
-            _key: str | None = None):
+            _key: tuple | None = None):
         """Simulate ``config`` (same model/controller/integrator settings as the build).
 
         Returns the :class:`~rimless.sim.Trajectory` that :func:`rimless.sim.simulate` gives,
@@ -381,11 +388,11 @@ def cgmres_update_function(controller: Any) -> tuple[ca.Function, dict[str, Any]
     return fn, {"dim": int(solver.dim), "n_p": int(fused.numel_in(4)), "apply": apply}
 
 
-_PROGRAMS: OrderedDict[str, NativeProgram] = OrderedDict()
+_PROGRAMS: OrderedDict[tuple, NativeProgram] = OrderedDict()
 _PROGRAMS_LOCK = threading.Lock()
 
 
-def program(config: Config, *, _key: str | None = None) -> NativeProgram:
+def program(config: Config, *, _key: tuple | None = None) -> NativeProgram:
     """The :class:`NativeProgram` of ``config`` (built once per process and settings)."""
     key = _key or _program_key(config)
     with _PROGRAMS_LOCK:

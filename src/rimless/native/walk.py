@@ -371,7 +371,7 @@ def cgmres_update_function(controller: Any) -> tuple[ca.Function, dict[str, Any]
     from rimless.control.ocp import residual
 
     solver = controller.solver
-    fused = getattr(solver, "_update_sx", None)
+    fused = getattr(solver, "update_function", None)
     if fused is None:
         raise NativeUnsupportedError("controller: the C/GMRES solver exposes no fused update")
     apply = getattr(controller, "apply", "current")

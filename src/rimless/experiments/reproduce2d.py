@@ -43,12 +43,13 @@ from rimless.experiments.spec import Run, _known_controllers, runs_from_override
 from rimless.experiments.stats import MeanCI, mean_ci, paired
 from rimless.params import ParameterError
 
-#: NMPC input weights of Figs 6-9.  R = 0.03 is included to show the lower limit: with Table
-#: III's other settings NMPC falls there (and at 0.025) within two steps.
-R_GRID = (0.03, 0.035, 0.04, 0.045, 0.06, 0.08, 0.1, 0.2, 0.5, 1.0)
-#: The R values whose range makes Table IV's NMPC rows (the paper's undisturbed range,
-#: SR 0.073-0.078 and speed 0.759-0.782, is matched by ours over about this span).
-TABLE_R = (0.035, 0.1)
+#: NMPC input weights of Figs 6-9 (the paper does not list its grid).
+R_GRID = (0.005, 0.01, 0.015, 0.02, 0.03, 0.045, 0.06, 0.1, 0.2, 0.5, 1.0)
+#: The R values whose range makes Table IV's NMPC rows.  The paper's disturbed NMPC SR is lowest
+#: (0.084, Fig 10) at R = 0.045 and "monotonically decreases with increasing input weight"
+#: (Section 4.4), so 0.045 is the top of its grid; its range 0.084-0.107 spans a factor of
+#: about 1.3 in SR, which ours covers from R = 0.01.
+TABLE_R = (0.01, 0.045)
 R_REF = 0.045  # Table III, Fig 10
 #: OZC gain grid of the fair baseline (the paper's Kp = 5000, Kd = 90 included).
 KP_GRID = (100.0, 300.0, 1000.0, 3000.0, 5000.0)
@@ -671,14 +672,23 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
             sp = [(R, _ci(groups[(row, R)], "speed_mps").mean) for R in r_grid]
             fin = [(R, v) for R, v in sr if math.isfinite(v)]
             fsp = [(R, v) for R, v in sp if math.isfinite(v)]
-            inc = all(b[1] >= a[1] for a, b in zip(fin, fin[1:], strict=False))
-            dec = all(b[1] <= a[1] for a, b in zip(fin, fin[1:], strict=False))
-            sinc = all(b[1] >= a[1] for a, b in zip(fsp, fsp[1:], strict=False))
+
+            def trend(pts, lo=-math.inf, hi=math.inf) -> str:
+                v = [y for x, y in pts if lo - 1e-12 <= x <= hi + 1e-12]
+                if len(v) < 2:
+                    return "n/a"
+                if all(b >= a for a, b in zip(v, v[1:], strict=False)):
+                    return "increasing"
+                if all(b <= a for a, b in zip(v, v[1:], strict=False)):
+                    return "decreasing"
+                return "not monotone"
+
             w(f"- {text}: SR "
               + ", ".join(f"{v:.4f} (R={R:g})" for R, v in fin)
-              + f": {'increasing' if inc else 'decreasing' if dec else 'not monotone'} in R; "
-                f"speed {'increasing' if sinc else 'not monotone'} in R ("
-              + ", ".join(f"{v:.3f}" for _, v in fsp) + " m/s)."
+              + "; speed " + ", ".join(f"{v:.3f}" for _, v in fsp) + " m/s.  Over the whole "
+                f"grid SR is {trend(fin)} and speed {trend(fsp)} in R; over Table IV's span "
+                f"[{table_r[0]:g}, {table_r[1]:g}] SR is {trend(fin, *table_r)} and speed "
+                f"{trend(fsp, *table_r)}."
               + ("  Paper: SR and speed increase slightly with R." if row == "nmpc" else
                  "  Paper: SR decreases and speed increases monotonically with R."))
         fell = [R for R in r_grid if _n_ok(groups[("nmpc", R)]) == 0]
@@ -703,12 +713,14 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
       "11-12) and the NMPC's cost scaling (ERRATA 6), not from statistics.")
     spd = next((r for r in table if r["key"] == "nmpc" and r["quantity"] == "speed_mps"),
                None)
-    w(f"- Table IV's NMPC ranges depend on which R the paper swept, which it does not state; "
-      f"ours span R in [{table_r[0]:g}, {table_r[1]:g}], chosen because over it our "
-      f"undisturbed NMPC speed range"
-      + (f" ({_fmt(spd['ours_range_lo'])} - {_fmt(spd['ours_range_hi'])} m/s)" if spd else "")
-      + f" brackets the paper's (0.759 - 0.782 m/s); the figures span R = "
-        f"{min(r_grid):g} - {max(r_grid):g}.")
+    w(f"- Table IV's NMPC ranges depend on which R the paper swept, which it does not state. "
+      f"Its disturbed NMPC SR is lowest (0.084) at R = 0.045 (Fig 10) and decreases "
+      f"monotonically with R (Section 4.4), so R = 0.045 is the top of its grid; ours span R "
+      f"in [{table_r[0]:g}, {table_r[1]:g}]"
+      + (f", over which our undisturbed NMPC speed is {_fmt(spd['ours_range_lo'])} - "
+         f"{_fmt(spd['ours_range_hi'])} m/s against the paper's 0.759 - 0.782 m/s" if spd
+         else "")
+      + f"; the figures span R = {min(r_grid):g} - {max(r_grid):g}.")
     w("")
     w("## Files\n")
     w("`table4.csv`, `table4.md`, " + ", ".join(f"`{f}`" for f in figs)

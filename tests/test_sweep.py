@@ -186,8 +186,8 @@ def test_killing_a_worker_mid_sweep_still_gives_every_run_once(tmp_path, cluster
     assert victim not in client.run(os.getpid).values()  # the worker really died
     ids = _ids(tmp_path / "runs.parquet")
     assert sorted(ids) == sorted(r.id for r in runs)  # each exactly once
-    assert res.n_failed == 0
-    assert all(r["status"] == "ok" for r in read_runs(tmp_path))
+    errors = [r["error"] for r in read_runs(tmp_path) if r["status"] != "ok"]
+    assert res.n_failed == 0 and not errors, errors
 
 
 def test_killed_sweep_resumes_without_loss_or_duplicate(tmp_path):

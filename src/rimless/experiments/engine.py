@@ -25,6 +25,7 @@ Storage (crash safety)
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import logging
@@ -483,10 +484,11 @@ def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in
     try:
         for fut in ac:
             _, batch = in_flight.pop(fut.key)
-            if fut.status == "finished":
+            try:
+                # If the worker holding a finished result dies before we fetch it, the future
+                # turns "lost" and the scheduler recomputes it: result() waits for that.
                 rows = fut.result()
-            else:  # lost for good (e.g. KilledWorker after repeated worker deaths)
-                exc = fut.exception()
+            except (Exception, asyncio.CancelledError) as exc:  # lost for good: KilledWorker
                 rows = _error_rows(batch, f"{type(exc).__name__}: {exc}")
             fut.release()
             batcher.observe([r for r in rows if r.get("status") != "error"])

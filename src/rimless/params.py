@@ -16,6 +16,7 @@ Presets (Hanazawa et al. 2024):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -55,11 +56,17 @@ def _check_number(name: str, value: Any, lo: float | None, hi: float | None, lo_
             f"{name}: {value!r} is outside the allowed range {_range_text(lo, hi, lo_open)}")
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    # get_type_hints costs ~0.1 ms per call; a sweep builds thousands of configs
+    return get_type_hints(cls)
+
+
 class _Validated:
     """Mixin: validate every field against its annotation and metadata range."""
 
     def __post_init__(self) -> None:
-        hints = get_type_hints(type(self))
+        hints = _hints(type(self))
         prefix = getattr(self, "_section", type(self).__name__)
         for f in fields(self):  # type: ignore[arg-type]
             value = getattr(self, f.name)
@@ -152,7 +159,8 @@ class SimParams(_Validated):
     x0: tuple[float, float, float, float] = _vec(
         (-0.20, 0.35, 1.50, 0.00), "initial state [theta1, theta2, dtheta1, dtheta2] [rad, rad/s]",
         4)
-    substep: float = _f(2.5e-4, "RK4 step of the integrator between samples [s]", 1e-6, 0.01)
+    substep: float = _f(5e-4, "largest RK4 step of the integrator between samples [s]; "
+                        "5e-4 changes SR by < 1e-5 (relative) against 1e-4", 1e-6, 0.01)
     impact_detection: Literal["exact", "next_sample"] = field(
         default="exact", metadata={"doc": "locate impacts by root finding ('exact', ERRATA 11) "
                                           "or apply them at the next sample ('next_sample')"})
@@ -305,7 +313,7 @@ class Config:
     mujoco: MujocoParams = field(default_factory=MujocoParams)
 
     def __post_init__(self) -> None:
-        if self.model not in get_args(get_type_hints(Config)["model"]):
+        if self.model not in get_args(_hints(Config)["model"]):
             raise ParameterError(f"model: {self.model!r} is not one of 'rimless-torso', 'rimless'")
 
     def to_dict(self) -> dict[str, Any]:

@@ -10,6 +10,18 @@ compiled libraries loaded, native programs compiled into the disk cache), so the
 steady state a long sweep sees; the LocalCluster start-up is reported apart.  Batch sizes are
 the engine's automatic ones (about 1 s of work per task).  The machine's load average is
 printed too: on 2 cores the rates are only comparable on an otherwise idle machine.
+
+Recorded 2026-12-13 19:03 (2 vCPUs shared with other sessions, load 0.3-1.1), runs/s,
+two runs (``--runs-python 40``, 400 native runs):
+
+    path    controller  serial       2 workers    speed-up
+    python  ozc         4.43, 5.81   6.81, 10.91  1.54, 1.88
+    python  nmpc        5.19, 5.86   10.21, 10.31 1.97, 1.76
+    native  ozc         171, 224     308, 314     1.80, 1.40
+    native  nmpc        139, 154     225, 243     1.61, 1.58
+
+LocalCluster(2) start-up 0.4-0.6 s.  Earlier runs at load 3-4 (other sessions' jobs) showed
+no speed-up at all (x0.8-1.3): two workers need two idle cores.
 """
 
 from __future__ import annotations

@@ -245,7 +245,7 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     _report(out, table=table, cal=cal, sigma=sigma, ratio=sigma_ratio, seeds=len(eval_seeds),
             steps=steps, has_nmpc=has_nmpc, groups=groups, r_grid=r_grid, table_r=table_r,
             r_ref=r_ref, pair=pair, gains=gains, figs=figs, timings=timings,
-            workers=workers, scheduler=scheduler)
+            workers=workers, scheduler=scheduler, kp_grid=kp_grid, kd_grid=kd_grid)
     _write_text(out / "timings.json", json.dumps(timings, indent=2) + "\n")
     return Reproduce2D(out=out, wall_s=wall, sigma=sigma, nmpc=has_nmpc, table=table,
                        timings=timings)
@@ -531,7 +531,8 @@ def _verdict(ok: bool) -> str:
 
 
 def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, groups, r_grid,
-            table_r, r_ref, pair, gains, figs, timings, workers, scheduler) -> None:
+            table_r, r_ref, pair, gains, figs, timings, workers, scheduler, kp_grid,
+            kd_grid) -> None:
     L: list[str] = []
     w = L.append
     w("# Reproduction of Section 4 (2D walking) of Hanazawa et al. 2024\n")
@@ -625,7 +626,11 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
           f"{_fmt(paper_pt['rms'] if paper_pt else None, '.4f')} rad.  Lowest mean SR of "
           f"the grid (all seeds walking): Kp = {best['kp']:g}, Kd = {best['kd']:g}, SR "
           f"{best['sr']:.4f} [{_fmt(best['sr_lo'], '.4f')}, {_fmt(best['sr_hi'], '.4f')}], "
-          f"RMS {best['rms']:.4f} rad.")
+          f"RMS {best['rms']:.4f} rad"
+          + (" (at the edge of the grid: softer gains may do better still)."
+             if best["kp"] in (min(kp_grid), max(kp_grid)) or best["kd"] in (min(kd_grid),
+                                                                            max(kd_grid))
+             else "."))
         if "nmpc_ref" in gains:
             nm = gains["nmpc_ref"]
             bv = gains["best_vs_nmpc"]

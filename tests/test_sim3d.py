@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco is imported)
-from rimless.control.base import CONTROLLERS, _load_builtin
+from rimless.control import available_controllers
 from rimless.params import ParameterError, make_config
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.loop import run_walk3d
@@ -157,8 +157,7 @@ def test_passive_torso_falls_and_says_so():
 
 
 def _nmpc_available() -> bool:
-    _load_builtin()
-    return "nmpc" in CONTROLLERS
+    return "nmpc" in available_controllers()
 
 
 @pytest.mark.slow

@@ -414,18 +414,23 @@ def _flatten_toml(data: dict[str, Any], path: str) -> dict[str, Any]:
     return out
 
 
-def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a config TOML into a flat override dict (sections ``[robot]``, ``[nmpc]``...)."""
+def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
+    """Parse a TOML file; a missing, unreadable or malformed file is a one-line
+    :class:`ParameterError` naming the file (``what``: "config", "spec", ...)."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        return tomllib.loads(p.read_text())
     except FileNotFoundError:
-        raise ParameterError(f"{p}: config file not found") from None
+        raise ParameterError(f"{p}: {what} file not found") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise ParameterError(f"{p}: cannot read config file ({e})") from None
+        raise ParameterError(f"{p}: cannot read {what} file ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(f"{p}: malformed TOML ({e})") from None
-    return _flatten_toml(data, str(p))
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a config TOML into a flat override dict (sections ``[robot]``, ``[nmpc]``...)."""
+    return _flatten_toml(read_toml(path, "config"), str(path))
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,8 +4,10 @@ from rimless.control.base import (
     CONTROLLERS,
     ControlAction,
     Controller,
+    available_controllers,
     make_controller,
     register_controller,
 )
 
-__all__ = ["CONTROLLERS", "ControlAction", "Controller", "make_controller", "register_controller"]
+__all__ = ["CONTROLLERS", "ControlAction", "Controller", "available_controllers",
+           "make_controller", "register_controller"]

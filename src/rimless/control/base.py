@@ -74,6 +74,12 @@ def make_controller(config: Config, model: Any) -> Controller:
     return factory(config, model)
 
 
+def available_controllers() -> list[str]:
+    """Names in the registry, the built-in controllers included (their modules are imported)."""
+    _load_builtin()
+    return sorted(CONTROLLERS)
+
+
 def _load_builtin() -> None:
     # Importing the modules registers their controllers.
     import importlib

@@ -44,6 +44,7 @@ import pyarrow.parquet as pq
 
 from rimless.experiments.runner import METRIC_COLUMNS, run_batch
 from rimless.experiments.spec import Run
+from rimless.outputs import prepare_output_dir
 from rimless.params import SECTIONS, ParameterError
 
 RUNS_FILE = "runs.parquet"
@@ -389,13 +390,7 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
     if batch_size is not None and batch_size < 1:
         raise ParameterError(f"--batch-size: must be >= 1, got {batch_size}")
-    out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ParameterError(f"--out {out}: directory is not writable")
+    out = prepare_output_dir(out)
     keys = list(runs[0].settings) if runs else _default_keys()
     schema = row_schema(keys)
     if extra_columns:

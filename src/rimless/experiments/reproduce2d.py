@@ -41,6 +41,7 @@ from rimless.experiments.calibrate import (
 from rimless.experiments.engine import dask_client, sweep_rows
 from rimless.experiments.spec import Run, _known_controllers, runs_from_overrides
 from rimless.experiments.stats import MeanCI, mean_ci, paired
+from rimless.outputs import prepare_output_dir
 from rimless.params import ParameterError
 
 #: NMPC input weights of Figs 6-9 (the paper does not list its grid).
@@ -106,14 +107,6 @@ def _rel(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else math.inf
 
 
-def _check_out(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ParameterError(f"--out {out}: directory is not writable")
-
 
 def _write_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
@@ -176,7 +169,7 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
         raise ParameterError(f"--sigma-ratio: must be a number >= 0, got {sigma_ratio}")
     if workers < 1:
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
-    _check_out(out)
+    prepare_output_dir(out)
     has_nmpc = "nmpc" in _known_controllers()
     controllers = ["ozc", "nmpc"] if has_nmpc else ["ozc"]
     r_ref = R_REF if R_REF in r_grid else r_grid[len(r_grid) // 2]

@@ -29,12 +29,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rimless.params import SECTIONS, Config, ParameterError, make_config
+from rimless.params import SECTIONS, Config, ParameterError, make_config, read_toml
 
 #: Spec-level shorthands expanded before :func:`make_config` sees the overrides.
 ALIASES: dict[str, tuple[str, ...]] = {
@@ -160,25 +159,15 @@ def parse_spec(data: dict[str, Any], source: str = "spec") -> SweepSpec:
 
 def load_spec(path: str | Path) -> SweepSpec:
     """Read a sweep spec TOML file (errors name the file)."""
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{p}: spec file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ParameterError(f"{p}: cannot read spec file ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ParameterError(f"{p}: malformed TOML ({e})") from None
-    return parse_spec(data, str(p))
+    return parse_spec(read_toml(path, "spec"), str(path))
 
 
 def _known_controllers() -> set[str]:
     # make_controller loads the built-in controllers lazily; a sweep must know them before any
     # run starts, so load them the same way here.
-    from rimless.control.base import CONTROLLERS, _load_builtin
+    from rimless.control import available_controllers
 
-    _load_builtin()
-    return set(CONTROLLERS)
+    return set(available_controllers())
 
 
 def _with_where(where: str, overrides: dict[str, Any], controllers: set[str]) -> Config:

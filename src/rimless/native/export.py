@@ -29,6 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from rimless.outputs import prepare_output_dir
 from rimless.params import Config, ParameterError
 
 __all__ = ["EXPORTABLE", "export_c", "record_states"]
@@ -250,15 +251,7 @@ def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Pat
                              f"{', '.join(map(repr, EXPORTABLE))})")
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise ParameterError(f"--samples: expected an integer >= 1, got {samples!r}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ParameterError(f"--out {out}: exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ParameterError(f"--out {out}: directory is not writable")
+    out = prepare_output_dir(out)
     model = build_model(config.model, config.robot, config.ground)
     if not model.has_torso:
         raise ParameterError(f"model: controller {config.controller!r} needs the model "

@@ -156,10 +156,9 @@ def _version() -> str:
 
 def available_controllers() -> list[str]:
     """Names in the controller registry (the built-in modules that exist are imported)."""
-    from rimless.control import base
+    from rimless.control import available_controllers as names
 
-    base._load_builtin()
-    return sorted(base.CONTROLLERS)
+    return names()
 
 
 def _field_of(message: str) -> str:

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from rimless.outputs import prepare_output_dir
 from rimless.params import ParameterError
 
 #: NMPC settings of the 3D runs on top of the paper-3d preset (Table VII).  The preset's horizon
@@ -147,20 +148,14 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
         Simulated seconds per walk (paper: 20).
     """
     import rimless.sim3d  # noqa: F401
-    from rimless.control.base import CONTROLLERS, _load_builtin
+    from rimless.control import available_controllers
     from rimless.experiments.spec import runs_from_overrides
 
     out = Path(out)
     if seeds < 2:
         raise ParameterError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ParameterError(f"--out {out}: cannot create directory ({e.strerror})") from None
-    if not os.access(out, os.W_OK):
-        raise ParameterError(f"--out {out}: directory is not writable")
-    _load_builtin()
-    has_nmpc = "nmpc" in CONTROLLERS
+    prepare_output_dir(out)
+    has_nmpc = "nmpc" in available_controllers()
     ctrls = ["ozc", "nmpc", "nmpc-preset"] if has_nmpc else ["ozc"]
     t0 = time.perf_counter()
     base = {"preset": "paper-3d", "sim.duration": float(duration)}

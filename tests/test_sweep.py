@@ -66,6 +66,7 @@ def test_expansion_is_the_cartesian_product_with_ids_from_full_settings():
     ('[grid]\n', "empty grid"),
     ('[base]\ncontroller = "pid"\n', "controller"),
     ('seeds = []\n', "seeds"),
+    ('simulator = "4d"\n', "simulator"),
 ])
 def test_bad_spec_fails_before_any_run_with_one_line(tmp_path, text, needle):
     spec = tmp_path / "bad.toml"
@@ -135,6 +136,31 @@ def test_common_random_numbers_same_disturbance_for_both_controllers(tmp_path):
         seen.append(set(k[on_grid].astype(int)))
     assert len(seen[0] & seen[1]) > 20
     assert np.any(seq[:20] != 0)
+
+
+def test_sweep_cli_runs_a_3d_spec_in_mujoco(tmp_path):
+    spec = tmp_path / "s3d.toml"
+    spec.write_text('name = "s3d"\nsimulator = "3d"\n[base]\ncontroller = "ozc"\n'
+                    '"sim.duration" = 1.0\n[grid]\nterrain = ["flat", "1"]\n')
+    out = tmp_path / "out"
+    r = subprocess.run([PY, "-m", "rimless.cli", "sweep", str(spec), "--out", str(out),
+                        "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["executor"] == "serial" and summary["done"] == 2
+    rows = read_runs(out)
+    runs = expand(parse_spec({"simulator": "3d", "base": {"controller": "ozc",
+                                                          "sim.duration": 1.0},
+                              "grid": {"terrain": ["flat", "1"]}}))
+    assert sorted(r["id"] for r in rows) == sorted(x.id for x in runs)
+    for row in rows:
+        assert row["status"] == "ok", row["error"]
+        assert 0.05 < row["specific_resistance"] < 1.0
+        # MuJoCo's columns: the 3D batch function ran, with the paper-3d preset by default
+        assert row["roll_max_rad"] is not None and row["mujoco.terrain"] in ("flat", "1")
+        assert row["robot.I2"] == make_config("paper-3d").robot.I2
+    # the same settings in the 2D simulator are another run, with another id
+    assert runs[0].id != run_id(runs[0].settings)
 
 
 # ------------------------------------------------------------------------------ executors

@@ -220,14 +220,16 @@ def sweep(
 ) -> None:
     """Run a sweep: every run of SPEC to DIR/runs.parquet (one row per run)."""
     from rimless.experiments.engine import run_sweep
-    from rimless.experiments.spec import expand, load_spec
+    from rimless.experiments.spec import expand, load_spec, simulator_batch
 
     try:
         sp = load_spec(spec)
         runs = expand(sp)
+        batch_fn, extra_columns = simulator_batch(sp.simulator)
         result = run_sweep(runs, out or Path("sweeps") / sp.name, workers=workers,
                            scheduler=scheduler, resume=resume, batch_size=batch_size,
-                           save_traj=save_traj, label=sp.name)
+                           save_traj=save_traj, label=sp.name, batch_fn=batch_fn,
+                           extra_columns=extra_columns)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

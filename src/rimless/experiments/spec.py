@@ -16,12 +16,18 @@ A spec has
 ``seeds``
     ``[0, 1, 2]`` or ``{count = K, start = 0}``: every point is run once per seed
     (``sim.seed``).  Without ``seeds`` the base's ``sim.seed`` is used.
+``simulator``
+    ``"2d"`` (default: the event-driven hybrid simulator, :mod:`rimless.sim`) or ``"3d"``
+    (MuJoCo, :mod:`rimless.sim3d`; the runs' default preset is then ``paper-3d``).  The
+    engine's batch function and extra row columns follow it (:func:`simulator_batch`).
 
 Expansion builds and validates every run's :class:`~rimless.params.Config` before anything
 runs, so an unknown field, a bad value or an empty grid is one :class:`ParameterError` naming it.
 A run's id is the first 16 hex digits of the sha256 of the canonical JSON of its flattened
-settings (:meth:`Config.flat`, which includes ``sim.seed``): the same settings always give the
-same id, whichever spec produced them.
+settings (:meth:`Config.flat`, which includes ``sim.seed``), plus ``simulator`` when it is not
+``"2d"`` (so a 3D run never takes the id of the 2D run of the same settings, and 2D ids are
+those of the settings alone): the same settings always give the same id, whichever spec
+produced them.
 """
 
 from __future__ import annotations
@@ -29,9 +35,10 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from rimless.params import SECTIONS, Config, ParameterError, make_config, read_toml
 
@@ -40,15 +47,22 @@ ALIASES: dict[str, tuple[str, ...]] = {
     "disturbance_std": ("sim.disturbance_std_contact", "sim.disturbance_std_hip"),
     "seed": ("sim.seed",),
 }
-_TOP_KEYS = {"name", "base", "grid", "list", "seeds", "description"}
+_TOP_KEYS = {"name", "base", "grid", "list", "seeds", "description", "simulator"}
+
+Simulator = Literal["2d", "3d"]
+SIMULATORS: tuple[str, ...] = get_args(Simulator)
+#: The preset a run starts from when its overrides name none.
+DEFAULT_PRESET: dict[str, str] = {"2d": "paper-2d", "3d": "paper-3d"}
 
 
 @dataclass(frozen=True)
 class Run:
-    """One run of a sweep: its id and its full flattened settings (``Config.flat()``)."""
+    """One run of a sweep: its id, its full flattened settings (``Config.flat()``) and the
+    simulator that runs it."""
 
     id: str
     settings: dict[str, Any]
+    simulator: Simulator = "2d"
 
     @property
     def seed(self) -> int:
@@ -64,11 +78,15 @@ class SweepSpec:
     grid: dict[str, list[Any]] = field(default_factory=dict)
     points: list[dict[str, Any]] = field(default_factory=list)
     seeds: list[int] | None = None
+    simulator: Simulator = "2d"
     source: str = "spec"
 
 
-def run_id(settings: dict[str, Any]) -> str:
-    """sha256 (first 16 hex digits) of the canonical JSON of the flattened settings."""
+def run_id(settings: dict[str, Any], simulator: Simulator = "2d") -> str:
+    """sha256 (first 16 hex digits) of the canonical JSON of the flattened settings (with
+    ``simulator`` added unless it is ``"2d"``)."""
+    if simulator != "2d":
+        settings = {**settings, "simulator": simulator}
     text = json.dumps(settings, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -151,10 +169,14 @@ def parse_spec(data: dict[str, Any], source: str = "spec") -> SweepSpec:
     if "list" in data and not points:
         raise ParameterError(f"{source}: list: empty list of points")
     seeds = _seeds(data["seeds"], "seeds") if "seeds" in data else None
+    simulator = data.get("simulator", "2d")
+    if simulator not in SIMULATORS:
+        raise ParameterError(f"simulator: {simulator!r} is not one of "
+                             f"{', '.join(map(repr, SIMULATORS))}")
     name = data.get("name", Path(source).stem if source != "spec" else "sweep")
     return SweepSpec(name=str(name), base=_flatten_table(base, "base"), grid=grid,
                      points=[_flatten_table(p, f"list[{i}]") for i, p in enumerate(points)],
-                     seeds=seeds, source=source)
+                     seeds=seeds, simulator=simulator, source=source)
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -170,9 +192,10 @@ def _known_controllers() -> set[str]:
     return set(available_controllers())
 
 
-def _with_where(where: str, overrides: dict[str, Any], controllers: set[str]) -> Config:
+def _with_where(where: str, overrides: dict[str, Any], controllers: set[str],
+                preset: str = "paper-2d") -> Config:
     try:
-        cfg = make_config("paper-2d", overrides)
+        cfg = make_config(preset, overrides)
         if cfg.controller not in controllers:
             raise ParameterError(f"controller: {cfg.controller!r} is not one of "
                                  f"{', '.join(map(repr, sorted(controllers)))}")
@@ -206,21 +229,36 @@ def expand(spec: SweepSpec) -> list[Run]:
                         raise ParameterError("seeds: given both as `seeds` and as a grid/list "
                                              "field sim.seed")
                     over["sim.seed"] = seed
-                cfg = _with_where(where, over, controllers)
+                cfg = _with_where(where, over, controllers, DEFAULT_PRESET[spec.simulator])
                 settings = cfg.flat()
-                rid = run_id(settings)
+                rid = run_id(settings, spec.simulator)
                 if rid not in seen:
                     seen.add(rid)
-                    runs.append(Run(id=rid, settings=settings))
+                    runs.append(Run(id=rid, settings=settings, simulator=spec.simulator))
     return runs
 
 
 def runs_from_overrides(points: list[dict[str, Any]], seeds: list[int] | None = None, *,
-                        base: dict[str, Any] | None = None) -> list[Run]:
+                        base: dict[str, Any] | None = None,
+                        simulator: Simulator = "2d") -> list[Run]:
     """Programmatic sweeps (reproductions, calibration): ``base`` plus each point, per seed."""
     return expand(SweepSpec(base=dict(base or {}), points=[dict(p) for p in points] or [],
-                            seeds=seeds))
+                            seeds=seeds, simulator=simulator))
 
 
-__all__ = ["ALIASES", "Run", "SweepSpec", "expand", "expand_aliases", "load_spec", "parse_spec",
-           "run_id", "runs_from_overrides"]
+def simulator_batch(simulator: Simulator) -> tuple[Callable[..., list[dict[str, Any]]],
+                                                   dict[str, str] | None]:
+    """The engine's ``(batch_fn, extra_columns)`` for ``simulator`` (see
+    :func:`rimless.experiments.engine.run_sweep`)."""
+    if simulator == "3d":
+        # imported here: sim3d builds on the experiments package, not the other way round
+        from rimless.sim3d.reproduce3d import EXTRA_COLUMNS, run_batch3d
+
+        return run_batch3d, EXTRA_COLUMNS
+    from rimless.experiments.runner import run_batch
+
+    return run_batch, None
+
+
+__all__ = ["ALIASES", "SIMULATORS", "Run", "SweepSpec", "expand", "expand_aliases", "load_spec",
+           "parse_spec", "run_id", "runs_from_overrides", "simulator_batch"]

@@ -69,11 +69,13 @@ EXTRA_COLUMNS = {"roll_max_rad": "float", "yaw_max_rad": "float", "lateral_drift
 
 
 # ------------------------------------------------------------------------------ one run
-def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> dict[str, Any]:
+def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None,
+                   traj_dir: str | None = None) -> dict[str, Any]:
     """Simulate one flattened settings dict (``Config.flat()``) in 3D; return its row.
 
     The row has the engine's columns (:func:`rimless.experiments.runner.run_one`) plus
-    :data:`EXTRA_COLUMNS`.  Never raises: a run that fails is a row with status "error".
+    :data:`EXTRA_COLUMNS`; with ``traj_dir`` the trajectory is saved to ``traj_dir/ID.npz``.
+    Never raises: a run that fails is a row with status "error".
     """
     import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco)
     from rimless.experiments.runner import (
@@ -95,6 +97,9 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> di
         md = traj.metadata
         row.update(error=md.get("error"), reason=md.get("reason", ""),
                    **{k: float(md[k]) for k in EXTRA_COLUMNS if k != "reason"})
+        if traj_dir is not None:
+            Path(traj_dir).mkdir(parents=True, exist_ok=True)
+            traj.save(Path(traj_dir) / f"{rid}.npz")
     except Exception as e:  # a failing run is a row, never the end of the sweep
         row.update({k: None for k in (*METRIC_COLUMNS, *EXTRA_COLUMNS)})
         msg = f"{type(e).__name__}: {e}".strip().splitlines()
@@ -103,9 +108,10 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None) -> di
     return row
 
 
-def run_batch3d(batch: list[tuple[str, dict[str, Any]]]) -> list[dict[str, Any]]:
-    """A batch of ``(id, settings)`` in order (one Dask task)."""
-    return [run_walk3d_row(s, run_id=rid) for rid, s in batch]
+def run_batch3d(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | None = None
+                ) -> list[dict[str, Any]]:
+    """A batch of ``(id, settings)`` in order (one Dask task); the engine's ``batch_fn``."""
+    return [run_walk3d_row(s, run_id=rid, traj_dir=traj_dir) for rid, s in batch]
 
 
 # ------------------------------------------------------------------------------ pipeline
@@ -163,7 +169,7 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
     groups: dict[tuple, list] = {}
 
     def add(key: tuple, points: list[dict[str, Any]]) -> None:
-        groups[key] = runs_from_overrides(points, base=base)
+        groups[key] = runs_from_overrides(points, base=base, simulator="3d")
 
     for c in ctrls:
         for terr in (*FIXED, *randoms):

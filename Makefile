@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
-SEEDS  ?= 5
+SEEDS  ?= 20
 
 .PHONY: setup reproduce walk test test-fast lint bench clean
 

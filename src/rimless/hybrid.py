@@ -14,6 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from rimless.codegen import CompiledFunction
 from rimless.model import WalkerModel
 
 
@@ -73,9 +74,13 @@ class WalkerHybridSystem:
         q = x[: model.n_q]
         n = ca.DM(model.ground_normal())
         self.guard = ca.Function("guard", [x], [ca.dot(n, model.front_foot(q))], ["x"], ["g"])
-        self._back = ca.Function("back_guard", [x], [ca.dot(n, model.back_foot(q))])
-        self._hub_height = ca.Function("hub_height", [x], [ca.dot(n, model.hub(q))])
-        self._normal = np.asarray(n).ravel()
+        #: heights of the hub and of the rear foot above the ground line, and the hub offset from
+        #: the stance foot: what terminal_status and base_position need, in one function
+        self.checks = ca.Function("checks", [x], [ca.dot(n, model.hub(q)),
+                                                  ca.dot(n, model.back_foot(q)), model.hub(q)],
+                                  ["x"], ["hub_height", "back_height", "hub"])
+        # called at every recorded row: compiled, as a CasADi call from Python costs ~15 us
+        self._checks = CompiledFunction(self.checks)
 
     def reset(self, x: np.ndarray, foot: np.ndarray) -> Reset:
         r = self.model.impact(x)
@@ -90,11 +95,13 @@ class WalkerHybridSystem:
         # torso at or below horizontal (its centre of mass no higher than the hub)
         if self.model.has_torso and abs(x[1]) >= 0.5 * np.pi:
             return "fell"
-        if float(self._hub_height(x)) <= 0.0:
+        hub_height, back_height, _ = self._checks.call_into((np.ascontiguousarray(x, float),))
+        if hub_height[0] <= 0.0:
             return "fell"
-        if x[nq] < 0.0 and float(self._back(x)) <= 0.0:
+        if x[nq] < 0.0 and back_height[0] <= 0.0:
             return "stalled"
         return None
 
     def base_position(self, x: np.ndarray, foot: np.ndarray) -> np.ndarray:
-        return np.asarray(foot, float) + np.asarray(self.model.hub(x[: self.model.n_q])).ravel()
+        hub = self._checks.call_into((np.ascontiguousarray(x, float),))[2]
+        return np.asarray(foot, float) + hub

@@ -187,11 +187,9 @@ class NativeProgram:
 
         x = ca.SX.sym("x", n_x)
         q, dq = x[:n_q], x[n_q:]
-        normal = ca.DM(model.ground_normal())
         # Terminal checks of WalkerHybridSystem.terminal_status and its base position.
-        aux = ca.Function("nw_aux", [x], [ca.dot(normal, model.hub(q)),
-                                          ca.dot(normal, model.back_foot(q)), model.hub(q)],
-                          ["x"], ["hub_height", "back_height", "hub"])
+        aux = ca.Function("nw_aux", [x], system.checks(x), ["x"],
+                          ["hub_height", "back_height", "hub"])
         dqa_plus, impulse = model.impact_map(q, dq)
         q_new = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, n_q)))
         impact = ca.Function("nw_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,

@@ -64,6 +64,16 @@ def test_reproduce_2d_tiny_writes_every_file(tmp_path):
     assert again.table == res.table
 
 
+def test_gain_report_says_whether_the_best_gains_sit_on_the_grid_edge():
+    from rimless.experiments.reproduce2d import _grid_position
+
+    kp, kd = (25.0, 100.0, 5000.0), (5.0, 15.0, 90.0)
+    assert "inside the grid" in _grid_position({"kp": 100.0, "kd": 15.0}, kp, kd)
+    edge = _grid_position({"kp": 25.0, "kd": 90.0}, kp, kd)
+    assert "edge" in edge and "lowest Kp" in edge and "highest Kd" in edge
+    assert "Kp" not in _grid_position({"kp": 100.0, "kd": 5.0}, kp, kd).split("at its")[1]
+
+
 @pytest.mark.parametrize("args", [["4d"], ["2d", "--seeds", "1"], ["2d", "--sigma", "-1"]])
 def test_reproduce_bad_arguments_exit_2_with_one_line(tmp_path, args):
     r = subprocess.run([PY, "-m", "rimless.cli", "reproduce", *args, "--out",

@@ -52,9 +52,12 @@ R_GRID = (0.005, 0.01, 0.015, 0.02, 0.03, 0.045, 0.06, 0.1, 0.2, 0.5, 1.0)
 #: about 1.3 in SR, which ours covers from R = 0.01.
 TABLE_R = (0.01, 0.045)
 R_REF = 0.045  # Table III, Fig 10
-#: OZC gain grid of the fair baseline (the paper's Kp = 5000, Kd = 90 included).
-KP_GRID = (100.0, 300.0, 1000.0, 3000.0, 5000.0)
-KD_GRID = (15.0, 45.0, 90.0)
+#: OZC gain grid of the fair baseline (the paper's Kp = 5000, Kd = 90 included).  It reaches
+#: down to Kp = 25, Kd = 5 so that the lowest disturbed SR is an interior point: at the
+#: calibrated sigma (20 seeds) it is Kp = 100, Kd = 15, and softer gains cost more again as the
+#: torso swings far and some seeds fall (at Kp = 25 or Kd = 5; below Kp = 25 most fall).
+KP_GRID = (25.0, 50.0, 100.0, 300.0, 1000.0, 3000.0, 5000.0)
+KD_GRID = (5.0, 10.0, 15.0, 25.0, 45.0, 90.0)
 PAPER_GAINS = (5000.0, 90.0)
 
 #: Table IV and Sections 4.3-4.4 of the paper: (SR, speed); NMPC rows are (lo, hi) ranges, and
@@ -498,6 +501,12 @@ def _gain_sweep(out: Path, groups, has_nmpc, r_grid, kp_grid, kd_grid, n_seeds, 
                             f"{n_seeds} seeds)")
     res: dict[str, Any] = {"points": points}
     complete = [p for p in points if p["controller"] == "ozc" and p["n_ok"] == n_seeds]
+    # gain sets where some seeds fell or stalled: their mean SR is over the survivors only, so
+    # they are left out of the search for the lowest SR (and counted in the report)
+    partial = [p for p in points if p["controller"] == "ozc" and p["n_ok"] < n_seeds]
+    res["excluded_ozc"] = {"gain_sets": len(partial),
+                           "runs_not_ok": sum(n_seeds - p["n_ok"] for p in partial),
+                           "labels": [p["label"] for p in partial]}
     if complete:
         best = min(complete, key=lambda p: p["sr"])
         res["best_ozc"] = best
@@ -519,6 +528,17 @@ def _gain_sweep(out: Path, groups, has_nmpc, r_grid, kp_grid, kd_grid, n_seeds, 
 
 
 # ------------------------------------------------------------------------------ report
+def _grid_position(best: dict[str, Any], kp_grid, kd_grid) -> str:
+    """Where the lowest-SR gain set sits in the grid, as the end of a sentence."""
+    sides = [f"{'lowest' if v == min(grid) else 'highest'} {name}"
+             for name, v, grid in (("Kp", best["kp"], kp_grid), ("Kd", best["kd"], kd_grid))
+             if len(grid) > 1 and v in (min(grid), max(grid))]
+    if sides:
+        return (f" (on the edge of the grid, at its {' and '.join(sides)}: gains beyond it "
+                f"may do better still).")
+    return " (inside the grid: softer and stiffer Kp and Kd were tested around it)."
+
+
 def _verdict(ok: bool) -> str:
     return "reproduces" if ok else "does not reproduce"
 
@@ -619,11 +639,13 @@ def _report(out: Path, *, table, cal, sigma, ratio, seeds, steps, has_nmpc, grou
           f"{_fmt(paper_pt['rms'] if paper_pt else None, '.4f')} rad.  Lowest mean SR of "
           f"the grid (all seeds walking): Kp = {best['kp']:g}, Kd = {best['kd']:g}, SR "
           f"{best['sr']:.4f} [{_fmt(best['sr_lo'], '.4f')}, {_fmt(best['sr_hi'], '.4f')}], "
-          f"RMS {best['rms']:.4f} rad"
-          + (" (at the edge of the grid: softer gains may do better still)."
-             if best["kp"] in (min(kp_grid), max(kp_grid)) or best["kd"] in (min(kd_grid),
-                                                                            max(kd_grid))
-             else "."))
+          f"RMS {best['rms']:.4f} rad" + _grid_position(best, kp_grid, kd_grid))
+        ex = gains.get("excluded_ozc", {})
+        if ex.get("gain_sets"):
+            w(f"{ex['gain_sets']} of {len(kp_grid) * len(kd_grid)} gain sets (Kp/Kd "
+              f"{', '.join(ex['labels'])}) had seeds that did not finish the walk "
+              f"({ex['runs_not_ok']} runs in all, status not ok) and are left out of that "
+              f"search.")
         if "nmpc_ref" in gains:
             nm = gains["nmpc_ref"]
             bv = gains["best_vs_nmpc"]

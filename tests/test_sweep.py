@@ -98,6 +98,33 @@ def test_failing_run_is_an_error_row_and_the_sweep_goes_on(tmp_path):
     assert rows[bad[0].id]["status"] == "error" and "torso" in rows[bad[0].id]["error"]
 
 
+def test_resume_reruns_error_rows_and_keeps_each_id_once(tmp_path, monkeypatch):
+    import rimless.experiments.runner as runner
+
+    runs = runs_from_overrides([SHORT], [1, 2, 3, 4])
+    real = runner._simulate
+
+    def flaky(settings):  # seeds 2 and 3 raise, as a run hit by a transient failure would
+        if settings["sim.seed"] in (2, 3):
+            raise RuntimeError("transient failure")
+        return real(settings)
+
+    monkeypatch.setattr(runner, "_simulate", flaky)
+    first = run_sweep(runs, tmp_path / "s", progress=False, batch_size=1)
+    assert (first.n_done, first.n_failed) == (4, 2)
+    monkeypatch.setattr(runner, "_simulate", real)
+    again = run_sweep(runs, tmp_path / "s", resume=True, progress=False, batch_size=1)
+    assert (again.n_skipped, again.n_done, again.n_failed) == (2, 2, 0)
+    ids = _ids(tmp_path / "s" / "runs.parquet")
+    assert len(ids) == len(set(ids)) == 4 and set(ids) == {r.id for r in runs}
+    rows = read_runs(tmp_path / "s")
+    assert all(r["status"] == "ok" and r["error"] is None for r in rows)
+    fresh = run_sweep(runs, tmp_path / "fresh", progress=False)
+    assert fresh.n_failed == 0 and _strip(rows) == _strip(read_runs(tmp_path / "fresh"))
+    # nothing left to retry: a further resume runs nothing
+    assert run_sweep(runs, tmp_path / "s", resume=True, progress=False).n_done == 0
+
+
 def test_store_never_loses_or_duplicates_on_a_crash_between_merge_and_cleanup(tmp_path):
     runs = runs_from_overrides([SHORT], [1, 2, 3])
     rows = [run_one(r.settings, run_id=r.id) for r in runs]

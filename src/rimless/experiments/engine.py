@@ -18,9 +18,13 @@ Storage (crash safety)
     temporary file and renamed over ``runs.parquet``; only then are the merged parts deleted.
     A crash at any point leaves ``runs.parquet`` (possibly older) and whole parts, never a
     corrupt file; a killed sweep loses only the batches in flight.  ``resume=True`` reads the
-    ids of both and skips them.  A run whose simulation raises is a row with status "error"
-    (see :func:`rimless.experiments.runner.run_one`); a batch lost for good (a worker killed
-    more often than the scheduler allows) gives error rows too, so the sweep always ends.
+    ids of both and skips them, except ids whose row has status "error": those runs are run
+    again and their new row replaces the old one.  Where an id has several rows, the newest
+    wins (``runs.parquet`` first, then the parts in the order they were written), so a merged
+    ``runs.parquet`` holds each id exactly once.  A run whose simulation raises is a row with
+    status "error" (see :func:`rimless.experiments.runner.run_one`); a batch lost for good (a
+    worker killed more often than the scheduler allows) gives error rows too, so the sweep
+    always ends.
 """
 
 from __future__ import annotations
@@ -145,12 +149,22 @@ class ResultStore:
     def has_results(self) -> bool:
         return self.runs_path.exists() or bool(self.part_files())
 
+    def sources(self) -> list[Path]:
+        """``runs.parquet`` and the parts, oldest first (the order in which rows supersede)."""
+        return ([self.runs_path] if self.runs_path.exists() else []) + self.part_files()
+
     def existing_ids(self) -> set[str]:
-        ids: set[str] = set()
-        for p in ([self.runs_path] if self.runs_path.exists() else []) + self.part_files():
+        return set(self.latest_status())
+
+    def latest_status(self) -> dict[str, str | None]:
+        """id -> status of its newest stored row."""
+        status: dict[str, str | None] = {}
+        for p in self.sources():
             with contextlib.suppress(FileNotFoundError):
-                ids.update(pq.read_table(p, columns=["id"]).column("id").to_pylist())
-        return ids
+                t = pq.read_table(p, columns=["id", "status"])
+                status.update(zip(t.column("id").to_pylist(), t.column("status").to_pylist(),
+                                  strict=True))
+        return status
 
     def add(self, rows: list[dict[str, Any]]) -> None:
         """Write ``rows`` as one part file (atomically)."""
@@ -164,7 +178,7 @@ class ResultStore:
     def consolidate(self) -> int:
         """Merge the parts into ``runs.parquet`` (dedup by id, sorted by id); return its rows."""
         parts = self.part_files()
-        sources = ([self.runs_path] if self.runs_path.exists() else []) + parts
+        sources = self.sources()
         if not sources:
             return 0
         if not parts:
@@ -172,13 +186,7 @@ class ResultStore:
         tables = _read_tables(sources)
         if not tables:
             return 0
-        table = pa.concat_tables(tables, promote_options="permissive")
-        ids = table.column("id").to_pylist()
-        first: dict[str, int] = {}
-        for i, rid in enumerate(ids):
-            first.setdefault(rid, i)
-        order = sorted(first, key=str)
-        table = table.take(pa.array([first[r] for r in order], pa.int64()))
+        table = _newest_per_id(pa.concat_tables(tables, promote_options="permissive"))
         _atomic_write_table(table, self.runs_path)
         for p in parts:  # deleted only once runs.parquet holds their rows
             with contextlib.suppress(FileNotFoundError):
@@ -186,6 +194,12 @@ class ResultStore:
         with contextlib.suppress(OSError):
             self.parts_dir.rmdir()
         return table.num_rows
+
+
+def _newest_per_id(table: pa.Table) -> pa.Table:
+    """The last row of each id (rows are in the order they were stored), sorted by id."""
+    last = {rid: i for i, rid in enumerate(table.column("id").to_pylist())}
+    return table.take(pa.array([last[r] for r in sorted(last, key=str)], pa.int64()))
 
 
 def _read_tables(paths: list[Path]) -> list[pa.Table]:
@@ -197,19 +211,13 @@ def _read_tables(paths: list[Path]) -> list[pa.Table]:
 
 
 def read_runs(out: str | Path) -> list[dict[str, Any]]:
-    """All rows of a sweep directory (``runs.parquet`` and unmerged parts), one per id."""
+    """All rows of a sweep directory (``runs.parquet`` and unmerged parts), one per id (its
+    newest row), sorted by id."""
     store = ResultStore(Path(out), pa.schema([]))
-    sources = ([store.runs_path] if store.runs_path.exists() else []) + store.part_files()
-    if not sources:
-        return []
-    tables = _read_tables(sources)
+    tables = _read_tables(store.sources())
     if not tables:
         return []
-    table = pa.concat_tables(tables, promote_options="permissive")
-    rows: dict[str, dict[str, Any]] = {}
-    for r in table.to_pylist():
-        rows.setdefault(r["id"], r)
-    return [rows[k] for k in sorted(rows)]
+    return _newest_per_id(pa.concat_tables(tables, promote_options="permissive")).to_pylist()
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -363,7 +371,8 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     scheduler : str, optional
         ``tcp://HOST:PORT`` of an existing Dask scheduler.
     resume : bool
-        Skip runs whose id is already stored.
+        Skip runs whose id is already stored, unless its row has status "error" (a run that
+        raised, or a batch lost with its worker): those are run again.
     batch_size : int, optional
         Runs per task (default: sized to about ``task_s`` seconds of work, see
         :class:`Batcher`).
@@ -400,7 +409,8 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     if store.has_results() and not resume:
         raise ParameterError(f"--out {out}: already holds {RUNS_FILE}; pass --resume to "
                              f"continue it or choose another directory")
-    done_ids = store.existing_ids() if resume else set()
+    done_ids = ({rid for rid, st in store.latest_status().items() if st != "error"}
+                if resume else set())
     pending = [r for r in runs if r.id not in done_ids]
     n_skipped = len(runs) - len(pending)
     traj_dir = str(out / "traj") if save_traj else None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import subprocess
 import sys
 
@@ -82,9 +81,3 @@ def test_reproduce_bad_arguments_exit_2_with_one_line(tmp_path, args):
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
-@pytest.mark.skipif(importlib.util.find_spec("rimless.sim3d.reproduce3d") is not None,
-                    reason="the 3D reproduction exists")
-def test_reproduce_3d_without_its_module_is_a_one_line_error(tmp_path):
-    r = subprocess.run([PY, "-m", "rimless.cli", "reproduce", "3d", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "3d" in r.stderr and len(r.stderr.strip().splitlines()) == 1

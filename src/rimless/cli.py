@@ -266,13 +266,8 @@ def reproduce(
         if seeds < 2:
             raise UsageError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
         if which == "3d":
-            try:
-                from rimless.sim3d.reproduce3d import reproduce_3d
-            except ModuleNotFoundError as e:
-                if not (e.name or "").startswith("rimless"):
-                    raise
-                raise UsageError("reproduce 3d: not available yet (rimless.sim3d.reproduce3d "
-                                 "is missing)") from None
+            from rimless.sim3d.reproduce3d import reproduce_3d
+
             reproduce_3d(out=out or Path("repro-3d"), seeds=seeds, workers=workers,
                          scheduler=scheduler)
             return

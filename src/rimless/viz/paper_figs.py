@@ -167,9 +167,16 @@ def sr_vs_tracking(path: str | Path, points: Sequence[dict[str, Any]], *, title:
         ax.errorbar(xs, ys, yerr=yerr, fmt="o" if ctrl == "ozc" else "s-", ms=4, capsize=2,
                     color=COLORS[ctrl], lw=0.8, label=LABELS[ctrl] + (
                         " (Kp, Kd grid)" if ctrl == "ozc" else " (R grid)"))
-        # NMPC points crowd together: label the ends and the paper's R only
-        labelled = pts if ctrl == "ozc" else [pts[0], pts[-1]] + [p for p in pts
-                                                                  if p.get("paper")]
+        # 40-odd gain sets crowd the plot: label the paper's setting and the OZC Pareto front
+        # (no other gain set has both a lower error and a lower SR); NMPC: its grid's ends
+        front, best = [], math.inf
+        for p in pts:  # sorted by rms
+            if p["sr"] < best:
+                front.append(p)
+                best = p["sr"]
+        labelled = (front if ctrl == "ozc" else [pts[0], pts[-1]]) + [
+            p for p in pts if p.get("paper")]
+        labelled = list({id(p): p for p in labelled}.values())
         for p in labelled:
             ax.annotate(p["label"], (p["rms"], p["sr"]), fontsize=6, xytext=(3, 3),
                         textcoords="offset points", color=COLORS[ctrl])

@@ -22,7 +22,6 @@ def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
     # the last row at or before each frame time (rows are monotone in t)
     rows = np.searchsorted(traj.t, times, side="right") - 1
     has_torso = traj.x.shape[1] >= 4
-    nq = traj.x.shape[1] // 2
     xs = traj.hub[:, 0]
     span = (xs.min() - 2 * l1, xs.max() + 2 * l1)
     fig, ax = plt.subplots(figsize=(6.4, 2.8), dpi=80)
@@ -57,5 +56,4 @@ def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
             n += 1
     plt.close(fig)
     os.replace(tmp, path)
-    del nq
     return n

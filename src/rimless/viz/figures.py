@@ -9,7 +9,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 
 def paper_style(ax) -> None:
@@ -57,4 +56,3 @@ def plot_walk(traj, path: str | Path, *, theta2d: float | None = None, title: st
 
 
 __all__ = ["paper_style", "plot_walk", "save_figure"]
-_ = np

@@ -26,36 +26,16 @@ from pathlib import Path
 
 import numpy as np
 
-from rimless.control import make_controller
+from rimless.control import RecordingController, make_controller
 from rimless.model import build_model
 from rimless.params import make_config
 from rimless.server.client import ControllerClient, parse_url
 from rimless.sim import simulate
 
 
-class _Recorder:
-    """Wraps a controller and records what the simulator asked and what it got."""
-
-    def __init__(self, inner) -> None:
-        self.inner = inner
-        self.name, self.period, self.n_u = inner.name, inner.period, inner.n_u
-        self.samples: list[tuple[float, list[float], bool, list[float], list[float]]] = []
-
-    def reset(self, t0, x0) -> None:
-        self.t0, self.x0 = float(t0), np.array(x0, float)
-        self.inner.reset(t0, x0)
-
-    def update(self, t, x, *, impact=False):
-        act = self.inner.update(t, x, impact=impact)
-        self.samples.append((float(t), np.asarray(x, float).tolist(), bool(impact),
-                             np.asarray(act.u, float).tolist(),
-                             np.asarray(act.du, float).tolist()))
-        return act
-
-
 def record_walk(controller: str):
     cfg = make_config("paper-2d", {"controller": controller})
-    rec = _Recorder(make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground)))
+    rec = RecordingController(make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground)))
     traj = simulate(cfg, controller=rec)
     return cfg, rec, traj
 

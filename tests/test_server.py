@@ -25,7 +25,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from rimless.control import make_controller
+from rimless.control import RecordingController, make_controller
 from rimless.model import build_model
 from rimless.params import make_config
 from rimless.server.client import ConnectError, ControllerClient, RemoteController, RemoteError
@@ -112,29 +112,9 @@ def read_all(sock: socket.socket, timeout: float = 10.0) -> list[bytes]:
     return [line for line in data.split(b"\n") if line]
 
 
-class Recorder:
-    """A controller wrapper that records each sample: (t, x, impact) -> (u, du)."""
-
-    def __init__(self, inner) -> None:
-        self.inner = inner
-        self.name, self.period, self.n_u = inner.name, inner.period, inner.n_u
-        self.samples: list[tuple[float, list[float], bool, list[float], list[float]]] = []
-
-    def reset(self, t0, x0) -> None:
-        self.t0, self.x0 = float(t0), np.asarray(x0, float).tolist()
-        self.inner.reset(t0, x0)
-
-    def update(self, t, x, *, impact=False):
-        act = self.inner.update(t, x, impact=impact)
-        self.samples.append((float(t), np.asarray(x, float).tolist(), bool(impact),
-                             np.asarray(act.u, float).tolist(),
-                             np.asarray(act.du, float).tolist()))
-        return act
-
-
-def recorded_walk(overrides: dict) -> tuple[object, Recorder]:
+def recorded_walk(overrides: dict) -> tuple[object, RecordingController]:
     cfg = make_config("paper-2d", overrides)
-    rec = Recorder(make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground)))
+    rec = RecordingController(make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground)))
     simulate(cfg, controller=rec)
     return cfg, rec
 

@@ -4,10 +4,12 @@ from rimless.control.base import (
     CONTROLLERS,
     ControlAction,
     Controller,
+    RecordingController,
+    Sample,
     available_controllers,
     make_controller,
     register_controller,
 )
 
-__all__ = ["CONTROLLERS", "ControlAction", "Controller", "available_controllers",
-           "make_controller", "register_controller"]
+__all__ = ["CONTROLLERS", "ControlAction", "Controller", "RecordingController", "Sample",
+           "available_controllers", "make_controller", "register_controller"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -44,6 +44,38 @@ class Controller(Protocol):
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         """Input for the sample at ``t``.  ``impact`` is True at the first sample after a leg
         switch (theta1 relabelled) for controllers that care."""
+
+
+class Sample(NamedTuple):
+    """One control sample as a controller saw it: (t, x, impact) -> (u, du)."""
+
+    t: float
+    x: list[float]
+    impact: bool
+    u: list[float]
+    du: list[float]
+
+
+class RecordingController:
+    """Wraps a controller and records every sample (for replays, exports and comparisons)."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name, self.period, self.n_u = inner.name, inner.period, inner.n_u
+        self.samples: list[Sample] = []
+        self.t0: float = 0.0
+        self.x0: list[float] = []
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        self.t0, self.x0 = float(t0), np.asarray(x0, float).tolist()
+        self.inner.reset(t0, x0)
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        act = self.inner.update(t, x, impact=impact)
+        self.samples.append(Sample(float(t), np.asarray(x, float).tolist(), bool(impact),
+                                   np.asarray(act.u, float).tolist(),
+                                   np.asarray(act.du, float).tolist()))
+        return act
 
 
 ControllerFactory = Callable[["Config", Any], Controller]

@@ -39,34 +39,18 @@ EXPORTABLE = ("nmpc", "ozc")
 _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "int", "casadi_real": "double"}
 
 
-class _Recorder:
-    """A controller wrapper that records the (t, x) of every sample (Controller protocol)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.name, self.period, self.n_u = inner.name, inner.period, inner.n_u
-        self.samples: list[tuple[float, np.ndarray]] = []
-
-    def reset(self, t0: float, x0: np.ndarray) -> None:
-        self.inner.reset(t0, x0)
-
-    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> Any:
-        self.samples.append((float(t), np.array(x, float)))
-        return self.inner.update(t, x, impact=impact)
-
-
 def record_states(config: Config, samples: int) -> np.ndarray:
     """``(k, 5)`` array [t, x] of the first ``samples`` samples of a Python walk of ``config``
     (k < samples if the walk ends first)."""
-    from rimless.control import make_controller
+    from rimless.control import RecordingController, make_controller
     from rimless.model import build_model
     from rimless.sim import simulate
 
     model = build_model(config.model, config.robot, config.ground)
-    rec = _Recorder(make_controller(config, model))
+    rec = RecordingController(make_controller(config, model))
     cfg = config.replace(**{"sim.steps": None, "sim.duration": samples * rec.period})
     simulate(cfg, controller=rec)
-    return np.array([[t, *x] for t, x in rec.samples[:samples]], float).reshape(-1, 5)
+    return np.array([[s.t, *s.x] for s in rec.samples[:samples]], float).reshape(-1, 5)
 
 
 def _dense(fn: ca.Function, name: str) -> ca.Function:

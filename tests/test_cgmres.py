@@ -7,6 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from numerics import central_gradient
 from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings, gmres
 from rimless.control.ipopt_ref import IpoptReference
 from rimless.control.ocp import OptimalControlProblem, discrete_cost, residual
@@ -76,13 +77,6 @@ def _settings(**kw) -> SolverSettings:
 
 
 # ------------------------------------------------------------------------- residual = gradient
-def _central_gradient(fun, z: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    g = np.zeros_like(z)
-    for k in range(z.size):
-        e = np.zeros_like(z)
-        e[k] = h
-        g[k] = (fun(z + e) - fun(z - e)) / (2 * h)
-    return g
 
 
 @pytest.mark.parametrize("form", ["continuous", "literal"])
@@ -94,7 +88,7 @@ def test_residual_is_the_gradient_of_the_discretised_cost(form):
         U = rng.normal(size=N * ocp.nu)
         x0 = rng.normal(size=3)
         T = 0.8
-        grad = _central_gradient(lambda U, x0=x0, T=T: float(J(U, x0, T, VDP_P)), U)
+        grad = central_gradient(lambda U, x0=x0, T=T: float(J(U, x0, T, VDP_P)), U)
         scale = T / N if form == "continuous" else 1.0
         got = np.asarray(F(U, x0, T, VDP_P)).ravel()
         np.testing.assert_allclose(got, grad / scale, rtol=1e-6, atol=1e-6 * np.abs(grad).max())
@@ -116,9 +110,9 @@ def test_AD_hamiltonian_gradients_match_finite_differences():
     rng = np.random.default_rng(2)
     x, u, lam = rng.normal(size=3), rng.normal(size=2), rng.normal(size=3)
     H = ocp.hamiltonian
-    Hx_fd = _central_gradient(lambda x: float(H(x, u, lam, VDP_P)), x)
-    Hu_fd = _central_gradient(lambda u: float(H(x, u, lam, VDP_P)), u)
-    phix_fd = _central_gradient(lambda x: float(ocp.terminal_cost(x, VDP_P)), x)
+    Hx_fd = central_gradient(lambda x: float(H(x, u, lam, VDP_P)), x)
+    Hu_fd = central_gradient(lambda u: float(H(x, u, lam, VDP_P)), u)
+    phix_fd = central_gradient(lambda x: float(ocp.terminal_cost(x, VDP_P)), x)
     np.testing.assert_allclose(np.asarray(ocp.Hx(x, u, lam, VDP_P)).ravel(), Hx_fd, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(ocp.Hu(x, u, lam, VDP_P)).ravel(), Hu_fd, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(ocp.phix(x, VDP_P)).ravel(), phix_fd, rtol=1e-6)

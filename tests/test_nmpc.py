@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from numerics import central_gradient
 from rimless.control import make_controller
 from rimless.control.ipopt_ref import IpoptReference
 from rimless.control.nmpc import NMPCController, ocp_parameters, walker_ocp
@@ -38,13 +39,6 @@ def _sample_states(walk, n: int = 6) -> list[np.ndarray]:
     return [np.concatenate([walk.x[r], walk.u[r]]) for r in rows]
 
 
-def _central_gradient(fun, z: np.ndarray, h: float) -> np.ndarray:
-    g = np.zeros_like(z)
-    for k in range(z.size):
-        e = np.zeros_like(z)
-        e[k] = h
-        g[k] = (fun(z + e) - fun(z - e)) / (2 * h)
-    return g
 
 
 @pytest.mark.parametrize("form", ["continuous", "literal"])
@@ -56,7 +50,7 @@ def test_walker_residual_is_the_gradient_of_the_discretised_cost(model, walk, fo
     for xa in _sample_states(walk):
         for T in (0.05, 0.012):
             U = rng.normal(size=N) * 20.0
-            grad = _central_gradient(lambda U, xa=xa, T=T: float(J(U, xa, T, p)), U, 1e-4)
+            grad = central_gradient(lambda U, xa=xa, T=T: float(J(U, xa, T, p)), U, 1e-4)
             scale = T / N if form == "continuous" else 1.0
             got = np.asarray(F(U, xa, T, p)).ravel()
             np.testing.assert_allclose(got, grad / scale, rtol=1e-6,
@@ -69,9 +63,9 @@ def test_walker_hamiltonian_gradients_match_finite_differences(model, walk):
     rng = np.random.default_rng(8)
     for xa in _sample_states(walk, 3):
         du, lam = rng.normal(size=1) * 20, rng.normal(size=5) * 50
-        Hx_fd = _central_gradient(lambda x, du=du, lam=lam: float(ocp.hamiltonian(x, du, lam, p)),
+        Hx_fd = central_gradient(lambda x, du=du, lam=lam: float(ocp.hamiltonian(x, du, lam, p)),
                                   xa, 1e-6)
-        Hu_fd = _central_gradient(lambda u, xa=xa, lam=lam: float(ocp.hamiltonian(xa, u, lam, p)),
+        Hu_fd = central_gradient(lambda u, xa=xa, lam=lam: float(ocp.hamiltonian(xa, u, lam, p)),
                                   du, 1e-6)
         np.testing.assert_allclose(np.asarray(ocp.Hx(xa, du, lam, p)).ravel(), Hx_fd,
                                    rtol=1e-6, atol=1e-6 * np.abs(Hx_fd).max())

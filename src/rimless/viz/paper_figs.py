@@ -30,6 +30,14 @@ COLORS = {"ozc": "tab:blue", "nmpc": "tab:red", "paper": "k"}
 LABELS = {"ozc": "Output-zeroing control", "nmpc": "NMPC"}
 
 
+
+def _finish(fig, ax, path: Path, title: str) -> None:
+    """Title, legend, layout and an atomic write: the common end of the figures below."""
+    ax.set_title(title, fontsize=10)
+    ax.legend(frameon=False, fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+
 def write_csv(path: str | Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
     """Write a CSV atomically; NaN/None become empty cells."""
     path = Path(path)
@@ -103,10 +111,7 @@ def versus_r(path: str | Path, series: Sequence[dict[str, Any]], *, ylabel: str,
     ax.set_xscale("log")
     ax.set_xlabel("Input weight R")
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
-    ax.legend(frameon=False, fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    _finish(fig, ax, path, title)
     rows = [(d["R"], d["mean"], d["lo"], d["hi"], d.get("n"), d.get("n_ok")) for d in s]
     if reference is not None:
         rows.append(("ozc", reference["mean"], reference.get("lo"), reference.get("hi"),
@@ -187,10 +192,7 @@ def sr_vs_tracking(path: str | Path, points: Sequence[dict[str, Any]], *, title:
     ax.set_yscale("log")  # a few stiff, underdamped gain sets cost several times more
     ax.set_xlabel(r"Torso RMS tracking error $\theta_2-\theta_{2d}$ [rad]")
     ax.set_ylabel("SR (mean over seeds)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(frameon=False, fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    _finish(fig, ax, path, title)
     write_csv(path.with_suffix(".csv"),
               ["controller", "label", "kp", "kd", "R", "rms", "rms_ci_lo", "rms_ci_hi", "sr",
                "sr_ci_lo", "sr_ci_hi", "speed", "n", "n_ok", "paper_setting"],
@@ -217,10 +219,7 @@ def sr_vs_sigma(path: str | Path, curve: Sequence[dict[str, Any]], *, target: fl
     ax.axvline(sigma, color="0.4", ls="--", lw=0.8, label=rf"calibrated $\sigma$ = {sigma:.3g}")
     ax.set_xlabel(r"Disturbance $\sigma$ (contact and hip) [N m]")
     ax.set_ylabel("SR (mean over seeds)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(frameon=False, fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
+    _finish(fig, ax, path, title)
     write_csv(path.with_suffix(".csv"),
               ["controller", "sigma", "sr_mean", "sr_ci_lo", "sr_ci_hi", "speed_mean",
                "speed_ci_lo", "speed_ci_hi", "n", "n_ok"],

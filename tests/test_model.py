@@ -110,3 +110,16 @@ def test_integrator_agrees_with_independent_solver():
 
     ref = solve_ivp(f, (0, 0.5), x0, method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
     np.testing.assert_allclose(xs[:4], ref, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["rimless-torso", "rimless"])
+def test_stance_model_equals_pinned_augmented_model(name, rng):
+    """The stance energies (planar-chain form) and the augmented ones (generic form, used by the
+    impact map) are two derivations of one kinetic energy: the stance M is the q-block of M_a."""
+    for preset_name in ("paper-2d", "paper-3d"):
+        m = build_model(name, preset(preset_name).robot)
+        for _ in range(30):
+            q = rng.uniform(-1.5, 1.5, m.n_q)
+            np.testing.assert_allclose(m.mass_matrix(q).full(),
+                                       m.mass_matrix_aug(q).full()[: m.n_q, : m.n_q],
+                                       rtol=1e-14, atol=1e-14)

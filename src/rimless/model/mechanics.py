@@ -93,9 +93,33 @@ class WalkerModel:
         else:
             torso = hub
         Ma = ca.simplify(ca.hessian(T, dqa)[0])
-        # Stance: the foot is pinned; the q-block of M_a and the pinned-foot energies.
-        T_s = ca.substitute(T, ca.vertcat(foot, dfoot), ca.DM.zeros(4))
-        V_s = ca.substitute(V, foot, ca.DM.zeros(2))
+        # Stance: the foot is pinned.  The same energies, written for the planar chain
+        # foot -> hub -> torso: a point at sum_k a_k (sin phi_k, cos phi_k) has speed^2
+        # sum_jk a_j a_k dphi_j dphi_k cos(phi_j - phi_k), with cos(0) = 1 and
+        # cos(phi_j - phi_k) = c_j c_k + s_j s_k.  CasADi does not apply sin^2 + cos^2 = 1,
+        # so this form halves the operations of the flow (the hot path of every walk and of
+        # every C/GMRES update) against the q-block of M_a; a test checks they are equal.
+        sc = [(ca.sin(q[i]), ca.cos(q[i])) for i in range(nq)]
+        hub_links = [(r.l1, 0)]
+        bodies = [(r.m1, hub_links)]
+        if self.has_torso:
+            bodies.append((r.m2, hub_links + [(r.d, 1)]))
+        # numeric coefficients first, so each cos(phi_j - phi_k) is one node of the graph
+        inertia = {0: r.I1, 1: r.I2} if self.has_torso else {0: r.I1}
+        kin: dict[tuple[int, int], float] = {(i, i): 0.5 * inertia[i] for i in inertia}
+        pot: dict[int, float] = {}
+        for mass, links in bodies:
+            for aj, ij in links:
+                pot[ij] = pot.get(ij, 0.0) + mass * r.g * aj
+                for ak, ik in links:
+                    key = (min(ij, ik), max(ij, ik))
+                    kin[key] = kin.get(key, 0.0) + 0.5 * mass * aj * ak
+        T_s, V_s = 0, 0
+        for (i, k), coef in kin.items():
+            cos_ik = 1.0 if i == k else sc[i][1] * sc[k][1] + sc[i][0] * sc[k][0]
+            T_s += coef * dq[i] * dq[k] * cos_ik
+        for i, coef in pot.items():
+            V_s += coef * sc[i][1]
         M = ca.simplify(ca.hessian(T_s, dq)[0])
         # Lagrange: d/dt(dT/ddq) = M ddq + (d(M dq)/dq) dq; h collects everything but M ddq.
         p_mom = ca.mtimes(M, dq)

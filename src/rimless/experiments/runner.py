@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +98,10 @@ def summary_to_metrics(summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_one(settings: dict[str, Any], *, run_id: str | None = None,
-            traj_dir: str | None = None) -> dict[str, Any]:
+            traj_dir: str | None = None,
+            simulate: Callable[[dict[str, Any]], Any] | None = None,
+            extra: Callable[[Any], dict[str, Any]] | None = None,
+            extra_columns: Iterable[str] = ()) -> dict[str, Any]:
     """Simulate one flattened settings dict (``Config.flat()``) and return its row.
 
     Parameters
@@ -108,6 +112,11 @@ def run_one(settings: dict[str, Any], *, run_id: str | None = None,
         The run's id (computed from ``settings`` when omitted).
     traj_dir : str, optional
         Save the trajectory to ``traj_dir/ID.npz``.
+    simulate : callable, optional
+        ``settings -> Trajectory``; default the 2D simulator (native path where it applies).
+    extra, extra_columns : optional
+        ``Trajectory -> dict`` of further columns (named in ``extra_columns``, set to None when
+        the run fails), for simulators with more to report (the 3D one).
 
     Returns
     -------
@@ -122,14 +131,16 @@ def run_one(settings: dict[str, Any], *, run_id: str | None = None,
                            "seed": int(settings.get("sim.seed", 0))}
     t0 = time.perf_counter()
     try:
-        traj = _simulate(settings)
+        traj = (simulate or _simulate)(settings)
         row.update(summary_to_metrics(traj.summary()))
         row["error"] = traj.metadata.get("error")
+        if extra is not None:
+            row.update(extra(traj))
         if traj_dir is not None:
             Path(traj_dir).mkdir(parents=True, exist_ok=True)
             traj.save(Path(traj_dir) / f"{rid}.npz")
     except Exception as e:  # a failing run is a row, never the end of the sweep
-        row.update({k: None for k in METRIC_COLUMNS})
+        row.update({k: None for k in (*METRIC_COLUMNS, *extra_columns)})
         msg = f"{type(e).__name__}: {e}".strip().splitlines()
         row.update(status="error", steps=0, error=(msg[0] if msg else "error")[:500])
     row["wall_s"] = time.perf_counter() - t0

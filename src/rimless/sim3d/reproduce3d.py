@@ -78,34 +78,18 @@ def run_walk3d_row(settings: dict[str, Any], *, run_id: str | None = None,
     Never raises: a run that fails is a row with status "error".
     """
     import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco)
-    from rimless.experiments.runner import (
-        METRIC_COLUMNS,
-        settings_to_columns,
-        summary_to_metrics,
-    )
-    from rimless.experiments.spec import run_id as make_id
+    from rimless.experiments.runner import run_one
     from rimless.params import from_flat
     from rimless.sim3d.loop import run_walk3d
 
-    rid = run_id or make_id(settings)
-    row: dict[str, Any] = {"id": rid, **settings_to_columns(settings),
-                           "seed": int(settings.get("sim.seed", 0))}
-    t0 = time.perf_counter()
-    try:
-        traj = run_walk3d(from_flat(settings))
-        row.update(summary_to_metrics(traj.summary()))
+    def extra(traj) -> dict[str, Any]:
         md = traj.metadata
-        row.update(error=md.get("error"), reason=md.get("reason", ""),
-                   **{k: float(md[k]) for k in EXTRA_COLUMNS if k != "reason"})
-        if traj_dir is not None:
-            Path(traj_dir).mkdir(parents=True, exist_ok=True)
-            traj.save(Path(traj_dir) / f"{rid}.npz")
-    except Exception as e:  # a failing run is a row, never the end of the sweep
-        row.update({k: None for k in (*METRIC_COLUMNS, *EXTRA_COLUMNS)})
-        msg = f"{type(e).__name__}: {e}".strip().splitlines()
-        row.update(status="error", steps=0, error=(msg[0] if msg else "error")[:500])
-    row["wall_s"] = time.perf_counter() - t0
-    return row
+        return {"reason": md.get("reason", ""),
+                **{k: float(md[k]) for k in EXTRA_COLUMNS if k != "reason"}}
+
+    return run_one(settings, run_id=run_id, traj_dir=traj_dir,
+                   simulate=lambda s: run_walk3d(from_flat(s)), extra=extra,
+                   extra_columns=EXTRA_COLUMNS)
 
 
 def run_batch3d(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | None = None

@@ -1,4 +1,4 @@
-"""Impact laws (eqs 2-5 with ERRATA 1-4), checked against independent mechanics."""
+"""Impact laws (eqs 2-5 with paper notes 1-4), checked against independent mechanics."""
 
 import math
 

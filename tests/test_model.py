@@ -36,7 +36,7 @@ def test_derived_model_equals_printed_eq1(name, rng):
 
 
 def test_augmented_mass_matrix_with_errata(rng):
-    """M_a after eq (5), with ERRATA item 1 (M11 with '+', a2 = d, M23 = +m2 d cos theta2)."""
+    """M_a after eq (5), with paper notes 1 (M11 with '+', a2 = d, M23 = +m2 d cos theta2)."""
     r = preset("paper-2d").robot
     m = build_model("rimless-torso", r)
     for _ in range(20):

@@ -89,7 +89,7 @@ def walk(
     duration: Annotated[float | None, typer.Option(help="stop after S simulated seconds")] = None,
     slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
     disturbance_std: Annotated[float | None, typer.Option(
-        help="sigma of both disturbance torques [N m] (ERRATA 13)")] = None,
+        help="sigma of both disturbance torques [N m] (paper notes 13)")] = None,
     seed: Annotated[int | None, typer.Option(help="disturbance seed")] = None,
     set_: Sets = None,
     config: ConfigFile = None,
@@ -257,7 +257,7 @@ def reproduce(
         help="2d: disturbance sigma [N m] for contact and hip (skips the calibration)")] = None,
     steps: Annotated[int, typer.Option(help="2d: impacts per walk (paper: 20)")] = 20,
     sigma_ratio: Annotated[float, typer.Option(
-        help="2d: hip sigma / contact sigma (ERRATA 13: 1)")] = 1.0,
+        help="2d: hip sigma / contact sigma (paper notes 13: 1)")] = 1.0,
 ) -> None:
     """Reproduce the paper's Section 4 (2d) or Section 5 (3d) into DIR."""
     try:

@@ -59,7 +59,7 @@ class WalkerHybridSystem:
 
     * guard: height of the front foot above the ground line through the stance foot, measured
       along the ground normal; positive before touchdown.
-    * reset: impact map (eqs 2-5) with leg relabelling and foot advance (ERRATA 4).
+    * reset: impact map (eqs 2-5) with leg relabelling and foot advance (paper notes 4).
     * terminal status: "fell" when the torso is at or below horizontal or the hub reaches the
       ground; "stalled" when the wheel rolls back onto its rear leg.
     """

@@ -1,4 +1,4 @@
-"""Gait metrics (eq 33, ERRATA item 12).
+"""Gait metrics (eq 33, paper notes 12).
 
 All are computed over the whole trajectory window [t0, t_end]: a run stopped after N impacts
 ends at the N-th impact, as the paper measures; a run of fixed duration ends at that duration.

@@ -148,7 +148,7 @@ class GroundParams(_Validated):
 
 @dataclass(frozen=True, kw_only=True)
 class SimParams(_Validated):
-    """Hybrid simulation settings (ERRATA items 11-13)."""
+    """Hybrid simulation settings (paper notes 11-13)."""
 
     _section = "sim"
     steps: int | None = _f(20, "stop after this many impacts (None: run for `duration`)", 1, None)
@@ -162,11 +162,11 @@ class SimParams(_Validated):
     substep: float = _f(5e-4, "largest RK4 step of the integrator between samples [s]; "
                         "5e-4 changes SR by < 1e-5 (relative) against 1e-4", 1e-6, 0.01)
     impact_detection: Literal["exact", "next_sample"] = field(
-        default="exact", metadata={"doc": "locate impacts by root finding ('exact', ERRATA 11) "
+        default="exact", metadata={"doc": "locate impacts by root finding ('exact', paper notes 11) "
                                           "or apply them at the next sample ('next_sample')"})
     disturbance_std_contact: float = _f(0.0, "sigma_c, std of the contact torque [N m]", 0.0, 1e3)
     disturbance_std_hip: float = _f(0.0, "sigma_h, std of the hip torque [N m]", 0.0, 1e3)
-    disturbance_dt: float = _f(0.005, "disturbance redraw period [s] (ERRATA 13)", 1e-4, 1.0)
+    disturbance_dt: float = _f(0.005, "disturbance redraw period [s] (paper notes 13)", 1e-4, 1.0)
     seed: int = _f(0, "seed of the disturbance sequence", 0, None)
 
     def _check(self) -> None:
@@ -215,11 +215,11 @@ class NMPCParams(_Validated):
     theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5)
     cost_form: Literal["continuous", "literal"] = field(
         default="continuous",
-        metadata={"doc": "'continuous': Ohtsuka's form, stage cost times T/N (ERRATA 6); "
+        metadata={"doc": "'continuous': Ohtsuka's form, stage cost times T/N (paper notes 6); "
                          "'literal': eqs 21-25 as printed, which falls with Table III"})
     input_mode: Literal["ramp", "step"] = field(
         default="ramp",
-        metadata={"doc": "'ramp': plant u1 ramps with du1 over a sample (ERRATA 10); "
+        metadata={"doc": "'ramp': plant u1 ramps with du1 over a sample (paper notes 10); "
                          "'step': u1 <- u1 + dt du1 at the sample, then held"})
     directional: Literal["forward_difference", "exact"] = field(
         default="forward_difference",

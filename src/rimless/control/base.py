@@ -4,7 +4,7 @@ A controller sees only the time, the measured state x = [theta1, theta2, dtheta1
 own settings.  It is sampled every ``period`` seconds.  At a sample it returns a
 :class:`ControlAction`: the input at the sample, ``u``, and the rate ``du`` at which the plant's
 input changes until the next sample (zero for a zero-order hold; the NMPC of eq 19 treats u1 as an
-integrator state, so its plant input ramps, ERRATA item 10).
+integrator state, so its plant input ramps, paper notes 10).
 """
 
 from __future__ import annotations

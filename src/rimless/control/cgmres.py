@@ -56,7 +56,7 @@ class Horizon:
     Tf : float
         Final horizon length [s], > 0 (Table III: 0.05 s).
     alpha : float
-        Growth rate [1/s], >= 0 (Table III: 0.9; the paper's second "alpha", ERRATA item 8).
+        Growth rate [1/s], >= 0 (Table III: 0.9; the paper's second "alpha", paper notes 8).
     """
 
     Tf: float
@@ -104,7 +104,7 @@ class SolverSettings:
     directional : {"forward_difference", "exact"}
         Jacobian-vector products by forward differences (the paper) or by AD.
     cost_form : {"continuous", "literal"}
-        Discretisation of the cost (see :mod:`rimless.control.ocp`; ERRATA item 6).
+        Discretisation of the cost (see :mod:`rimless.control.ocp`; paper notes 6).
     """
 
     sampling_time: float

@@ -41,7 +41,7 @@ class IpoptReference:
     horizon : Horizon
         T(t) = Tf (1 - exp(-alpha (t - t0))); ``t0`` is set by :meth:`reset` (default 0).
     form : {"continuous", "literal"}
-        Cost discretisation (ERRATA item 6).
+        Cost discretisation (paper notes 6).
     ipopt_options : dict, optional
         CasADi ``nlpsol`` options merged over the defaults (tol 1e-12, silent).
     """

@@ -1,16 +1,16 @@
 """The paper's NMPC of the walker, solved by C/GMRES (Section 3.2, eqs 19-26; Table III).
 
-Augmented system (eq 19 in continuous form, ERRATA items 5 and 6): the hip torque u1 is a state
+Augmented system (eq 19 in continuous form, paper notes 5 and 6): the hip torque u1 is a state
 and its rate du1 the input,
 
     xa = [theta1, theta2, dtheta1, dtheta2, u1],   dxa/dt = [dq; ddq(q, dq, u1, w=0); du1],
 
 with the stage cost L = 1/2 (xa - yd)^T Q (xa - yd) + 1/2 R du1^2 (eq 23, with the 1/2 of
-ERRATA 7) and the terminal cost phi = 1/2 (xa - yd)^T Sf (xa - yd) (eq 22), yd = [0, theta2d, 0,
+paper notes 7) and the terminal cost phi = 1/2 (xa - yd)^T Sf (xa - yd) (eq 22), yd = [0, theta2d, 0,
 0, 0] (only the weighted entries matter).  The weights and theta2d are parameters of the compiled
 code, so a sweep over R or theta2d does not recompile.
 
-The controller keeps u1 as its own integrator state (ERRATA 10).  At a sample it forms
+The controller keeps u1 as its own integrator state (paper notes 10).  At a sample it forms
 xa = [measured x, u1], applies du1 = U[0] and runs one C/GMRES update with the measured state.
 Which U: ``apply="current"`` (default; Ohtsuka's ordering, as autogenu's simulator) applies the U
 held at the sample, the continuation's estimate for this sample's time and state, which is also
@@ -104,7 +104,7 @@ def _solver(model: Any, params: NMPCParams, compile: bool) -> CGMRESSolver:
 
 
 class U1Integrator:
-    """The controller's copy of the hip torque u1, advanced by du1 as the plant is (ERRATA 10).
+    """The controller's copy of the hip torque u1, advanced by du1 as the plant is (paper notes 10).
 
     Shared by the C/GMRES and the IPOPT controllers so that both handle u1 identically.
     """

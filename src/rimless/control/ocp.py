@@ -2,12 +2,12 @@
 
 The problem is given by CasADi SX expressions: dynamics dx/dt = f(x, u, p), stage cost L(x, u, p)
 and terminal cost phi(x, p).  Every derivative (of the Hamiltonian H = L + lambda^T f and of phi)
-comes from CasADi's automatic differentiation; nothing is typed by hand (ERRATA item 6).
+comes from CasADi's automatic differentiation; nothing is typed by hand (paper notes 6).
 
 Two discretisations of the horizon [0, T] into N steps of tau = T / N are offered
 (``cost_form``):
 
-``"continuous"`` (default; Ohtsuka 2004, ERRATA item 6)
+``"continuous"`` (default; Ohtsuka 2004, paper notes 6)
     x_{i+1} = x_i + tau f(x_i, u_i),  J = phi(x_N) + sum_i tau L(x_i, u_i).  Costates
     lambda_N = phi_x(x_N), lambda_i = lambda_{i+1} + tau H_x(x_i, u_i, lambda_{i+1}), and the
     optimality residual F_i = H_u(x_i, u_i, lambda_{i+1}), the stationarity condition dJ/du_i
@@ -201,7 +201,7 @@ def rollout(ocp: OptimalControlProblem, U: ca.SX, x0: ca.SX, T: ca.SX, p: ca.SX,
 
 def discrete_cost(ocp: OptimalControlProblem, N: int,
                   form: CostForm = "continuous") -> ca.Function:
-    """The discretised cost ``J(U, x0, T, p)`` (eqs 8-12 / 21-23; ERRATA 6).
+    """The discretised cost ``J(U, x0, T, p)`` (eqs 8-12 / 21-23; paper notes 6).
 
     ``U = [u_0; ...; u_{N-1}]`` has ``N * nu`` entries; ``T`` is the horizon length [s].  In the
     continuous form J = phi(x_N) + sum_i (T/N) L(x_i, u_i); in the literal form the sum has no

@@ -5,7 +5,7 @@ Input-output linearisation of y = theta2 - theta2d (relative degree two):
     u1 = -(L_f^2 h - v) / (L_g L_f h),   L_g L_f h = C M^-1 S,   L_f^2 h = -C M^-1 H_cg,
     v  = -Kp (theta2 - theta2d) - Kd dtheta2,                      C = [0, 1],
 
-computed at each sample and held (zero-order hold, ERRATA 10).  The model it inverts is the
+computed at each sample and held (zero-order hold, paper notes 10).  The model it inverts is the
 controller's own (the nominal 2D model), so it also runs on a plant it does not match (MuJoCo).
 """
 

@@ -1,4 +1,4 @@
-"""Calibration of the disturbance magnitude (ERRATA 13).
+"""Calibration of the disturbance magnitude (paper notes 13).
 
 The paper gives no magnitude for its "normally distributed random torques".  We take the same
 sigma for the contact and the hip torque (``ratio`` = sigma_h / sigma_c = 1 by default) and find
@@ -94,7 +94,7 @@ def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float = TARGE
     seeds : sequence of int
         The fixed seed set the mean is taken over.
     ratio : float
-        sigma_h / sigma_c (1: the same sigma at contact and hip, ERRATA 13).
+        sigma_h / sigma_c (1: the same sigma at contact and hip, paper notes 13).
     base : dict
         Overrides for every run (e.g. ``{"sim.steps": 20}``).
     controllers : sequence of str

@@ -6,7 +6,7 @@ A spec has
     overrides applied to every run: any name :func:`rimless.params.apply_overrides` accepts
     (``kp``, ``nmpc.R``, ``sim.steps``...), ``preset``, ``model``, ``controller``, and the
     shorthand ``disturbance_std`` (sets both ``sim.disturbance_std_contact`` and
-    ``sim.disturbance_std_hip``, ERRATA 13).  Sub-tables ``[base.nmpc]`` are the same as dotted
+    ``sim.disturbance_std_hip``, paper notes 13).  Sub-tables ``[base.nmpc]`` are the same as dotted
     names.
 ``[grid]``
     ``name = [v1, v2, ...]`` per field; the runs are the Cartesian product.

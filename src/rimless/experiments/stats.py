@@ -1,7 +1,7 @@
 """Statistics over seeds: means with t-distribution confidence intervals, paired comparisons.
 
 The paper reports single runs; here every disturbed number is a mean over seeds with its 95%
-confidence interval (ERRATA 14), and controllers are compared seed by seed on the same
+confidence interval (paper notes 14), and controllers are compared seed by seed on the same
 disturbance sequence (common random numbers), so the paired difference removes the
 seed-to-seed variation both controllers share.
 """

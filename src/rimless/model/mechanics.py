@@ -1,7 +1,7 @@
 """Lagrangian mechanics of a rimless wheel (with or without a torso) on a straight slope.
 
 Everything is derived with CasADi from the kinetic and potential energy in the augmented
-coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; ERRATA items 1-4):
+coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; paper notes 1-4):
 
 * hub = (x1 + l1 sin theta1, z1 + l1 cos theta1); torso centre of mass = hub + d (sin theta2,
   cos theta2); wheel mass m1 and inertia I1 about the hub; torso mass m2 and inertia I2 about its
@@ -9,7 +9,7 @@ coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; ERRAT
 * M_a = d^2 T / d dq_a^2.  With the stance foot pinned (dx1 = dz1 = 0) the stance dynamics are
   M(q) ddq + h(q, dq) = B u + W w, with M the q-block of M_a, h = (d/dt dT/d dq - dT/dq) + dV/dq
   without the ddq term, B = S = [-1, 1]^T (the hip torque acts on the torso, its reaction on the
-  wheel) and W = [[1, -1], [0, 1]] mapping the disturbance torques [tau_c, tau_h] (ERRATA 13).
+  wheel) and W = [[1, -1], [0, 1]] mapping the disturbance torques [tau_c, tau_h] (paper notes 13).
 * The impact map (eqs 3-5) makes the front foot's velocity zero: with J the Jacobian of the front
   foot position with respect to q_a, dq_a+ = (I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J) dq_a- and the
   impulse lambda = -(J M_a^-1 J^T)^-1 J dq_a- (solved in KKT form); then the legs are relabelled

@@ -53,7 +53,7 @@ class BenchSettings:
     mc_workers : tuple of int
         Worker counts of the Monte Carlo sweeps.
     sigma : float
-        Standard deviation of both disturbance torques of the Monte Carlo [N m] (ERRATA 13).
+        Standard deviation of both disturbance torques of the Monte Carlo [N m] (paper notes 13).
     """
 
     native_repeats: int = 20

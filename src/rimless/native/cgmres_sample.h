@@ -4,7 +4,7 @@
  *   xa = [x, u1];  (U, dU) <- NW_FUSED(t - t0, xa, U, dU, p)   (one fused C/GMRES update)
  *   du1 = U[0] of the U held before the update (NW_APPLY_CURRENT, Ohtsuka's ordering) or of
  *         the updated U;
- *   u1 integrator (ERRATA 10): NW_RAMP: u = u1, du = du1, u1 += dt du1 (the plant's u1 ramps);
+ *   u1 integrator (paper notes 10): NW_RAMP: u = u1, du = du1, u1 += dt du1 (the plant's u1 ramps);
  *                              else:    u1 += dt du1, u = u1, du = 0 (stepped and held).
  *
  * Needs NW_NX, NW_DIM, NW_RAMP, NW_APPLY_CURRENT and NW_FUSED (the generated fused update

@@ -2,12 +2,12 @@
 
 The program of a configuration is one C library: the CasADi-generated C of the RK4 step over
 [x, u, E] (the very function :func:`rimless.sim.integrator.build_stepper` builds), the guard, the
-terminal checks, the impact map with relabelling and foot advance (eqs 2-5, ERRATA 4) and the
+terminal checks, the impact map with relabelling and foot advance (eqs 2-5, paper notes 4) and the
 controller's update (output-zeroing law, eqs 27-32; or the fused C/GMRES update, eqs 18-26), and
 ``driver.c``, a C transcription of the loop of :func:`rimless.sim.simulator.run`: time cut at
 every control sample and disturbance redraw, impacts located by a C port of scipy's ``brentq``
-(ERRATA 11), rows recorded as the Python path does.  The disturbance comes from
-:func:`rimless.sim.disturbance_sequence` in Python (ERRATA 13), so the two paths see the same
+(paper notes 11), rows recorded as the Python path does.  The disturbance comes from
+:func:`rimless.sim.disturbance_sequence` in Python (paper notes 13), so the two paths see the same
 numbers.  Buffers are preallocated here; the C returns the row, impact and sample counts.
 
 The compiled library is cached on disk by :mod:`rimless.codegen` (the hash of its source and

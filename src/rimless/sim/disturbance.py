@@ -1,4 +1,4 @@
-"""Disturbance torques (ERRATA item 13).
+"""Disturbance torques (paper notes 13).
 
 Two independent zero-mean Gaussian torques, tau_c at the stance contact and tau_h at the hip,
 redrawn every ``disturbance_dt`` and held.  The sequence depends only on the seed (common random

@@ -5,7 +5,7 @@ redraw (``sim.disturbance_dt``).  Between cuts the input ramps as the controller
 hold when du = 0), the disturbance is constant, and one compiled RK4 call integrates
 [x, u, E].  When the guard crosses zero from above inside an interval the crossing time is
 located by Brent's method on the same integrator (|g| < 1e-10), the reset is applied, and the
-interval is finished from the event (ERRATA 11).  ``impact_detection="next_sample"`` applies the
+interval is finished from the event (paper notes 11).  ``impact_detection="next_sample"`` applies the
 reset at the first cut where the guard is not positive instead.
 
 The simulator knows the HybridSystem and Controller protocols only.

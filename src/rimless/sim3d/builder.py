@@ -1,7 +1,7 @@
 """The 3D robot of Section 5 and its world, built with ``mujoco.MjSpec``.
 
 Frames: x is the walking direction, y lateral (to the left), z up.  A positive rotation about +y
-tips +z towards +x, so "positive forward" angles of the 2D model (ERRATA, Model) are rotations
+tips +z towards +x, so "positive forward" angles of the 2D model (paper notes, Model) are rotations
 about +y.
 
 Bodies:

@@ -1,7 +1,7 @@
 """State estimation for the 3D robot, from what a robot measures.
 
 A real rimless-wheel robot has an IMU on the wheel (orientation and gyro), an encoder on the hip
-and a contact switch on each foot.  From those, in the 2D model's coordinates (ERRATA, Model):
+and a contact switch on each foot.  From those, in the 2D model's coordinates (paper notes, Model):
 
 * sagittal frame: the hub axis y_w (the wheel's y axis in the world), the forward direction
   f = (y_w x z) / |y_w x z| and the sagittal up direction u = f x y_w;

@@ -8,7 +8,7 @@ Each physics step of ``mujoco.timestep``:
 2. at the controller's samples (every ``controller.period``) ask it for a
    :class:`~rimless.control.ControlAction`, passing ``impact=True`` at the first sample after a
    stance change;
-3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of ERRATA 10, a
+3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of paper notes 10, a
    zero-order hold when du = 0), clipped to +-``mujoco.torque_limit``;
 4. ``mj_step2`` (integrate), and add |tau * hip joint velocity| dt (mean of the velocities at
    both ends of the step) to the actuator work (eq 33's power, with the joint's own velocity

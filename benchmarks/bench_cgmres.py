@@ -1,4 +1,4 @@
-"""Timing of one C/GMRES update, and of whole NMPC walks (issue #3, "Performance").
+"""Timing of one C/GMRES update, and of whole NMPC walks.
 
 Usage::
 

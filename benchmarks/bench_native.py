@@ -1,5 +1,5 @@
-"""Benchmark of the native fast path (issue #6): what ``rimless bench`` prints, with the 1000-walk
-Monte Carlo of the issue's target.
+"""Benchmark of the native fast path: what ``rimless bench`` prints, with the 1000-walk
+Monte Carlo of the speed targets.
 
     .venv/bin/python benchmarks/bench_native.py [--mc-runs 1000] [--json-out FILE]
 

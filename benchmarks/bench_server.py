@@ -1,4 +1,4 @@
-"""Round-trip latency of a ``step`` through ``rimless serve`` over loopback (issue #7).
+"""Round-trip latency of a ``step`` through ``rimless serve`` over loopback.
 
 Starts ``python -m rimless.cli serve --port 0`` as a separate process, records the samples
 (t, state, impact) of an in-process paper-2d walk for each controller, then replays them through
@@ -9,7 +9,7 @@ rest (transport, JSON, asyncio).  Every reply is also checked against the in-pro
 
     .venv/bin/python benchmarks/bench_server.py [--repeats 3] [--json]
 
-Target (issue #7): median round trip under 200 us for NMPC (control period 5 ms).
+Target: median round trip under 200 us for NMPC (control period 5 ms).
 """
 
 from __future__ import annotations

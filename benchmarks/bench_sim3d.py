@@ -1,4 +1,4 @@
-"""Speed of the 3D walk (issue #5, "Numbers to report").
+"""Speed of the 3D walk (the real-time factors of the README's speed table).
 
 For each controller (``ozc``, ``nmpc`` with the 3D start fix of
 :data:`rimless.sim3d.reproduce3d.NMPC_3D_OVERRIDES`) and terrain (flat, 1): a 20 s walk,

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_sweep.py [--controllers ozc nmpc] [--json]
 
 For each simulator path ("python": the event-driven Python simulator, ``RIMLESS_NATIVE=0``;
-"native": the one-call C walk of issue #6 where it applies) and each controller, the same
-disturbed runs (sigma = 2.7 N m, distinct seeds) are swept serially in this process and on a
+"native": the one-call C walk of the native fast path where it applies) and each controller, the
+same disturbed runs (sigma = 2.7 N m, distinct seeds) are swept serially in this process and on a
 2-process LocalCluster.  Each executor first runs a short warm-up sweep (model building and
 compiled libraries loaded, native programs compiled into the disk cache), so the rates are the
 steady state a long sweep sees; the LocalCluster start-up is reported apart.  Batch sizes are

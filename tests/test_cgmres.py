@@ -313,8 +313,12 @@ def test_bad_settings_name_the_field(kw, needle):
 
 def test_kmax_above_dimension_is_rejected():
     ocp, _ = lq_problem()
-    with pytest.raises(ValueError, match="kmax"):
+    with pytest.raises(ValueError, match="kmax") as e:
         CGMRESSolver(ocp, N=2, horizon=Horizon(Tf=0.5), settings=_settings(kmax=5))
+    # one line naming the field and the dimension it exceeds, raised before any code generation
+    msg = str(e.value)
+    assert "\n" not in msg and "5 exceeds the dimension" in msg
+    assert f"= {2 * ocp.nu} of U" in msg
 
 
 def test_clone_shares_the_code_but_not_the_state():

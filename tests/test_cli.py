@@ -1,6 +1,7 @@
-"""Command-line contract (DESIGN.md): JSON on stdout, one-line errors with exit status 2."""
+"""The command-line contract: JSON on stdout, one-line errors with exit status 2."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -108,3 +109,49 @@ def test_real_binary_json_only_on_stdout():
     r = subprocess.run([sys.executable, "-m", "rimless.cli", "walk", "--set", "g=0"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "robot.g" in r.stderr
+
+
+@pytest.mark.parametrize("sets,message", [
+    (["N=1"], "nmpc.kmax: 2 exceeds nmpc.N * 1 = 1 (GMRES iterations cannot exceed the "
+              "horizon's unknowns); lower kmax or raise N"),
+    (["kmax=50"], "nmpc.kmax: 50 exceeds nmpc.N * 1 = 5 (GMRES iterations cannot exceed the "
+                  "horizon's unknowns); lower kmax or raise N"),
+    (["=1"], "--set '=1': empty parameter name (expected NAME=VALUE)"),
+])
+def test_new_user_errors_name_the_fields(sets, message):
+    args = ["walk", "--controller", "nmpc"]
+    for s in sets:
+        args += ["--set", s]
+    r = invoke(*args)
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines == [f"rimless: error: {message}"], r.stderr
+    assert "Traceback" not in r.output
+
+
+def test_nmpc_with_a_one_step_horizon_runs():
+    """kmax = N = 1 is allowed: the walk runs (a one-step horizon need not walk far)."""
+    r = invoke("walk", "--controller", "nmpc", "--set", "N=1", "--set", "kmax=1",
+               "--steps", "2", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["params"]["nmpc"]["N"] == 1 and out["params"]["nmpc"]["kmax"] == 1
+    assert out["status"] in ("ok", "fell", "stalled", "solver_diverged", "time_limit")
+
+
+@pytest.mark.parametrize("command,needles", [
+    ("walk", ["[rad]", "[N m]"]),
+    ("walk3d", ["[m]"]),
+    ("sweep", ["[base]", "[grid]", "[[list]]"]),
+    ("reproduce", ["[N m]"]),
+    ("bench", ["[N m]"]),
+])
+def test_help_keeps_square_brackets(command, needles):
+    """Units and TOML section names in square brackets survive the help formatter."""
+    env = {**os.environ, "COLUMNS": "200"}
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", command, "--help"],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())  # a wrapped "[N m]" is still found
+    for needle in needles:
+        assert needle in text, (needle, r.stdout)

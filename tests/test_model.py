@@ -35,7 +35,7 @@ def test_derived_model_equals_printed_eq1(name, rng):
     np.testing.assert_array_equal(m.input_matrix(q).full().ravel(), [-1.0, 1.0])  # S of eq (1)
 
 
-def test_augmented_mass_matrix_with_errata(rng):
+def test_augmented_mass_matrix_with_the_paper_notes_corrections(rng):
     """M_a after eq (5), with paper notes 1 (M11 with '+', a2 = d, M23 = +m2 d cos theta2)."""
     r = preset("paper-2d").robot
     m = build_model("rimless-torso", r)

@@ -1,4 +1,4 @@
-"""The native fast path (issue #6): the same walk through the Python simulator and through one
+"""The native fast path: the same walk through the Python simulator and through one
 native call gives the same trajectory and impacts; the exported controller C computes the
 Python controller's inputs."""
 

@@ -73,7 +73,8 @@ def test_walker_hamiltonian_gradients_match_finite_differences(model, walk):
 
 
 def test_augmented_dynamics_are_the_model_with_u1_as_integrator(model):
-    """Eq (19) in continuous form (paper notes 5-6): d/dt [q, dq, u1] = [dq, ddq(q, dq, u1), du1]."""
+    """Eq (19) in continuous form (paper notes 5-6):
+    d/dt [q, dq, u1] = [dq, ddq(q, dq, u1), du1]."""
     ocp = walker_ocp(model)
     xa = np.array([0.1, 0.3, 1.2, -0.4, 2.5])
     f = np.asarray(ocp.dynamics(xa, 7.0, ocp_parameters(PAPER.nmpc))).ravel()
@@ -193,7 +194,8 @@ def test_applying_the_updated_U_also_walks(model):
 
 
 def test_literal_cost_form_falls_with_table_iii():
-    """paper notes 6: eqs (21)-(25) as printed lose the input's authority; the walker falls early."""
+    """Paper notes 6: eqs (21)-(25) as printed lose the input's authority; the walker falls
+    early."""
     traj = simulate(make_config("paper-2d", {"controller": "nmpc", "cost_form": "literal"}))
     assert traj.status == "fell"
     assert traj.duration < 1.0

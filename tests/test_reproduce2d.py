@@ -1,4 +1,4 @@
-"""Contracts of `rimless reproduce 2d` and of the disturbance calibration (issue #4)."""
+"""Contracts of `rimless reproduce 2d` and of the disturbance calibration."""
 
 from __future__ import annotations
 

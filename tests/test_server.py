@@ -1,4 +1,4 @@
-"""Contracts of ``rimless serve`` (issue #7): the remote walk is the in-process walk, many clients
+"""Contracts of ``rimless serve``: the remote walk is the in-process walk, many clients
 are served at once, hostile input never stops the server, and the defaults are safe.
 
 Every server here is a separate process (``python -m rimless.cli serve --port 0``) on 127.0.0.1,

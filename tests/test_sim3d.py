@@ -1,4 +1,4 @@
-"""The 3D robot in MuJoCo (issue #5): model laws, estimator, walking, rendering, CLI contract."""
+"""The 3D robot in MuJoCo (Section 5): model laws, estimator, walking, rendering, CLI contract."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Contracts of the sweep engine (issue #4): specs, ids, executors, crash safety, CRN, stats."""
+"""Contracts of the sweep engine: specs, ids, executors, crash safety, CRN, stats."""
 
 from __future__ import annotations
 

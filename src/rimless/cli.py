@@ -12,7 +12,10 @@ import typer
 
 from rimless.params import Config, ParameterError, load_toml, make_config, parse_assignments
 
+# rich_markup_mode=None: help texts are plain text.  With Rich markup, square brackets are markup
+# tags and vanish, so units ("[rad]", "[N m]") and TOML sections ("[grid]") would be lost.
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,
                   help="rimless: limit-cycle walking of a rimless wheel with a torso "
                        "(Hanazawa et al. 2024).")
 

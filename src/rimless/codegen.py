@@ -4,8 +4,8 @@ A :class:`CompiledFunction` wraps a :class:`casadi.Function`.  When a C compiler
 function is generated as C by CasADi, compiled with the system compiler into a shared library that
 is cached on disk, and called through :mod:`ctypes` with preallocated argument, result and work
 arrays.  That call costs well under a microsecond of overhead, against about 15 us for a CasADi
-Function called from Python, which is what makes a C/GMRES update of a few microseconds possible
-(issue #3).  Without a compiler the function is evaluated by CasADi's virtual machine instead, with
+Function called from Python, which is what makes a C/GMRES update of a few microseconds
+possible.  Without a compiler the function is evaluated by CasADi's virtual machine instead, with
 one :class:`RuntimeWarning` per process; both paths give the same numbers to rounding.
 
 Conventions.  Every input and output is dense float64, flattened column-major like CasADi: an
@@ -344,7 +344,7 @@ def _rebuild(serialized: str, compile: bool) -> CompiledFunction:
 def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "",
                     extra_flags: Sequence[str] = ()) -> ctypes.CDLL:
     """Compile ``fns`` (dense wrappers named ``rl_<name>``) and hand-written C into one cached
-    library, for C that calls the generated functions directly (the native walk, issue #6).
+    library, for C that calls the generated functions directly (the native walk).
 
     ``extra_source`` is appended to the generated file, so it sees the ``casadi_real`` and
     ``casadi_int`` types and the ``rl_<name>`` / ``rl_<name>_work`` functions.  Raises

@@ -229,10 +229,19 @@ class NMPCParams(_Validated):
         metadata={"doc": "'current': apply U[0] held at the sample, then update (Ohtsuka's "
                          "ordering); 'updated': apply U[0] of this sample's update"})
 
+    def _check(self) -> None:
+        # U has N * n_u unknowns (n_u = 1: the walker's du1); GMRES cannot build more Krylov
+        # directions than that (rimless.control.cgmres.CGMRESSolver refuses it too).
+        n_u = 1
+        if self.kmax > self.N * n_u:
+            raise ParameterError(
+                f"nmpc.kmax: {self.kmax} exceeds nmpc.N * {n_u} = {self.N * n_u} (GMRES "
+                f"iterations cannot exceed the horizon's unknowns); lower kmax or raise N")
+
 
 @dataclass(frozen=True, kw_only=True)
 class MujocoParams(_Validated):
-    """The 3D robot and world in MuJoCo (Section 5; issue #5).  Contact only at small spheres at
+    """The 3D robot and world in MuJoCo (Section 5).  Contact only at small spheres at
     the spoke tips; two rims joined by the hub so that the robot stands laterally."""
 
     _section = "mujoco"
@@ -395,6 +404,8 @@ def parse_assignments(items: list[str]) -> dict[str, Any]:
         if "=" not in item:
             raise ParameterError(f"--set {item!r}: expected NAME=VALUE")
         k, v = item.split("=", 1)
+        if not k.strip():
+            raise ParameterError(f"--set {item!r}: empty parameter name (expected NAME=VALUE)")
         out[k.strip()] = parse_value(v)
     return out
 

@@ -271,7 +271,8 @@ class CGMRESSolver:
         dim = N * ocp.nu
         if settings.kmax > dim:
             raise ValueError(f"settings.kmax: {settings.kmax} exceeds the dimension N * nu = "
-                             f"{dim} of U")
+                             f"{N} * {ocp.nu} = {dim} of U (GMRES cannot take more "
+                             f"iterations than U has unknowns); lower kmax or raise N")
         self.ocp = ocp
         self.N = N
         self.horizon = horizon

@@ -1,7 +1,8 @@
 """Run one sweep point: flattened settings in, one result row out.
 
 :func:`run_one` is the only function the sweep engine ships to workers (through
-:func:`run_batch`), so a faster simulator (issue #6) plugs in at one place: :func:`_simulate`.
+:func:`run_batch`), so a faster simulator (the native fast path) plugs in at one place:
+:func:`_simulate`.
 It never raises: a run that fails with an exception is a row with ``status = "error"`` and the
 message in ``error``.
 """

@@ -1,4 +1,4 @@
-"""A native fast path (issue #6): whole 2D walks in one call of generated C, and the export of
+"""The native fast path: whole 2D walks in one call of generated C, and the export of
 the controller's update as dependency-free C.
 
 ``simulate_native(config)`` gives the Trajectory :func:`rimless.sim.simulate` gives (to rounding)

@@ -1,4 +1,5 @@
-"""``rimless bench``: the numbers of issue #6, all measured in one run on this machine.
+"""``rimless bench``: the native fast path's speed figures, all measured in one run on this
+machine.
 
 * One C/GMRES update (the paper's problem: 5 states, 1 input, N = 5, kmax = 2): median and p99
   over whole 20-step walks, timed inside the native loop (``clock_gettime`` around the fused
@@ -32,7 +33,7 @@ from rimless.params import Config, make_config
 __all__ = ["BenchSettings", "machine_info", "run_bench"]
 
 #: The C++ reference implementation of C/GMRES (autogenu, Eigen) on the paper's problem, as
-#: quoted in issue #6 [us]; not measured here.
+#: quoted for comparison [us]; not measured here.
 CPP_REFERENCE_US = 1.45
 
 

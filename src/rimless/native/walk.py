@@ -1,4 +1,4 @@
-"""Whole 2D walks in native code: one ctypes call runs the entire hybrid simulation (issue #6).
+"""Whole 2D walks in native code: one ctypes call runs the entire hybrid simulation.
 
 The program of a configuration is one C library: the CasADi-generated C of the RK4 step over
 [x, u, E] (the very function :func:`rimless.sim.integrator.build_stepper` builds), the guard, the

@@ -1,4 +1,4 @@
-"""The controllers as a network service: ``rimless serve`` and its clients (issue #7).
+"""The controllers as a network service: ``rimless serve`` and its clients.
 
 The paper's simulator-controller link (Unity <-> MATLAB, Fig. 12) for any external simulator or
 robot: newline-delimited JSON over TCP (:mod:`rimless.server.protocol`, ``docs/protocol.md``),

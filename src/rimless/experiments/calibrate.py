@@ -3,7 +3,8 @@
 The paper gives no magnitude for its "normally distributed random torques".  We take the same
 sigma for the contact and the hip torque (``ratio`` = sigma_h / sigma_c = 1 by default) and find
 the sigma at which output-zeroing control's mean disturbed specific resistance over a fixed set
-of seeds equals the paper's 0.158 (Section 4.3).  With common random numbers the mean over a
+of seeds equals a target: the paper's 0.158 (Section 4.3) in the 2D reproduction, which passes
+it from :data:`rimless.experiments.paper2d.PAPER_2D`.  With common random numbers the mean over a
 fixed seed set is a deterministic, smooth function of sigma (the disturbance is
 sigma * z_k with z_k fixed by the seed), so a bracket from a coarse grid followed by the Illinois
 variant of regula falsi converges in a few evaluations; the coarse grid also shows whether the
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,10 +25,9 @@ from typing import Any
 from rimless.experiments.engine import sweep_rows
 from rimless.experiments.spec import runs_from_overrides
 from rimless.experiments.stats import mean_ci, paired
+from rimless.outputs import write_json
 from rimless.params import ParameterError
 
-#: The paper's disturbed SR of output-zeroing control (Section 4.3, Table IV).
-TARGET_SR = 0.158
 #: Coarse sigma grid [N m] for the bracket and the SR(sigma) curve.
 SIGMA_GRID = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0)
 #: Seeds used for calibration start here, apart from the evaluation seeds (1..K), so that the
@@ -79,7 +78,7 @@ def _mean_sr(rows: Sequence[dict[str, Any]]) -> tuple[float, int]:
     return ci.mean, ci.n
 
 
-def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float = TARGET_SR,
+def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float,
               ratio: float = 1.0, base: dict[str, Any] | None = None,
               sigma_grid: Sequence[float] = SIGMA_GRID,
               controllers: Sequence[str] = ("ozc", "nmpc"), tol: float = 5e-4,
@@ -93,6 +92,8 @@ def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float = TARGE
         by a re-run).
     seeds : sequence of int
         The fixed seed set the mean is taken over.
+    target_sr : float
+        The mean SR to reach.
     ratio : float
         sigma_h / sigma_c (1: the same sigma at contact and hip, paper notes 13).
     base : dict
@@ -203,10 +204,7 @@ def calibrate(*, out: str | Path, seeds: Sequence[int], target_sr: float = TARGE
 
 def save_calibration(cal: Calibration, path: str | Path) -> None:
     """Write the calibration as JSON (atomically)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(cal.to_dict(), indent=2, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+    write_json(path, cal.to_dict(), allow_nan=True)
 
 
 def load_calibration(path: str | Path) -> Calibration | None:
@@ -217,5 +215,5 @@ def load_calibration(path: str | Path) -> Calibration | None:
         return None
 
 
-__all__ = ["CALIBRATION_SEED0", "SIGMA_GRID", "TARGET_SR", "Calibration", "calibrate",
+__all__ = ["CALIBRATION_SEED0", "SIGMA_GRID", "Calibration", "calibrate",
            "load_calibration", "ok_values", "save_calibration", "sigma_overrides"]

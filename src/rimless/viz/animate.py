@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -11,6 +10,8 @@ matplotlib.use("Agg")
 import imageio.v2 as imageio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from rimless.outputs import atomic_path  # noqa: E402
 
 
 def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
@@ -25,10 +26,9 @@ def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
     xs = traj.hub[:, 0]
     span = (xs.min() - 2 * l1, xs.max() + 2 * l1)
     fig, ax = plt.subplots(figsize=(6.4, 2.8), dpi=80)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     kwargs = {"duration": 1.0 / fps, "loop": 0} if path.suffix == ".gif" else {"fps": fps}
     n = 0
-    with imageio.get_writer(tmp, **kwargs) as writer:
+    with atomic_path(path) as tmp, imageio.get_writer(tmp, **kwargs) as writer:
         for i in rows:
             ax.clear()
             hub = traj.hub[i]
@@ -55,5 +55,4 @@ def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
             writer.append_data(frame)
             n += 1
     plt.close(fig)
-    os.replace(tmp, path)
     return n

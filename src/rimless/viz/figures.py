@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from rimless.outputs import atomic_path  # noqa: E402
 
 
 def paper_style(ax) -> None:
@@ -20,11 +21,11 @@ def paper_style(ax) -> None:
 
 def save_figure(fig, path: str | Path) -> None:
     """Write a figure atomically (temporary file renamed into place)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=130)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=130)
+    finally:
+        plt.close(fig)
 
 
 def plot_walk(traj, path: str | Path, *, theta2d: float | None = None, title: str | None = None

@@ -5,15 +5,13 @@ Figs 6-9: SR and walking speed against the NMPC input weight R (without and with
 disturbed curves are means over seeds with 95% confidence bands).  Fig 10: the comparison at
 R = 0.045.  Two more of ours: SR against torso tracking error for the OZC gain sweep and the
 NMPC R sweep (the fair baseline), and SR against disturbance sigma (the calibration).
-All files are written atomically (temporary name, then rename).
+The functions draw what they are given (means, intervals, arrays): they compute no statistics.
+All files are written atomically (:func:`rimless.outputs.atomic_path`).
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,11 +22,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from rimless.outputs import write_csv  # noqa: E402
 from rimless.viz.figures import paper_style, save_figure  # noqa: E402
 
 COLORS = {"ozc": "tab:blue", "nmpc": "tab:red", "paper": "k"}
 LABELS = {"ozc": "Output-zeroing control", "nmpc": "NMPC"}
-
 
 
 def _finish(fig, ax, path: Path, title: str) -> None:
@@ -37,19 +35,6 @@ def _finish(fig, ax, path: Path, title: str) -> None:
     ax.legend(frameon=False, fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
-
-def write_csv(path: str | Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
-    """Write a CSV atomically; NaN/None become empty cells."""
-    path = Path(path)
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    for r in rows:
-        w.writerow(["" if v is None or (isinstance(v, float) and not math.isfinite(v)) else
-                    (f"{v:.10g}" if isinstance(v, float) else v) for v in r])
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
 
 
 def _fig(w: float = 5.0, h: float = 3.6):
@@ -251,4 +236,4 @@ def paired_differences(path: str | Path, seeds: Sequence[int], a: Sequence[Any],
 
 
 __all__ = ["comparison", "paired_differences", "sr_vs_sigma", "sr_vs_tracking", "torso_angle",
-           "versus_r", "write_csv"]
+           "versus_r"]

@@ -27,8 +27,10 @@ walk: setup
 	$(BIN)/rimless walk --preset paper-2d --controller ozc --plot $(OUT)/walk-ozc.png \
 		--animate $(OUT)/walk-ozc.gif
 
+## ruff, the import contracts of pyproject.toml ([tool.importlinter]), then the tests
 test: setup
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/pytest -q -ra
 
 test-fast: setup
@@ -36,6 +38,7 @@ test-fast: setup
 
 lint: setup
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
 
 bench: setup
 	$(BIN)/rimless bench

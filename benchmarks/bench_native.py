@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from rimless.native.bench import BenchSettings, format_report, run_bench
+from rimless.experiments.bench import BenchSettings, format_report, run_bench
 
 
 def main() -> None:

@@ -50,7 +50,7 @@ def assert_same_walk(a, b):
 DISTURBED = {"disturbance_std_contact": 0.3, "disturbance_std_hip": 0.3, "sim.seed": 11}
 #: The passive wheel rolls down a 0.1 rad slope: impacts without a controller.
 PASSIVE = {"model": "rimless", "controller": "none", "slope": 0.1,
-           "sim.x0": [0.1 - math.pi / 8, 0.0, 1.2, 0.0], "sim.steps": 8}
+           "sim.x0": [0.1 - math.pi / 8, 1.2], "sim.steps": 8}
 
 
 @pytest.mark.parametrize("overrides", [
@@ -118,7 +118,7 @@ def test_native_support_and_dispatch(monkeypatch):
 def test_sweep_runner_uses_native(monkeypatch):
     """The sweep engine's run function takes the native path where it applies, and the
     Python one with RIMLESS_NATIVE=0; both rows agree."""
-    from rimless.experiments.runner import run_one
+    from rimless.experiments import run_one
 
     settings = make_config("paper-2d", {"controller": "ozc", "sim.steps": 3}).flat()
     calls = []
@@ -208,7 +208,7 @@ def test_cli_export_c_and_bench_errors(tmp_path):
 
 def test_bench_figures_and_ratios():
     """`rimless bench` measures every figure and each ratio is the quotient of its figures."""
-    from rimless.native.bench import BenchSettings, run_bench
+    from rimless.experiments.bench import BenchSettings, run_bench
 
     res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
                                   mc_runs=0))

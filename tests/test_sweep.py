@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -16,11 +17,12 @@ import pytest
 
 from rimless.experiments import expand, parse_spec, read_runs, run_id, run_one, run_sweep
 from rimless.experiments.engine import ResultStore, row_schema
-from rimless.experiments.runner import TIMING_COLUMNS
 from rimless.experiments.spec import runs_from_overrides
 from rimless.experiments.stats import mean_ci, paired
-from rimless.params import ParameterError, make_config
+from rimless.params import ParameterError, from_flat, make_config
+from rimless.rows import TIMING_COLUMNS
 from rimless.sim import Trajectory, disturbance_sequence
+from rimless.simulators import SECTIONS_2D
 
 PY = sys.executable
 SHORT = {"sim.steps": 3, "disturbance_std": 1.0}
@@ -50,8 +52,9 @@ def test_expansion_is_the_cartesian_product_with_ids_from_full_settings():
     assert len({r.id for r in runs}) == len(runs)
     for r in runs:
         cfg = make_config("paper-2d", {k: v for k, v in r.settings.items()})
-        assert cfg.flat() == r.settings
-        assert r.id == run_id(cfg.flat())
+        assert cfg.flat(sections=SECTIONS_2D) == r.settings
+        assert r.id == run_id(cfg.flat(sections=SECTIONS_2D))
+        assert from_flat(r.settings) == cfg  # the sections a 2D run lacks are at defaults
     assert {r.seed for r in runs} == {5, 6, 7}
     # the id is a function of the settings, not of the spec that produced them
     again = runs_from_overrides([{"sim.steps": 3, "kp": 2.0, "kd": 4.0, "controller": "none"}],
@@ -99,20 +102,20 @@ def test_failing_run_is_an_error_row_and_the_sweep_goes_on(tmp_path):
 
 
 def test_resume_reruns_error_rows_and_keeps_each_id_once(tmp_path, monkeypatch):
-    import rimless.experiments.runner as runner
+    import rimless.native.batch as batch2d
 
     runs = runs_from_overrides([SHORT], [1, 2, 3, 4])
-    real = runner._simulate
+    real = batch2d.simulate_2d
 
     def flaky(settings):  # seeds 2 and 3 raise, as a run hit by a transient failure would
         if settings["sim.seed"] in (2, 3):
             raise RuntimeError("transient failure")
         return real(settings)
 
-    monkeypatch.setattr(runner, "_simulate", flaky)
+    monkeypatch.setattr(batch2d, "simulate_2d", flaky)
     first = run_sweep(runs, tmp_path / "s", progress=False, batch_size=1)
     assert (first.n_done, first.n_failed) == (4, 2)
-    monkeypatch.setattr(runner, "_simulate", real)
+    monkeypatch.setattr(batch2d, "simulate_2d", real)
     again = run_sweep(runs, tmp_path / "s", resume=True, progress=False, batch_size=1)
     assert (again.n_skipped, again.n_done, again.n_failed) == (2, 2, 0)
     ids = _ids(tmp_path / "s" / "runs.parquet")
@@ -190,6 +193,77 @@ def test_sweep_cli_runs_a_3d_spec_in_mujoco(tmp_path):
     assert runs[0].id != run_id(runs[0].settings)
 
 
+# ------------------------------------------------------------------------------ simulators
+def test_runs_hold_only_the_sections_their_simulator_reads(monkeypatch, tmp_path):
+    from rimless.params import MujocoParams
+    from rimless.simulators import get_simulator
+
+    spec2 = {"base": {"sim.steps": 3}, "grid": {"kp": [4000.0, 5000.0]}}
+    spec3 = {"simulator": "3d", "base": {"sim.duration": 1.0}}
+    runs2, runs3 = expand(parse_spec(spec2)), expand(parse_spec(spec3))
+    assert not any(k.startswith("mujoco.") for r in runs2 for k in r.settings)
+    assert sum(k.startswith("mujoco.") for k in runs3[0].settings) == len(
+        dataclasses.fields(MujocoParams))
+    assert get_simulator("2d").sections == SECTIONS_2D
+    # a changed MuJoCo default leaves every 2D run id as it was, and changes the 3D ones
+    defaults = MujocoParams.__init__.__kwdefaults__
+    monkeypatch.setitem(defaults, "friction", defaults["friction"] + 0.25)
+    assert [r.id for r in expand(parse_spec(spec2))] == [r.id for r in runs2]
+    assert [r.id for r in expand(parse_spec(spec3))] != [r.id for r in runs3]
+    # ... and the 2D rows have no MuJoCo column
+    run_sweep(runs2[:1], tmp_path, progress=False)
+    (row,) = read_runs(tmp_path)
+    assert row["status"] == "ok" and not any(k.startswith("mujoco.") for k in row)
+
+
+def test_a_setting_the_simulator_does_not_read_is_an_error():
+    with pytest.raises(ParameterError, match=r"terrain: simulator '2d' does not read section "
+                                             r"mujoco .*\(in grid terrain='1'\)"):
+        expand(parse_spec({"grid": {"terrain": ["1"]}}))
+    with pytest.raises(ParameterError, match="mujoco.friction: simulator '2d'"):
+        expand(parse_spec({"base": {"mujoco": {"friction": 0.5}}}))
+    assert expand(parse_spec({"simulator": "3d", "base": {"terrain": "1", "theta2d": 0.6}}))
+
+
+def test_unknown_simulator_is_one_line_naming_the_registered_ones():
+    from rimless.simulators import get_simulator
+
+    with pytest.raises(ParameterError) as e:
+        get_simulator("4d")
+    assert str(e.value) == "simulator: '4d' is not one of '2d', '3d'"
+    with pytest.raises(ParameterError, match="simulator: '4d'"):
+        parse_spec({"simulator": "4d"})
+
+
+def _echo_batch(batch, traj_dir=None):
+    """A toy simulator: a 2D walk, with one more column."""
+    from rimless.native.batch import run_batch2d
+
+    return [{**row, "echo": row["id"][:4]} for row in run_batch2d(batch, traj_dir)]
+
+
+def test_a_registered_simulator_runs_through_the_engine(monkeypatch, tmp_path):
+    import rimless.simulators as simulators
+
+    monkeypatch.setattr(simulators, "SIMULATORS", dict(simulators.SIMULATORS))
+    entry = simulators.register_simulator("echo", _echo_batch, sections=["robot", "sim", "ozc"],
+                                          preset="paper-2d", extra_columns={"echo": "str"})
+    assert entry.sections == ("robot", "sim", "ozc")
+    runs = expand(parse_spec({"simulator": "echo", "base": {"sim.steps": 3}}))
+    assert {k.split(".")[0] for k in runs[0].settings if "." in k} == {"robot", "sim", "ozc"}
+    assert runs[0].id == run_id(runs[0].settings, "echo") != run_id(runs[0].settings)
+    run_sweep(runs, tmp_path, progress=False)
+    (row,) = read_runs(tmp_path)
+    assert row["status"] == "ok" and row["echo"] == row["id"][:4]
+    for bad, needle in [({"sections": ["gui"]}, "section 'gui'"),
+                        ({"preset": "paper-4d"}, "preset 'paper-4d'"),
+                        ({"extra_columns": {"steps": "int"}}, "clashes"),
+                        ({"extra_columns": {"x": "complex"}}, "kind 'complex'")]:
+        kw = {"sections": ["sim"], "preset": "paper-2d", **bad}
+        with pytest.raises(ParameterError, match=needle):
+            simulators.register_simulator("bad", _echo_batch, **kw)
+
+
 # ------------------------------------------------------------------------------ executors
 def test_serial_and_two_worker_local_cluster_give_the_same_rows(tmp_path):
     from rimless.experiments.spec import _known_controllers
@@ -252,7 +326,9 @@ def test_killed_sweep_resumes_without_loss_or_duplicate(tmp_path):
     try:
         t_end = time.time() + 60
         while time.time() < t_end and proc.poll() is None:
-            if len(list((out / "parts").glob("*.parquet"))) >= 3:
+            # whole parts only (a part being written is a dot file: .NAME.tmp.parquet)
+            if len([p for p in (out / "parts").glob("*.parquet")
+                    if not p.name.startswith(".")]) >= 3:
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the sweep finished before it could be killed"

@@ -12,6 +12,10 @@ import typer
 
 from rimless.params import Config, ParameterError, load_toml, make_config, parse_assignments
 
+# Each command imports what it runs inside its function: `rimless --help` and the light commands
+# then start without CasADi, MuJoCo, Dask, Arrow or matplotlib (the only imports kept in
+# functions on purpose; see tests/test_import_contracts.py for the layers).
+
 # rich_markup_mode=None: help texts are plain text.  With Rich markup, square brackets are markup
 # tags and vanish, so units ("[rad]", "[N m]") and TOML sections ("[grid]") would be lost.
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -223,16 +227,14 @@ def sweep(
 ) -> None:
     """Run a sweep: every run of SPEC to DIR/runs.parquet (one row per run)."""
     from rimless.experiments.engine import run_sweep
-    from rimless.experiments.spec import expand, load_spec, simulator_batch
+    from rimless.experiments.spec import expand, load_spec
 
     try:
         sp = load_spec(spec)
         runs = expand(sp)
-        batch_fn, extra_columns = simulator_batch(sp.simulator)
         result = run_sweep(runs, out or Path("sweeps") / sp.name, workers=workers,
                            scheduler=scheduler, resume=resume, batch_size=batch_size,
-                           save_traj=save_traj, label=sp.name, batch_fn=batch_fn,
-                           extra_columns=extra_columns)
+                           save_traj=save_traj, label=sp.name)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return
@@ -325,7 +327,7 @@ def bench(
     sigma: Annotated[float, typer.Option(help="Monte Carlo disturbance sigma [N m]")] = 1.0,
 ) -> None:
     """Time the C/GMRES update, 20-step walks (native and Python) and a Monte Carlo sweep."""
-    from rimless.native.bench import BenchSettings, format_report, run_bench
+    from rimless.experiments.bench import BenchSettings, format_report, run_bench
 
     try:
         settings = BenchSettings(mc_runs=mc_runs, native_repeats=native_repeats,

@@ -4,6 +4,22 @@ Every field carries its unit in ``metadata["doc"]`` and its allowed range in ``m
 (closed interval ``(lo, hi)``; ``None`` for an open side).  A bad value raises
 :class:`ParameterError`, whose message names the field and the allowed range.
 
+Every field also carries its role in ``metadata["role"]``, given once where it is defined:
+
+* ``"code-shaping"`` (:data:`CODE`): it changes generated code or compiled functions (the robot
+  and ground, baked into the model's CasADi functions; the integrator's substep and the
+  disturbance period, which bound its step; the controllers' periods; the output-zeroing gains,
+  target and torque limit, baked into its law; the C/GMRES horizon, discretisation and solver
+  settings).  Caches of compiled code key on these: :func:`code_key`.
+* ``"run-time"`` (:data:`RUNTIME`): an input of one run that no generated code depends on (seeds,
+  initial state, stop rules, disturbance levels, impact detection, the NMPC weights and target,
+  which are parameters ``p`` of the compiled update, the initialisation tolerance of C/GMRES,
+  used by the Newton iteration in Python, the torso length ``l2``, which only the drawing and the
+  MuJoCo body use, and every MuJoCo setting: MuJoCo builds no C).
+
+``sim.x0`` holds the state of the config's model (:data:`MODEL_STATES`): 4 values for
+``rimless-torso``, 2 for ``rimless``; :meth:`Config.initial_state` gives it as an array.
+
 Presets (Hanazawa et al. 2024):
 
 * ``paper-2d``: Table I robot, Table II output-zeroing gains, Table III NMPC settings, dt = 5 ms,
@@ -18,19 +34,31 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+import numpy as np
 
 
 class ParameterError(ValueError):
     """A parameter value, name or file is not allowed.  The message is one line naming it."""
 
 
+#: ``metadata["role"]`` of a field that changes generated code or compiled functions.
+CODE = "code-shaping"
+#: ``metadata["role"]`` of a field that is only an input of a run.
+RUNTIME = "run-time"
+ROLES = (CODE, RUNTIME)
+
+
 def _f(default: Any, doc: str, lo: float | None = None, hi: float | None = None, *,
-       lo_open: bool = False) -> Any:
-    return field(default=default, metadata={"doc": doc, "range": (lo, hi), "lo_open": lo_open})
+       lo_open: bool = False, role: str) -> Any:
+    return field(default=default, metadata={"doc": doc, "range": (lo, hi), "lo_open": lo_open,
+                                            "role": role})
 
 
 def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
@@ -88,7 +116,8 @@ class _Validated:
                 n = f.metadata.get("length")
                 if not isinstance(value, tuple | list) or (n is not None and len(value) != n):
                     raise ParameterError(
-                        f"{name}: expected a list of {n} numbers, got {value!r}")
+                        f"{name}: expected a list of {'' if n is None else f'{n} '}numbers, "
+                        f"got {value!r}")
                 for i, v in enumerate(value):
                     _check_number(f"{name}[{i}]", v, lo, hi, lo_open, False)
                 object.__setattr__(self, f.name, tuple(float(v) for v in value))
@@ -106,9 +135,11 @@ class _Validated:
         """Cross-field checks (override)."""
 
 
-def _vec(default: tuple[float, ...], doc: str, n: int, lo: float | None = None) -> Any:
+def _vec(default: tuple[float, ...], doc: str, n: int | None, lo: float | None = None, *,
+         role: str) -> Any:
+    """A list of numbers; ``n`` None: of any length (checked elsewhere)."""
     return field(default=default, metadata={"doc": doc, "range": (lo, None), "length": n,
-                                            "lo_open": False})
+                                            "lo_open": False, "role": role})
 
 
 # --------------------------------------------------------------------------------------------
@@ -117,15 +148,15 @@ class RobotParams(_Validated):
     """The rimless wheel with a torso (Fig. 1; Table I for 2D, Table V for 3D)."""
 
     _section = "robot"
-    m1: float = _f(2.0, "wheel mass [kg]", 0.0, None, lo_open=True)
-    m2: float = _f(1.0, "torso mass [kg] (0 only for the passive wheel)", 0.0, None)
-    l1: float = _f(0.4, "leg length, hub to foot [m]", 0.0, None, lo_open=True)
-    l2: float = _f(0.6, "torso length [m] (drawing and the 3D body only)", 0.0, None)
-    d: float = _f(0.3, "hub to torso centre of mass [m]", 0.0, None)
-    I1: float = _f(0.16, "wheel inertia about the hub [kg m^2]", 0.0, None)
-    I2: float = _f(0.0, "torso inertia about its own centre of mass [kg m^2]", 0.0, None)
-    g: float = _f(9.8, "gravitational acceleration [m/s^2]", 0.0, None, lo_open=True)
-    n_legs: int = _f(8, "number of spokes (legs)", 3, 64)
+    m1: float = _f(2.0, "wheel mass [kg]", 0.0, None, lo_open=True, role=CODE)
+    m2: float = _f(1.0, "torso mass [kg] (0 only for the passive wheel)", 0.0, None, role=CODE)
+    l1: float = _f(0.4, "leg length, hub to foot [m]", 0.0, None, lo_open=True, role=CODE)
+    l2: float = _f(0.6, "torso length [m] (drawing and the 3D body only)", 0.0, None, role=RUNTIME)
+    d: float = _f(0.3, "hub to torso centre of mass [m]", 0.0, None, role=CODE)
+    I1: float = _f(0.16, "wheel inertia about the hub [kg m^2]", 0.0, None, role=CODE)
+    I2: float = _f(0.0, "torso inertia about its own centre of mass [kg m^2]", 0.0, None, role=CODE)
+    g: float = _f(9.8, "gravitational acceleration [m/s^2]", 0.0, None, lo_open=True, role=CODE)
+    n_legs: int = _f(8, "number of spokes (legs)", 3, 64, role=CODE)
 
     @property
     def inter_leg_angle(self) -> float:
@@ -143,7 +174,7 @@ class GroundParams(_Validated):
     """A straight ground line; slope > 0 descends in the walking direction."""
 
     _section = "ground"
-    slope: float = _f(0.0, "ground slope gamma [rad], positive downhill", -0.5, 0.5)
+    slope: float = _f(0.0, "ground slope gamma [rad], positive downhill", -0.5, 0.5, role=CODE)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -151,27 +182,38 @@ class SimParams(_Validated):
     """Hybrid simulation settings (paper notes 11-13)."""
 
     _section = "sim"
-    steps: int | None = _f(20, "stop after this many impacts (None: run for `duration`)", 1, None)
+    steps: int | None = _f(20, "stop after this many impacts (None: run for `duration`)", 1, None,
+                           role=RUNTIME)
     duration: float | None = _f(None, "stop after this simulated time [s] (None: `steps`)",
-                                0.0, None, lo_open=True)
+                                0.0, None, lo_open=True, role=RUNTIME)
     max_duration: float = _f(60.0, "give up with status 'time_limit' after this time [s]",
-                             0.0, None, lo_open=True)
-    x0: tuple[float, float, float, float] = _vec(
-        (-0.20, 0.35, 1.50, 0.00), "initial state [theta1, theta2, dtheta1, dtheta2] [rad, rad/s]",
-        4)
+                             0.0, None, lo_open=True, role=RUNTIME)
+    x0: tuple[float, ...] = _vec(
+        (-0.20, 0.35, 1.50, 0.00), "initial state of the model [rad, rad/s]: [theta1, theta2, "
+        "dtheta1, dtheta2] (rimless-torso) or [theta1, dtheta1] (rimless)", None, role=RUNTIME)
     substep: float = _f(5e-4, "largest RK4 step of the integrator between samples [s]; "
-                        "5e-4 changes SR by < 1e-5 (relative) against 1e-4", 1e-6, 0.01)
+                        "5e-4 changes SR by < 1e-5 (relative) against 1e-4", 1e-6, 0.01, role=CODE)
     impact_detection: Literal["exact", "next_sample"] = field(
-        default="exact", metadata={"doc": "locate impacts by root finding ('exact', paper notes 11) "
-                                          "or apply them at the next sample ('next_sample')"})
-    disturbance_std_contact: float = _f(0.0, "sigma_c, std of the contact torque [N m]", 0.0, 1e3)
-    disturbance_std_hip: float = _f(0.0, "sigma_h, std of the hip torque [N m]", 0.0, 1e3)
-    disturbance_dt: float = _f(0.005, "disturbance redraw period [s] (paper notes 13)", 1e-4, 1.0)
-    seed: int = _f(0, "seed of the disturbance sequence", 0, None)
+        default="exact", metadata={"doc": "locate impacts by root finding ('exact', paper notes "
+                                          "11) or apply them at the next sample ('next_sample')",
+                                   "role": RUNTIME})
+    disturbance_std_contact: float = _f(0.0, "sigma_c, std of the contact torque [N m]", 0.0, 1e3,
+                                        role=RUNTIME)
+    disturbance_std_hip: float = _f(0.0, "sigma_h, std of the hip torque [N m]", 0.0, 1e3,
+                                    role=RUNTIME)
+    disturbance_dt: float = _f(0.005, "disturbance redraw period [s] (paper notes 13)", 1e-4, 1.0,
+                               role=CODE)
+    seed: int = _f(0, "seed of the disturbance sequence", 0, None, role=RUNTIME)
 
     def _check(self) -> None:
         if self.steps is None and self.duration is None:
             raise ParameterError("sim.steps: one of steps or duration must be set")
+        sizes = sorted({len(v) for v in MODEL_STATES.values()})
+        if len(self.x0) not in sizes:
+            raise ParameterError(
+                "sim.x0: expected " + " or ".join(
+                    f"{len(v)} values [{', '.join(v)}] (model {m})"
+                    for m, v in MODEL_STATES.items()) + f", got {list(self.x0)}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,12 +221,12 @@ class OZCParams(_Validated):
     """Output-zeroing control (eqs 27-32; Tables II and VI)."""
 
     _section = "ozc"
-    kp: float = _f(5000.0, "proportional gain Kp [1/s^2]", 0.0, None)
-    kd: float = _f(90.0, "derivative gain Kd [1/s]", 0.0, None)
-    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5)
-    dt: float = _f(0.005, "control period (zero-order hold) [s]", 1e-5, 1.0)
+    kp: float = _f(5000.0, "proportional gain Kp [1/s^2]", 0.0, None, role=CODE)
+    kd: float = _f(90.0, "derivative gain Kd [1/s]", 0.0, None, role=CODE)
+    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5, role=CODE)
+    dt: float = _f(0.005, "control period (zero-order hold) [s]", 1e-5, 1.0, role=CODE)
     u_max: float | None = _f(None, "hip torque limit [N m] (None: unlimited)", 0.0, None,
-                             lo_open=True)
+                             lo_open=True, role=CODE)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -198,36 +240,45 @@ class NMPCParams(_Validated):
 
     _section = "nmpc"
     Sf: tuple[float, float, float, float, float] = _vec(
-        (0.0, 15000.0, 0.0, 200.0, 0.0), "terminal weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0)
+        (0.0, 15000.0, 0.0, 200.0, 0.0), "terminal weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0,
+        role=RUNTIME)
     Q: tuple[float, float, float, float, float] = _vec(
-        (0.0, 13000.0, 0.0, 150.0, 0.0), "stage weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0)
-    R: float = _f(0.045, "input weight on du1", 0.0, None, lo_open=True)
-    Tf: float = _f(0.05, "final horizon length [s]", 0.0, 10.0, lo_open=True)
+        (0.0, 13000.0, 0.0, 150.0, 0.0), "stage weight diag [th1, th2, dth1, dth2, u1]", 5, 0.0,
+        role=RUNTIME)
+    R: float = _f(0.045, "input weight on du1", 0.0, None, lo_open=True, role=RUNTIME)
+    Tf: float = _f(0.05, "final horizon length [s]", 0.0, 10.0, lo_open=True, role=CODE)
     horizon_alpha: float = _f(0.9, "horizon growth rate alpha [1/s] (0: fixed horizon Tf)",
-                              0.0, None)
-    N: int = _f(5, "horizon steps", 1, 200)
-    dt: float = _f(0.005, "sampling period Delta t [s]", 1e-5, 1.0)
+                              0.0, None, role=CODE)
+    N: int = _f(5, "horizon steps", 1, 200, role=CODE)
+    dt: float = _f(0.005, "sampling period Delta t [s]", 1e-5, 1.0, role=CODE)
     zeta: float = _f(200.0, "continuation gain zeta [1/s] (paper: 1/dt)", 0.0, None,
-                     lo_open=True)
-    kmax: int = _f(2, "GMRES iterations per update", 1, 200)
-    fd_step: float = _f(0.001, "forward-difference step delta t [s]", 1e-12, 1.0)
-    tolerance: float = _f(1e-8, "initialisation tolerance er on ||F||", 0.0, None, lo_open=True)
-    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5)
+                     lo_open=True, role=CODE)
+    kmax: int = _f(2, "GMRES iterations per update", 1, 200, role=CODE)
+    fd_step: float = _f(0.001, "forward-difference step delta t [s]", 1e-12, 1.0, role=CODE)
+    tolerance: float = _f(1e-8, "initialisation tolerance er on ||F||", 0.0, None, lo_open=True,
+                          role=RUNTIME)
+    theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5, role=RUNTIME)
     cost_form: Literal["continuous", "literal"] = field(
         default="continuous",
         metadata={"doc": "'continuous': Ohtsuka's form, stage cost times T/N (paper notes 6); "
-                         "'literal': eqs 21-25 as printed, which falls with Table III"})
+                         "'literal': eqs 21-25 as printed, which falls with Table III",
+                  "role": CODE})
     input_mode: Literal["ramp", "step"] = field(
         default="ramp",
         metadata={"doc": "'ramp': plant u1 ramps with du1 over a sample (paper notes 10); "
-                         "'step': u1 <- u1 + dt du1 at the sample, then held"})
+                         "'step': u1 <- u1 + dt du1 at the sample, then held", "role": CODE})
     directional: Literal["forward_difference", "exact"] = field(
         default="forward_difference",
-        metadata={"doc": "Jacobian-vector products by forward differences (paper) or AD"})
+        metadata={"doc": "Jacobian-vector products by forward differences (paper) or AD",
+                  "role": CODE})
     apply: Literal["current", "updated"] = field(
         default="current",
         metadata={"doc": "'current': apply U[0] held at the sample, then update (Ohtsuka's "
-                         "ordering); 'updated': apply U[0] of this sample's update"})
+                         "ordering); 'updated': apply U[0] of this sample's update", "role": CODE})
+    divergence_residual: float = _f(
+        1e8, "'solver_diverged' when the optimality residual ||F|| of a sample exceeds this "
+        "(walks of the paper's settings stay below 1e3; paper notes 20)", 0.0, None,
+        lo_open=True, role=RUNTIME)
 
     def _check(self) -> None:
         # U has N * n_u unknowns (n_u = 1: the walker's du1); GMRES cannot build more Krylov
@@ -245,40 +296,43 @@ class MujocoParams(_Validated):
     the spoke tips; two rims joined by the hub so that the robot stands laterally."""
 
     _section = "mujoco"
-    timestep: float = _f(0.001, "physics time step [s]", 1e-5, 0.01)
+    timestep: float = _f(0.001, "physics time step [s]", 1e-5, 0.01, role=RUNTIME)
     # 0.30 m, not 0.20: with rims +-0.10 m apart the robot rolls onto one rim on 3-5 mm
     # terrain and its heading drifts by > 1 rad in 20 s; +-0.15 m halves roll and drift.  The
     # paper gives no lateral dimension.
     rim_spacing: float = _f(0.30, "lateral distance between the two rims [m]", 0.0, 2.0,
-                            lo_open=True)
+                            lo_open=True, role=RUNTIME)
     foot_radius: float = _f(0.01, "radius of the contact sphere at each spoke tip [m]", 0.0,
-                            0.1, lo_open=True)
-    friction: float = _f(1.0, "sliding friction coefficient", 0.0, 10.0)
-    solref_timeconst: float = _f(0.004, "contact solref time constant [s]", 1e-4, 1.0)
-    solref_dampratio: float = _f(1.0, "contact solref damping ratio", 0.0, 10.0)
-    solimp_dmin: float = _f(0.9, "contact solimp d0", 0.0, 1.0)
-    solimp_dmax: float = _f(0.95, "contact solimp dwidth end", 0.0, 1.0)
-    solimp_width: float = _f(0.001, "contact solimp width [m]", 0.0, 1.0)
-    condim: int = _f(3, "contact dimensionality (1, 3, 4 or 6)", 1, 6)
-    torque_limit: float = _f(10.0, "hip motor torque limit [N m]", 0.0, None, lo_open=True)
+                            0.1, lo_open=True, role=RUNTIME)
+    friction: float = _f(1.0, "sliding friction coefficient", 0.0, 10.0, role=RUNTIME)
+    solref_timeconst: float = _f(0.004, "contact solref time constant [s]", 1e-4, 1.0, role=RUNTIME)
+    solref_dampratio: float = _f(1.0, "contact solref damping ratio", 0.0, 10.0, role=RUNTIME)
+    solimp_dmin: float = _f(0.9, "contact solimp d0", 0.0, 1.0, role=RUNTIME)
+    solimp_dmax: float = _f(0.95, "contact solimp dwidth end", 0.0, 1.0, role=RUNTIME)
+    solimp_width: float = _f(0.001, "contact solimp width [m]", 0.0, 1.0, role=RUNTIME)
+    condim: int = _f(3, "contact dimensionality (1, 3, 4 or 6)", 1, 6, role=RUNTIME)
+    torque_limit: float = _f(10.0, "hip motor torque limit [N m]", 0.0, None, lo_open=True,
+                             role=RUNTIME)
     terrain: str = field(default="flat", metadata={
-        "doc": "flat, 1, 2, 3 (fixed seeds at the default roughness) or seed:K"})
-    roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2)
+        "doc": "flat, 1, 2, 3 (fixed seeds at the default roughness) or seed:K", "role": RUNTIME})
+    roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2, role=RUNTIME)
     roughness_correlation: float = _f(0.20, "terrain correlation length lc [m]: covariance "
-                                      "rms^2 exp(-r^2/lc^2)", 0.001, 10.0)
-    sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1)
+                                      "rms^2 exp(-r^2/lc^2)", 0.001, 10.0, role=RUNTIME)
+    sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1, role=RUNTIME)
     terrain_length: float = _f(22.0, "heightfield length along x [m] (20 s at 0.76 m/s plus "
-                               "margin)", 1.0, 200.0)
+                               "margin)", 1.0, 200.0, role=RUNTIME)
     terrain_width: float = _f(24.0, "heightfield width along y [m] (room for heading drift)",
-                              0.5, 100.0)
+                              0.5, 100.0, role=RUNTIME)
     terrain_resolution: float = _f(0.04, "heightfield grid spacing [m] (lc / 5 at the default "
-                                   "correlation; finer grids cost contacts)", 0.002, 0.5)
+                                   "correlation; finer grids cost contacts)", 0.002, 0.5,
+                                   role=RUNTIME)
     start_pad: float = _f(1.0, "flat ground ahead of the start before the terrain begins [m]",
-                          0.0, 50.0)
+                          0.0, 50.0, role=RUNTIME)
     roll_limit: float = _f(0.5, "'fell' when the hub axis tilts more than this [rad]", 0.0,
-                           1.5707963, lo_open=True)
+                           1.5707963, lo_open=True, role=RUNTIME)
     yaw_limit: float = _f(1.5708, "'fell' when the heading turns more than this [rad] (the "
-                          "robot no longer walks forward)", 0.0, 3.1415927, lo_open=True)
+                          "robot no longer walks forward)", 0.0, 3.1415927, lo_open=True,
+                          role=RUNTIME)
 
     def __post_init__(self) -> None:
         # `--set terrain=1` and TOML `terrain = 1` parse as integers: accept them as the name
@@ -287,8 +341,6 @@ class MujocoParams(_Validated):
         super().__post_init__()
 
     def _check(self) -> None:
-        import re
-
         # the names rimless.sim3d.terrain.parse_terrain understands
         if not re.fullmatch(r"flat|1|2|3|seed:\d+", self.terrain.strip()):
             raise ParameterError(f"mujoco.terrain: {self.terrain!r} is not one of flat, 1, 2, "
@@ -298,6 +350,12 @@ class MujocoParams(_Validated):
 
 
 # --------------------------------------------------------------------------------------------
+#: The state of each model, the order of ``sim.x0`` (``rimless.model``'s ``state_names``).
+MODEL_STATES: dict[str, tuple[str, ...]] = {
+    "rimless-torso": ("theta1", "theta2", "dtheta1", "dtheta2"),
+    "rimless": ("theta1", "dtheta1"),
+}
+
 SECTIONS: dict[str, type] = {
     "robot": RobotParams,
     "ground": GroundParams,
@@ -324,6 +382,20 @@ class Config:
     def __post_init__(self) -> None:
         if self.model not in get_args(_hints(Config)["model"]):
             raise ParameterError(f"model: {self.model!r} is not one of 'rimless-torso', 'rimless'")
+        names = MODEL_STATES[self.model]
+        if len(self.sim.x0) != len(names):
+            raise ParameterError(
+                f"sim.x0: model {self.model!r} has {len(names)} states [{', '.join(names)}], "
+                f"got {len(self.sim.x0)} values {list(self.sim.x0)}")
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """The model's state names: the order of ``sim.x0`` (:data:`MODEL_STATES`)."""
+        return MODEL_STATES[self.model]
+
+    def initial_state(self) -> np.ndarray:
+        """``sim.x0`` as the model's initial state (a new float array of the model's size)."""
+        return np.array(self.sim.x0, dtype=float)
 
     def to_dict(self) -> dict[str, Any]:
         """Nested plain dict (TOML/JSON friendly)."""
@@ -332,18 +404,74 @@ class Config:
             out[name] = dataclasses.asdict(getattr(self, name))
         return out
 
-    def flat(self) -> dict[str, Any]:
-        """``{"section.field": value}`` for every field (one row of a sweep table)."""
+    def flat(self, sections: Iterable[str] | None = None) -> dict[str, Any]:
+        """``{"section.field": value}`` (one row of a sweep table): ``model``, ``controller`` and
+        every field of ``sections`` (default: all), in the order of :data:`SECTIONS`; tuples
+        become lists.  A simulator's runs hold only the sections it reads
+        (:mod:`rimless.simulators`); :func:`from_flat` rebuilds the Config."""
         out: dict[str, Any] = {"model": self.model, "controller": self.controller}
-        for sec, d in self.to_dict().items():
-            if isinstance(d, dict):
-                for k, v in d.items():
-                    out[f"{sec}.{k}"] = list(v) if isinstance(v, tuple) else v
+        for sec in _sections(sections):
+            for k, v in dataclasses.asdict(getattr(self, sec)).items():
+                out[f"{sec}.{k}"] = list(v) if isinstance(v, tuple) else v
         return out
 
     def replace(self, **overrides: Any) -> Config:
         """Apply ``NAME=VALUE`` overrides; see :func:`apply_overrides`."""
         return apply_overrides(self, overrides)
+
+
+def _sections(sections: Iterable[str] | None) -> tuple[str, ...]:
+    """``sections`` checked and in the order of :data:`SECTIONS` (None: all)."""
+    if sections is None:
+        return tuple(SECTIONS)
+    wanted = set(sections)
+    unknown = sorted(wanted - set(SECTIONS))
+    if unknown:
+        raise ParameterError(f"sections: {unknown[0]!r} is not one of "
+                             f"{', '.join(map(repr, SECTIONS))}")
+    return tuple(s for s in SECTIONS if s in wanted)
+
+
+def field_role(section: str, name: str) -> str:
+    """``metadata["role"]`` of ``section.name``: :data:`CODE` or :data:`RUNTIME`."""
+    for f in fields(SECTIONS[section]):
+        if f.name == name:
+            return f.metadata["role"]
+    raise ParameterError(f"{section}.{name}: unknown parameter")
+
+
+def code_key(config: Config, sections: Iterable[str] | None = None
+             ) -> tuple[tuple[str, str, Any], ...]:
+    """What the generated code of ``config`` depends on, as a hashable tuple.
+
+    ``("", "model", ...)``, ``("", "controller", ...)``, then ``(section, field, value)`` for
+    every code-shaping field (``metadata["role"] == CODE``) of ``sections`` (default: all), in
+    the order of :data:`SECTIONS` and of the fields.  Two configs with the same key can share
+    generated code and compiled functions; run-time fields are left out, so a sweep over
+    ``nmpc.R`` or seeds compiles once.
+    """
+    out: list[tuple[str, str, Any]] = [("", "model", config.model),
+                                       ("", "controller", config.controller)]
+    for sec in _sections(sections):
+        obj = getattr(config, sec)
+        out += [(sec, f.name, getattr(obj, f.name)) for f in fields(obj)
+                if f.metadata["role"] == CODE]
+    return tuple(out)
+
+
+def section_code_key(obj: Any) -> tuple[tuple[str, Any], ...]:
+    """``(field, value)`` of the code-shaping fields of one section object (e.g. the
+    :class:`NMPCParams` a controller is built from), for caches keyed below the Config."""
+    return tuple((f.name, getattr(obj, f.name)) for f in fields(obj)
+                 if f.metadata["role"] == CODE)
+
+
+def project_state(x: Iterable[float], from_model: str, to_model: str) -> tuple[float, ...]:
+    """A state of ``from_model`` as a state of ``to_model``, by state name
+    (:data:`MODEL_STATES`): rimless-torso -> rimless keeps [theta1, dtheta1]; a state the old
+    model lacks (theta2, dtheta2 for rimless -> rimless-torso) starts at 0."""
+    values = dict(zip(MODEL_STATES[from_model], x, strict=True))
+    return tuple(float(values.get(n, 0.0)) for n in MODEL_STATES[to_model])
 
 
 def field_names() -> dict[str, list[str]]:
@@ -361,6 +489,11 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     A key is ``field`` (every section that has the field, e.g. ``theta2d`` sets both
     controllers' targets) or ``section.field``; ``model`` and ``controller`` are top level.
     Unknown names raise :class:`ParameterError`.
+
+    ``sim.x0`` is the state of the model (:data:`MODEL_STATES`).  Switching ``model`` without
+    giving ``sim.x0`` projects the current x0 onto the new model's states by name
+    (:func:`project_state`: the paper-2d preset's [-0.20, 0.35, 1.50, 0.00] becomes [-0.20, 1.50]
+    for ``model = "rimless"``).  This is the only place where x0 changes size.
     """
     top: dict[str, Any] = {}
     per: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
@@ -381,6 +514,9 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
             raise ParameterError(f"{key}: unknown parameter (see `rimless walk --help` or "
                                  f"docs for the field names)")
     kwargs: dict[str, Any] = dict(top)
+    new_model = top.get("model", cfg.model)
+    if new_model != cfg.model and new_model in MODEL_STATES and "x0" not in per["sim"]:
+        per["sim"]["x0"] = project_state(cfg.sim.x0, cfg.model, new_model)
     for sec, vals in per.items():
         if vals:
             kwargs[sec] = dataclasses.replace(getattr(cfg, sec), **vals)
@@ -494,7 +630,21 @@ def make_config(preset_name: str = "paper-2d", overrides: dict[str, Any] | None 
 
 
 def from_flat(flat: dict[str, Any]) -> Config:
-    """Inverse of :meth:`Config.flat` (used by the sweep engine to rebuild a run)."""
-    base = Config(sim=SimParams(**{k.split(".", 1)[1]: v for k, v in flat.items()
-                                   if k.startswith("sim.")}))
-    return apply_overrides(base, {k: v for k, v in flat.items() if not k.startswith("sim.")})
+    """Inverse of :meth:`Config.flat`, also of a partial one (``flat(sections=...)``, the
+    settings of a sweep run): what ``flat`` lacks is at the dataclasses' defaults (not a
+    preset's; ``sim.x0`` projected onto the model when the row has none).  Unknown keys raise
+    :class:`ParameterError`."""
+    top: dict[str, Any] = {}
+    per: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+    for key, value in flat.items():
+        if key in ("model", "controller"):
+            top[key] = value
+            continue
+        sec, _, name = key.partition(".")
+        if sec not in SECTIONS or name not in {f.name for f in fields(SECTIONS[sec])}:
+            raise ParameterError(f"{key}: unknown parameter")
+        per[sec][name] = value
+    model = top.get("model", Config.model)
+    if "x0" not in per["sim"] and model in MODEL_STATES:
+        per["sim"]["x0"] = project_state(SimParams.x0, Config.model, model)
+    return Config(**top, **{sec: SECTIONS[sec](**vals) for sec, vals in per.items()})

@@ -22,16 +22,18 @@ Storage (crash safety)
     again and their new row replaces the old one.  Where an id has several rows, the newest
     wins (``runs.parquet`` first, then the parts in the order they were written), so a merged
     ``runs.parquet`` holds each id exactly once.  A run whose simulation raises is a row with
-    status "error" (see :func:`rimless.experiments.runner.run_one`); a batch lost for good (a
-    worker killed more often than the scheduler allows) gives error rows too, so the sweep
-    always ends.
+    status "error" (see :func:`rimless.rows.run_one`); a batch lost for good (a worker killed
+    more often than the scheduler allows) gives error rows too, so the sweep always ends.
+
+Simulators
+    The engine knows none: it asks the registry (:func:`rimless.simulators.get_simulator`) for
+    the runs' simulator's batch function, extra row columns and config sections.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import os
@@ -46,10 +48,12 @@ from typing import Any, get_args, get_origin, get_type_hints
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from rimless.experiments.runner import METRIC_COLUMNS, run_batch
 from rimless.experiments.spec import Run
-from rimless.outputs import prepare_output_dir
+from rimless.experiments.spec import run_id as _run_id
+from rimless.outputs import atomic_path, prepare_output_dir, write_json
 from rimless.params import SECTIONS, ParameterError
+from rimless.rows import METRIC_COLUMNS, error_row
+from rimless.simulators import Simulator, get_simulator
 
 RUNS_FILE = "runs.parquet"
 PARTS_DIR = "parts"
@@ -95,40 +99,46 @@ def _setting_type(key: str) -> pa.DataType:
         return pa.int64()
     if tp is bool:
         return pa.bool_()
-    if get_origin(tp) is tuple:  # stored as a JSON string (runner.settings_to_columns)
+    if get_origin(tp) is tuple:  # stored as a JSON string (rows.settings_to_columns)
         return pa.string()
     if get_origin(tp) is not None and all(isinstance(a, str) for a in get_args(tp)):
         return pa.string()  # Literal[...]
     return pa.string()
 
 
-def row_schema(setting_keys: Sequence[str]) -> pa.Schema:
-    """Column order and types of a row: id, settings, seed, metrics."""
+def row_schema(setting_keys: Sequence[str], extra_columns: dict[str, str] | None = None
+               ) -> pa.Schema:
+    """Column order and types of a row: id, settings, seed, metrics, extra columns."""
     cols = [pa.field("id", pa.string())]
     cols += [pa.field(k, _setting_type(k)) for k in setting_keys]
     cols.append(pa.field("seed", pa.int64()))
     cols += [pa.field(k, _KIND[kind]) for k, kind in METRIC_COLUMNS.items()]
+    cols += [pa.field(k, _KIND[kind]) for k, kind in (extra_columns or {}).items()]
     return pa.schema(cols)
 
 
-def _default_keys() -> list[str]:
+def setting_keys(sections: Sequence[str]) -> list[str]:
+    """The setting columns of a run that holds ``sections`` (``model``, ``controller`` and
+    every ``section.field``, in the order of :meth:`Config.flat`)."""
     keys = ["model", "controller"]
     for sec, cls in SECTIONS.items():
-        keys += [f"{sec}.{f.name}" for f in fields(cls)]
+        if sec in sections:
+            keys += [f"{sec}.{f.name}" for f in fields(cls)]
     return keys
+
+
+def _simulator_of(runs: Sequence[Run]) -> Simulator:
+    names = sorted({r.simulator for r in runs}) or ["2d"]
+    if len(names) > 1:
+        raise ParameterError(f"simulator: one sweep runs one simulator, got "
+                             f"{', '.join(map(repr, names))}")
+    return get_simulator(names[0])
 
 
 # ------------------------------------------------------------------------------ storage
 def _atomic_write_table(table: pa.Table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
+    with atomic_path(path, fsync=True) as tmp:
         pq.write_table(table, tmp)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
 
 
 class ResultStore:
@@ -264,16 +274,9 @@ class Batcher:
         self.per_run_s = w if self.per_run_s is None else 0.7 * self.per_run_s + 0.3 * w
 
 
-def _error_rows(batch: list[tuple[str, dict[str, Any]]], message: str) -> list[dict[str, Any]]:
-    from rimless.experiments.runner import settings_to_columns
-
-    out = []
-    for rid, s in batch:
-        row = {"id": rid, **settings_to_columns(s), "seed": int(s.get("sim.seed", 0))}
-        row.update({k: None for k in METRIC_COLUMNS})
-        row.update(status="error", steps=0, error=message[:500], wall_s=0.0)
-        out.append(row)
-    return out
+def _error_rows(batch: list[tuple[str, dict[str, Any]]], message: str,
+                extra_columns: Sequence[str] = ()) -> list[dict[str, Any]]:
+    return [error_row(s, rid, message, extra_columns) for rid, s in batch]
 
 
 class _Progress:
@@ -284,6 +287,7 @@ class _Progress:
         self.t0 = time.perf_counter()
         self._bar = None
         if enabled and total > 0:
+            # rich only for a progress bar (workers and progress=False never import it)
             from rich.console import Console
             from rich.progress import (
                 BarColumn,
@@ -318,6 +322,7 @@ class _Progress:
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None):
     """A ``distributed.Client``: on ``scheduler`` if given, else on a LocalCluster we own."""
+    # distributed (~0.4 s to import) only for parallel sweeps: a serial one never needs it
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -355,14 +360,14 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
               save_traj: bool = False, progress: bool = True, retries: int = 2,
               consolidate_every_s: float = 10.0, label: str = "sweep",
               on_progress: ProgressCallback | None = None, client: Any = None,
-              batch_fn: Callable[..., list[dict[str, Any]]] = run_batch,
+              batch_fn: Callable[..., list[dict[str, Any]]] | None = None,
               extra_columns: dict[str, str] | None = None) -> SweepResult:
     """Run ``runs`` and stream their rows to ``out/runs.parquet``.
 
     Parameters
     ----------
     runs : sequence of Run
-        From :func:`rimless.experiments.spec.expand` (ids unique).
+        From :func:`rimless.experiments.spec.expand` (ids unique), all of one simulator.
     out : path
         Sweep directory (created).  Holding results already is an error unless ``resume``.
     workers : int
@@ -387,24 +392,27 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     client : distributed.Client, optional
         Use this client (not closed here) instead of ``workers``/``scheduler``: a pipeline of
         several sweeps (reproductions, calibration) then starts its cluster once.
-    batch_fn : callable
+    batch_fn : callable, optional
         ``batch_fn(batch)`` (or ``batch_fn(batch, traj_dir)`` with ``save_traj``) runs a list
-        of ``(id, settings)`` and returns their rows; default
-        :func:`rimless.experiments.runner.run_batch`.  Another simulator (3D) plugs in here.
+        of ``(id, settings)`` and returns their rows; default: the batch function of the runs'
+        simulator (:mod:`rimless.simulators`).  For a one-off simulator nobody registered.
     extra_columns : dict, optional
-        Row columns beyond :data:`~rimless.experiments.runner.METRIC_COLUMNS`, name -> kind
-        (``"float"``, ``"int"``, ``"str"``), that ``batch_fn`` adds.
+        Row columns beyond :data:`~rimless.rows.METRIC_COLUMNS`, name -> kind (``"float"``,
+        ``"int"``, ``"str"``), that ``batch_fn`` adds; default: the simulator's.
     """
     if workers < 1:
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
     if batch_size is not None and batch_size < 1:
         raise ParameterError(f"--batch-size: must be >= 1, got {batch_size}")
+    sim = _simulator_of(runs)
+    if batch_fn is None:
+        batch_fn = sim.batch
+        if extra_columns is None:
+            extra_columns = dict(sim.extra_columns)
+    extra_columns = dict(extra_columns or {})
     out = prepare_output_dir(out)
-    keys = list(runs[0].settings) if runs else _default_keys()
-    schema = row_schema(keys)
-    if extra_columns:
-        schema = pa.schema(list(schema) + [pa.field(k, _KIND[v])
-                                           for k, v in extra_columns.items()])
+    keys = list(runs[0].settings) if runs else setting_keys(sim.sections)
+    schema = row_schema(keys, extra_columns)
     store = ResultStore(out, schema)
     if store.has_results() and not resume:
         raise ParameterError(f"--out {out}: already holds {RUNS_FILE}; pass --resume to "
@@ -449,7 +457,7 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
                 n_workers = len(cl.scheduler_info().get("workers", {})) or workers
                 batcher.workers = n_workers
                 _run_dask(cl, batch_fn, batcher, traj_dir, retries, 3 * n_workers,
-                          store_rows)
+                          store_rows, tuple(extra_columns))
     finally:
         bar.close()
         store.consolidate()
@@ -465,8 +473,9 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
 
 
 def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in_flight: int,
-              store_rows: Callable[[list[dict[str, Any]]], None]) -> None:
-    from distributed import as_completed
+              store_rows: Callable[[list[dict[str, Any]]], None],
+              extra_columns: Sequence[str] = ()) -> None:
+    from distributed import as_completed  # parallel sweeps only (see dask_client)
 
     tag = uuid.uuid4().hex[:8]
     in_flight: dict[str, tuple[Any, list]] = {}
@@ -494,7 +503,7 @@ def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in
                 # turns "lost" and the scheduler recomputes it: result() waits for that.
                 rows = fut.result()
             except (Exception, asyncio.CancelledError) as exc:  # lost for good: KilledWorker
-                rows = _error_rows(batch, f"{type(exc).__name__}: {exc}")
+                rows = _error_rows(batch, f"{type(exc).__name__}: {exc}", extra_columns)
             fut.release()
             batcher.observe([r for r in rows if r.get("status") != "error"])
             store_rows(rows)
@@ -506,10 +515,19 @@ def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in
 
 
 def _write_json(obj: dict[str, Any], path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_json(path, obj)
 
+
+
+def run_one(settings: dict[str, Any], *, simulator: str = "2d", run_id: str | None = None,
+            traj_dir: str | None = None) -> dict[str, Any]:
+    """One run of the registered ``simulator`` in this process: its row (never raises).
+
+    ``settings`` are flattened (``Config.flat(sections=...)``); the id defaults to
+    :func:`rimless.experiments.spec.run_id` of them."""
+    sim = get_simulator(simulator)
+    rid = run_id if run_id is not None else _run_id(settings, sim.name)
+    return sim.batch([(rid, settings)], traj_dir)[0]
 
 
 def sweep_rows(runs: Sequence[Run], out: str | Path, **kwargs: Any) -> list[dict[str, Any]]:
@@ -525,4 +543,4 @@ def sweep_rows(runs: Sequence[Run], out: str | Path, **kwargs: Any) -> list[dict
 
 
 __all__ = ["RUNS_FILE", "Batcher", "ResultStore", "SweepResult", "dask_client",
-           "read_runs", "row_schema", "run_sweep", "sweep_rows"]
+           "read_runs", "row_schema", "run_one", "run_sweep", "setting_keys", "sweep_rows"]

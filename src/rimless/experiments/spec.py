@@ -17,17 +17,22 @@ A spec has
     ``[0, 1, 2]`` or ``{count = K, start = 0}``: every point is run once per seed
     (``sim.seed``).  Without ``seeds`` the base's ``sim.seed`` is used.
 ``simulator``
-    ``"2d"`` (default: the event-driven hybrid simulator, :mod:`rimless.sim`) or ``"3d"``
-    (MuJoCo, :mod:`rimless.sim3d`; the runs' default preset is then ``paper-3d``).  The
-    engine's batch function and extra row columns follow it (:func:`simulator_batch`).
+    the name of a registered simulator (:mod:`rimless.simulators`): ``"2d"`` (default: the
+    event-driven hybrid simulator, natively where it applies) or ``"3d"`` (MuJoCo), or one a
+    user registered.  The spec keeps only the name; the simulator's entry gives the runs'
+    default preset (``paper-2d``, ``paper-3d``), the config sections its runs hold, and to the
+    engine its batch function and extra row columns.
 
 Expansion builds and validates every run's :class:`~rimless.params.Config` before anything
-runs, so an unknown field, a bad value or an empty grid is one :class:`ParameterError` naming it.
-A run's id is the first 16 hex digits of the sha256 of the canonical JSON of its flattened
-settings (:meth:`Config.flat`, which includes ``sim.seed``), plus ``simulator`` when it is not
-``"2d"`` (so a 3D run never takes the id of the 2D run of the same settings, and 2D ids are
-those of the settings alone): the same settings always give the same id, whichever spec
-produced them.
+runs, so an unknown field, a bad value, a setting of a section the simulator does not read
+(``terrain`` in a 2D sweep) or an empty grid is one :class:`ParameterError` naming it.  A run's
+settings are the flattened fields of the sections its simulator reads
+(``Config.flat(sections=...)``: the 2D simulator's runs hold no ``mujoco.*``), plus ``model``
+and ``controller``.  Its id is the first 16 hex digits of the sha256 of the canonical JSON of
+those settings (which include ``sim.seed``), plus ``simulator`` when it is not ``"2d"`` (so a 3D
+run never takes the id of a 2D run): the same settings always give the same id, whichever spec
+produced them, and a changed default of a section a simulator does not read leaves its ids as
+they were.
 """
 
 from __future__ import annotations
@@ -35,12 +40,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any
 
-from rimless.params import SECTIONS, Config, ParameterError, make_config, read_toml
+from rimless.control import available_controllers
+from rimless.params import SECTIONS, Config, ParameterError, field_names, make_config, read_toml
+from rimless.simulators import get_simulator
 
 #: Spec-level shorthands expanded before :func:`make_config` sees the overrides.
 ALIASES: dict[str, tuple[str, ...]] = {
@@ -49,20 +55,16 @@ ALIASES: dict[str, tuple[str, ...]] = {
 }
 _TOP_KEYS = {"name", "base", "grid", "list", "seeds", "description", "simulator"}
 
-Simulator = Literal["2d", "3d"]
-SIMULATORS: tuple[str, ...] = get_args(Simulator)
-#: The preset a run starts from when its overrides name none.
-DEFAULT_PRESET: dict[str, str] = {"2d": "paper-2d", "3d": "paper-3d"}
 
 
 @dataclass(frozen=True)
 class Run:
-    """One run of a sweep: its id, its full flattened settings (``Config.flat()``) and the
-    simulator that runs it."""
+    """One run of a sweep: its id, its flattened settings (``Config.flat(sections=...)`` of the
+    sections its simulator reads) and the name of the simulator that runs it."""
 
     id: str
     settings: dict[str, Any]
-    simulator: Simulator = "2d"
+    simulator: str = "2d"
 
     @property
     def seed(self) -> int:
@@ -78,11 +80,11 @@ class SweepSpec:
     grid: dict[str, list[Any]] = field(default_factory=dict)
     points: list[dict[str, Any]] = field(default_factory=list)
     seeds: list[int] | None = None
-    simulator: Simulator = "2d"
+    simulator: str = "2d"
     source: str = "spec"
 
 
-def run_id(settings: dict[str, Any], simulator: Simulator = "2d") -> str:
+def run_id(settings: dict[str, Any], simulator: str = "2d") -> str:
     """sha256 (first 16 hex digits) of the canonical JSON of the flattened settings (with
     ``simulator`` added unless it is ``"2d"``)."""
     if simulator != "2d":
@@ -170,9 +172,7 @@ def parse_spec(data: dict[str, Any], source: str = "spec") -> SweepSpec:
         raise ParameterError(f"{source}: list: empty list of points")
     seeds = _seeds(data["seeds"], "seeds") if "seeds" in data else None
     simulator = data.get("simulator", "2d")
-    if simulator not in SIMULATORS:
-        raise ParameterError(f"simulator: {simulator!r} is not one of "
-                             f"{', '.join(map(repr, SIMULATORS))}")
+    get_simulator(simulator)  # a one-line error naming `simulator` and the registered names
     name = data.get("name", Path(source).stem if source != "spec" else "sweep")
     return SweepSpec(name=str(name), base=_flatten_table(base, "base"), grid=grid,
                      points=[_flatten_table(p, f"list[{i}]") for i, p in enumerate(points)],
@@ -187,9 +187,20 @@ def load_spec(path: str | Path) -> SweepSpec:
 def _known_controllers() -> set[str]:
     # make_controller loads the built-in controllers lazily; a sweep must know them before any
     # run starts, so load them the same way here.
-    from rimless.control import available_controllers
-
     return set(available_controllers())
+
+
+def _check_sections(over: dict[str, Any], simulator: str, sections: tuple[str, ...]) -> None:
+    """Every override must set a field of a section the simulator reads (else it would vanish
+    from the runs' settings without a trace)."""
+    names = field_names()
+    for key in over:
+        if key in ("model", "controller", "preset"):
+            continue
+        secs = [key.split(".", 1)[0]] if "." in key else names.get(key, [])
+        if secs and not set(secs) & set(sections):
+            raise ParameterError(f"{key}: simulator {simulator!r} does not read section "
+                                 f"{secs[0]} (it reads {', '.join(sections)})")
 
 
 def _with_where(where: str, overrides: dict[str, Any], controllers: set[str],
@@ -215,6 +226,7 @@ def expand(spec: SweepSpec) -> list[Run]:
                    for combo in itertools.product(*[v for _, v in axes])] if axes else [{}]
     list_points = spec.points or [{}]
     seed_axis = spec.seeds if spec.seeds is not None else [None]
+    sim = get_simulator(spec.simulator)
     controllers = _known_controllers()
     runs: list[Run] = []
     seen: set[str] = set()
@@ -229,8 +241,12 @@ def expand(spec: SweepSpec) -> list[Run]:
                         raise ParameterError("seeds: given both as `seeds` and as a grid/list "
                                              "field sim.seed")
                     over["sim.seed"] = seed
-                cfg = _with_where(where, over, controllers, DEFAULT_PRESET[spec.simulator])
-                settings = cfg.flat()
+                cfg = _with_where(where, over, controllers, sim.preset)
+                try:
+                    _check_sections(over, sim.name, sim.sections)
+                except ParameterError as e:
+                    raise ParameterError(f"{e} (in {where})" if where else str(e)) from None
+                settings = sim.settings(cfg)
                 rid = run_id(settings, spec.simulator)
                 if rid not in seen:
                     seen.add(rid)
@@ -240,25 +256,11 @@ def expand(spec: SweepSpec) -> list[Run]:
 
 def runs_from_overrides(points: list[dict[str, Any]], seeds: list[int] | None = None, *,
                         base: dict[str, Any] | None = None,
-                        simulator: Simulator = "2d") -> list[Run]:
+                        simulator: str = "2d") -> list[Run]:
     """Programmatic sweeps (reproductions, calibration): ``base`` plus each point, per seed."""
     return expand(SweepSpec(base=dict(base or {}), points=[dict(p) for p in points] or [],
                             seeds=seeds, simulator=simulator))
 
 
-def simulator_batch(simulator: Simulator) -> tuple[Callable[..., list[dict[str, Any]]],
-                                                   dict[str, str] | None]:
-    """The engine's ``(batch_fn, extra_columns)`` for ``simulator`` (see
-    :func:`rimless.experiments.engine.run_sweep`)."""
-    if simulator == "3d":
-        # imported here: sim3d builds on the experiments package, not the other way round
-        from rimless.sim3d.reproduce3d import EXTRA_COLUMNS, run_batch3d
-
-        return run_batch3d, EXTRA_COLUMNS
-    from rimless.experiments.runner import run_batch
-
-    return run_batch, None
-
-
-__all__ = ["ALIASES", "SIMULATORS", "Run", "SweepSpec", "expand", "expand_aliases", "load_spec",
-           "parse_spec", "run_id", "runs_from_overrides", "simulator_batch"]
+__all__ = ["ALIASES", "Run", "SweepSpec", "expand", "expand_aliases", "load_spec", "parse_spec",
+           "run_id", "runs_from_overrides"]

@@ -39,6 +39,8 @@ from typing import Any
 
 import numpy as np
 
+from rimless.control import make_controller
+from rimless.model import build_model
 from rimless.params import PRESETS, Config, ParameterError, make_config
 from rimless.server.protocol import (
     DEFAULT_MAX_MESSAGE_BYTES,
@@ -169,9 +171,6 @@ def _field_of(message: str) -> str:
 
 def _build(config: Config) -> tuple[Any, Any]:
     """Model and controller of ``config``, as :func:`rimless.sim.simulate` builds them."""
-    from rimless.control import make_controller
-    from rimless.model import build_model
-
     model = build_model(config.model, config.robot, config.ground)
     return model, make_controller(config, model)
 

@@ -28,7 +28,15 @@ from typing import Any
 
 import numpy as np
 
-from rimless.params import Config, make_config
+from rimless.codegen import find_compiler
+from rimless.control import make_controller
+from rimless.experiments.engine import dask_client, read_runs, run_sweep
+from rimless.experiments.spec import expand, parse_spec
+from rimless.model import build_model
+from rimless.native import native_supported, program, simulate_native, unsupported_reason
+from rimless.native.walk import native_flags
+from rimless.params import Config, ParameterError, make_config
+from rimless.sim import simulate
 
 __all__ = ["BenchSettings", "machine_info", "run_bench"]
 
@@ -65,8 +73,6 @@ class BenchSettings:
     sigma: float = 1.0
 
     def __post_init__(self) -> None:
-        from rimless.params import ParameterError
-
         for name in ("native_repeats", "python_repeats", "ipopt_repeats", "mc_runs"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if "native" in name
@@ -82,9 +88,6 @@ class BenchSettings:
 
 def machine_info() -> dict[str, Any]:
     """CPU model (lscpu), core count, load, compiler and the native library's flags."""
-    from rimless.codegen import find_compiler
-    from rimless.native.walk import native_flags
-
     model = platform.processor() or platform.machine()
     if shutil.which("lscpu"):
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
@@ -118,9 +121,6 @@ def _timed(fn: Any, repeats: int) -> tuple[float, Any]:
 
 def _solver_from_python(cfg: Config, states: np.ndarray) -> np.ndarray:
     """Wall time of the bare ``CGMRESSolver.update`` on recorded samples [s]."""
-    from rimless.control import make_controller
-    from rimless.model import build_model
-
     ctrl = make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground))
     ctrl.reset(states[0, 0], states[0, 1:5].copy())
     solver = ctrl.solver
@@ -140,8 +140,6 @@ def _ratio_matrix(values: dict[str, float]) -> dict[str, dict[str, float]]:
 
 
 def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
-    from rimless.experiments import expand, parse_spec, run_sweep
-
     spec = parse_spec({"base": {"preset": "paper-2d", "controller": "nmpc",
                                 "disturbance_std": sigma},
                        "seeds": {"count": runs, "start": 0}}, "bench")
@@ -150,13 +148,9 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
         t0 = time.perf_counter()
         res = run_sweep(todo, tmp, workers=workers, progress=False)
         wall = time.perf_counter() - t0
-        from rimless.experiments import read_runs
-
         rows = read_runs(tmp)
     start_s = None
     if workers > 1:  # what the sweep's wall time spends before the first walk
-        from rimless.experiments.engine import dask_client
-
         t0 = time.perf_counter()
         with dask_client(workers, None) as client:
             client.run(lambda: None)
@@ -171,9 +165,6 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
 
 def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict[str, Any]:
     """Measure everything; return the JSON object of ``rimless bench --json``."""
-    from rimless.native import native_supported, program, simulate_native
-    from rimless.sim import simulate
-
     s = settings or BenchSettings()
 
     def say(msg: str) -> None:
@@ -184,8 +175,6 @@ def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict
     cfgs = {c: base.replace(controller=c) for c in ("ozc", "nmpc", "nmpc-ipopt")}
     for c in ("ozc", "nmpc"):
         if not native_supported(cfgs[c]):
-            from rimless.native import unsupported_reason
-
             raise RuntimeError(f"native path unavailable: {unsupported_reason(cfgs[c])}")
     out: dict[str, Any] = {"machine": machine_info(), "settings": {
         "preset": "paper-2d", "steps": base.sim.steps, "native_repeats": s.native_repeats,

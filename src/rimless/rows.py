@@ -1,10 +1,17 @@
-"""Run one sweep point: flattened settings in, one result row out.
+"""One run of a sweep as one table row: flattened settings in, a row of metrics out.
 
-:func:`run_one` is the only function the sweep engine ships to workers (through
-:func:`run_batch`), so a faster simulator (the native fast path) plugs in at one place:
-:func:`_simulate`.
-It never raises: a run that fails with an exception is a row with ``status = "error"`` and the
-message in ``error``.
+This is the part of a sweep every simulator shares, below the simulators' batch functions
+(:mod:`rimless.native.batch` for 2D, :mod:`rimless.sim3d.batch` for 3D) and below the sweep
+engine (:mod:`rimless.experiments.engine`), which stores the rows:
+
+* :data:`METRIC_COLUMNS`, the metric columns of every row, with their kind;
+* :func:`settings_to_columns` / :func:`columns_to_settings`, settings <-> row columns;
+* :func:`summary_to_metrics`, a :meth:`Trajectory.summary` object -> the metric columns;
+* :func:`run_one`, which calls a simulator on one settings dict and returns its row.  It never
+  raises: a run that fails with an exception is a row with ``status = "error"`` and the message
+  in ``error``; a walk that ended early has its status, its ``reason`` (the rule that stopped
+  it, :mod:`rimless.status`) and the detail behind it in ``error``;
+* :func:`error_row`, the row of a run that never produced a trajectory.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from typing import Any
 #: Metric columns of a row, in order, with their kind (``float``, ``int``, ``str``).
 METRIC_COLUMNS: dict[str, str] = {
     "status": "str",
+    "reason": "str",
     "steps": "int",
     "duration_s": "float",
     "speed_mps": "float",
@@ -34,6 +42,9 @@ METRIC_COLUMNS: dict[str, str] = {
     "wall_s": "float",
     "error": "str",
 }
+
+#: The kinds a column may have.
+COLUMN_KINDS = ("str", "int", "float")
 
 #: Columns whose values depend on the machine and load, not on the settings (excluded when two
 #: executions of the same sweep are compared).
@@ -63,26 +74,13 @@ def _num(v: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def _simulate(settings: dict[str, Any]):
-    """Rebuild the Config and simulate it: natively (one C call, :mod:`rimless.native`) where
-    that applies, unless ``RIMLESS_NATIVE=0``; else with the Python simulator."""
-    from rimless.params import from_flat
-    from rimless.sim import simulate
-
-    config = from_flat(settings)
-    import rimless.native as native
-
-    if native.native_enabled() and native.native_supported(config):
-        return native.simulate_native(config)
-    return simulate(config)
-
-
 def summary_to_metrics(summary: dict[str, Any]) -> dict[str, Any]:
     """The metric columns of a row from a :meth:`Trajectory.summary` object."""
     upd = summary.get("controller_update_us") or {}
     res = summary.get("optimality_residual") or {}
     return {
         "status": str(summary.get("status")),
+        "reason": str(summary.get("reason") or ""),
         "steps": int(summary.get("steps") or 0),
         "duration_s": _num(summary.get("duration_s")),
         "speed_mps": _num(summary.get("speed_mps")),
@@ -98,23 +96,38 @@ def summary_to_metrics(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run_one(settings: dict[str, Any], *, run_id: str | None = None,
+def _head(settings: dict[str, Any], run_id: str) -> dict[str, Any]:
+    return {"id": run_id, **settings_to_columns(settings), "seed": int(settings.get("sim.seed", 0))}
+
+
+def error_row(settings: dict[str, Any], run_id: str, message: str,
+              extra_columns: Iterable[str] = ()) -> dict[str, Any]:
+    """The row of a run that gave no trajectory: every metric (and extra column) None, status
+    "error", ``message`` (first line, at most 500 characters) in ``error``, ``wall_s`` 0."""
+    row = _head(settings, run_id)
+    row.update({k: None for k in (*METRIC_COLUMNS, *extra_columns)})
+    lines = message.strip().splitlines()
+    row.update(status="error", steps=0, error=(lines[0] if lines else "error")[:500], wall_s=0.0)
+    return row
+
+
+def run_one(settings: dict[str, Any], *, run_id: str,
+            simulate: Callable[[dict[str, Any]], Any],
             traj_dir: str | None = None,
-            simulate: Callable[[dict[str, Any]], Any] | None = None,
             extra: Callable[[Any], dict[str, Any]] | None = None,
             extra_columns: Iterable[str] = ()) -> dict[str, Any]:
-    """Simulate one flattened settings dict (``Config.flat()``) and return its row.
+    """Simulate one flattened settings dict and return its row.
 
     Parameters
     ----------
     settings : dict
-        Every field, ``section.field`` keys, as :meth:`Config.flat` gives them.
-    run_id : str, optional
-        The run's id (computed from ``settings`` when omitted).
+        ``section.field`` keys, as :meth:`rimless.params.Config.flat` gives them.
+    run_id : str
+        The run's id (:func:`rimless.experiments.spec.run_id`).
+    simulate : callable
+        ``settings -> Trajectory``: the simulator.
     traj_dir : str, optional
         Save the trajectory to ``traj_dir/ID.npz``.
-    simulate : callable, optional
-        ``settings -> Trajectory``; default the 2D simulator (native path where it applies).
     extra, extra_columns : optional
         ``Trajectory -> dict`` of further columns (named in ``extra_columns``, set to None when
         the run fails), for simulators with more to report (the 3D one).
@@ -123,36 +136,26 @@ def run_one(settings: dict[str, Any], *, run_id: str | None = None,
     -------
     dict
         ``id``, every setting (lists as JSON strings), ``seed``, the metrics of
-        :data:`METRIC_COLUMNS`.  Never raises.
+        :data:`METRIC_COLUMNS` (and the extra columns).  Never raises.
     """
-    from rimless.experiments.spec import run_id as make_id
-
-    rid = run_id or make_id(settings)
-    row: dict[str, Any] = {"id": rid, **settings_to_columns(settings),
-                           "seed": int(settings.get("sim.seed", 0))}
+    extra_columns = tuple(extra_columns)
+    row = _head(settings, run_id)
     t0 = time.perf_counter()
     try:
-        traj = (simulate or _simulate)(settings)
+        traj = simulate(settings)
         row.update(summary_to_metrics(traj.summary()))
-        row["error"] = traj.metadata.get("error")
+        # the numbers behind the walk's reason (a controller's exception, the residual...)
+        row["error"] = traj.metadata.get("detail")
         if extra is not None:
             row.update(extra(traj))
         if traj_dir is not None:
             Path(traj_dir).mkdir(parents=True, exist_ok=True)
-            traj.save(Path(traj_dir) / f"{rid}.npz")
+            traj.save(Path(traj_dir) / f"{run_id}.npz")
     except Exception as e:  # a failing run is a row, never the end of the sweep
-        row.update({k: None for k in (*METRIC_COLUMNS, *extra_columns)})
-        msg = f"{type(e).__name__}: {e}".strip().splitlines()
-        row.update(status="error", steps=0, error=(msg[0] if msg else "error")[:500])
+        row = error_row(settings, run_id, f"{type(e).__name__}: {e}", extra_columns)
     row["wall_s"] = time.perf_counter() - t0
     return row
 
 
-def run_batch(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | None = None
-              ) -> list[dict[str, Any]]:
-    """Run a batch of ``(id, settings)`` in order (one Dask task)."""
-    return [run_one(s, run_id=rid, traj_dir=traj_dir) for rid, s in batch]
-
-
-__all__ = ["METRIC_COLUMNS", "TIMING_COLUMNS", "columns_to_settings", "run_batch", "run_one",
-           "settings_to_columns", "summary_to_metrics"]
+__all__ = ["COLUMN_KINDS", "METRIC_COLUMNS", "TIMING_COLUMNS", "columns_to_settings",
+           "error_row", "run_one", "settings_to_columns", "summary_to_metrics"]

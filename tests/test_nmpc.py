@@ -105,7 +105,7 @@ def test_step_input_mode_applies_the_increment_at_the_sample(model):
     ctrl = NMPCController(model, params)
     ctrl.reset(0.0, np.asarray(PAPER.sim.x0))
     for k in range(5):
-        du1 = ctrl.solver.U[0]  # the rate the update applies (the U held at the sample)
+        du1 = ctrl.U[0]  # the rate the update applies (the U held at the sample)
         before = ctrl.u1
         act = ctrl.update(k * params.dt, np.asarray(PAPER.sim.x0))
         assert act.du[0] == 0.0
@@ -122,7 +122,7 @@ def test_compiled_and_vm_controllers_give_the_same_U(model, walk):
     vm.reset(0.0, x0)
     for k, x in enumerate(walk.x[:60]):
         a, b = compiled.update(k * 0.005, x), vm.update(k * 0.005, x)
-        np.testing.assert_allclose(compiled.solver.U, vm.solver.U, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(compiled.U, vm.U, rtol=1e-12, atol=1e-12)
         assert a.u[0] == pytest.approx(b.u[0], rel=1e-12, abs=1e-12)
 
 
@@ -147,7 +147,7 @@ def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys):
     update = ctrl.update
 
     def recording_update(t, x, *, impact=False):
-        samples.append((t, np.concatenate([x, [ctrl.u1]]), ctrl.solver.U, impact))
+        samples.append((t, np.concatenate([x, [ctrl.u1]]), ctrl.U, impact))
         return update(t, x, impact=impact)
 
     ctrl.update = recording_update

@@ -28,7 +28,7 @@ def walk(system, omega_plus, steps):
     slope = system.model.ground.slope
     x0 = np.array([slope - A, omega_plus])  # just after an impact
     sim = SimParams(steps=steps, max_duration=60.0, x0=(0, 0, 0, 0), disturbance_dt=0.01)
-    return run(system, ZeroController(0, 0.01), x0=x0, sim=sim)
+    return run(system, ZeroController(0, 0.01, system.n_x), x0=x0, sim=sim)
 
 
 @pytest.mark.parametrize("omega0_factor", [0.8, 1.0, 1.8])

@@ -496,7 +496,8 @@ def test_broken_link_is_a_walk_status_not_a_crash(server):
     with RemoteController.connect(server.url, cfg) as remote:
         traj = simulate(cfg, controller=BreaksAfter10(remote))
     assert traj.status == "solver_diverged"
-    assert "RemoteError" in traj.metadata["error"] and len(traj.sample_t) == 10
+    assert traj.reason == "controller raised"
+    assert "RemoteError" in traj.metadata["detail"] and len(traj.sample_t) == 10
     with RemoteController.connect(server.url, cfg) as remote:
         remote.client._sock.shutdown(socket.SHUT_RDWR)
         with pytest.raises(ConnectError, match="controller_url: reset: connection"):

@@ -71,7 +71,7 @@ def emit(summary: dict[str, Any], as_json: bool) -> None:
     from rich.table import Table
 
     table = Table(title=f"rimless walk: {summary['controller']}", show_header=False)
-    for k in ("status", "steps", "duration_s", "speed_mps", "specific_resistance",
+    for k in ("status", "reason", "steps", "duration_s", "speed_mps", "specific_resistance",
               "mean_power_w", "step_period_s", "step_length_m", "torso_rms_error_rad"):
         v = summary.get(k)
         table.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
@@ -271,7 +271,7 @@ def reproduce(
         if seeds < 2:
             raise UsageError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
         if which == "3d":
-            from rimless.sim3d.reproduce3d import reproduce_3d
+            from rimless.experiments.reproduce3d import reproduce_3d
 
             reproduce_3d(out=out or Path("repro-3d"), seeds=seeds, workers=workers,
                          scheduler=scheduler)

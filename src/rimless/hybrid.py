@@ -16,6 +16,7 @@ import numpy as np
 
 from rimless.codegen import CompiledFunction
 from rimless.model import WalkerModel
+from rimless.status import NOT_FINITE, WALKER_RULES, Stop
 
 
 @dataclass(frozen=True)
@@ -47,8 +48,9 @@ class HybridSystem(Protocol):
 
     def reset(self, x: np.ndarray, foot: np.ndarray) -> Reset: ...
 
-    def terminal_status(self, x: np.ndarray, foot: np.ndarray) -> str | None:
-        """``"fell"``, ``"stalled"`` or None while the motion is admissible."""
+    def terminal(self, x: np.ndarray, foot: np.ndarray) -> Stop | None:
+        """The :class:`~rimless.status.Stop` of the first terminal rule that holds, or
+        None while the motion is admissible."""
 
     def base_position(self, x: np.ndarray, foot: np.ndarray) -> np.ndarray:
         """Position of the base (the hub) in the world [m]."""
@@ -60,8 +62,10 @@ class WalkerHybridSystem:
     * guard: height of the front foot above the ground line through the stance foot, measured
       along the ground normal; positive before touchdown.
     * reset: impact map (eqs 2-5) with leg relabelling and foot advance (paper notes 4).
-    * terminal status: "fell" when the torso is at or below horizontal or the hub reaches the
-      ground; "stalled" when the wheel rolls back onto its rear leg.
+    * terminal rules (:data:`rimless.status.WALKER_RULES`, in order): "fell" when the state
+      is not finite, the torso is at or below horizontal or the hub reaches the ground;
+      "stalled" when the wheel rolls back onto its rear leg.  The geometric rules are one
+      generated function, :attr:`checks`, which the native walk calls as well.
     """
 
     def __init__(self, model: WalkerModel) -> None:
@@ -74,11 +78,15 @@ class WalkerHybridSystem:
         q = x[: model.n_q]
         n = ca.DM(model.ground_normal())
         self.guard = ca.Function("guard", [x], [ca.dot(n, model.front_foot(q))], ["x"], ["g"])
-        #: heights of the hub and of the rear foot above the ground line, and the hub offset from
-        #: the stance foot: what terminal_status and base_position need, in one function
-        self.checks = ca.Function("checks", [x], [ca.dot(n, model.hub(q)),
-                                                  ca.dot(n, model.back_foot(q)), model.hub(q)],
-                                  ["x"], ["hub_height", "back_height", "hub"])
+        #: index into WALKER_RULES of the first geometric terminal rule that holds (-1: none),
+        #: and the hub offset from the stance foot: what terminal() and base_position() need,
+        #: in one function that the Python loop and the native walk both call
+        hub_h, back_h = ca.dot(n, model.hub(q)), ca.dot(n, model.back_foot(q))
+        nq = model.n_q
+        rule = ca.if_else(hub_h <= 0.0, 2, ca.if_else((x[nq] < 0.0) * (back_h <= 0.0), 3, -1))
+        if model.has_torso:
+            rule = ca.if_else(ca.fabs(x[1]) >= 0.5 * np.pi, 1, rule)
+        self.checks = ca.Function("checks", [x], [rule, model.hub(q)], ["x"], ["rule", "hub"])
         # called at every recorded row: compiled, as a CasADi call from Python costs ~15 us
         self._checks = CompiledFunction(self.checks)
 
@@ -88,20 +96,12 @@ class WalkerHybridSystem:
                      info={"impulse": r.impulse, "dqa_minus": r.dqa_minus,
                            "dqa_plus": r.dqa_plus})
 
-    def terminal_status(self, x: np.ndarray, foot: np.ndarray) -> str | None:
-        nq = self.model.n_q
+    def terminal(self, x: np.ndarray, foot: np.ndarray) -> Stop | None:
         if not np.all(np.isfinite(x)):
-            return "fell"
-        # torso at or below horizontal (its centre of mass no higher than the hub)
-        if self.model.has_torso and abs(x[1]) >= 0.5 * np.pi:
-            return "fell"
-        hub_height, back_height, _ = self._checks.call_into((np.ascontiguousarray(x, float),))
-        if hub_height[0] <= 0.0:
-            return "fell"
-        if x[nq] < 0.0 and back_height[0] <= 0.0:
-            return "stalled"
-        return None
+            return Stop.of(NOT_FINITE)
+        k = int(self._checks.call_into((np.ascontiguousarray(x, float),))[0][0])
+        return None if k < 0 else Stop.of(WALKER_RULES[k])
 
     def base_position(self, x: np.ndarray, foot: np.ndarray) -> np.ndarray:
-        hub = self._checks.call_into((np.ascontiguousarray(x, float),))[2]
+        hub = self._checks.call_into((np.ascontiguousarray(x, float),))[1]
         return np.asarray(foot, float) + hub

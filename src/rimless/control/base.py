@@ -9,11 +9,15 @@ integrator state, so its plant input ramps, paper notes 10).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
+import casadi as ca
 import numpy as np
+
+from rimless.params import ParameterError
 
 if TYPE_CHECKING:
     from rimless.params import Config
@@ -30,6 +34,36 @@ class ControlAction:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+#: Argument and result names of a controller's generated sample function (see NativeSpec).
+SAMPLE_INPUTS = ["t", "x", "impact", "mem", "p"]
+SAMPLE_OUTPUTS = ["u", "du", "mem_next", "residual"]
+
+
+@dataclass(frozen=True)
+class NativeSpec:
+    """What a controller hands the native walk (and the C export): its per-sample rule as a
+    generated function, and its state as a flat memory vector.
+
+    ``sample(t, x, impact, mem, p) -> (u, du, mem_next, residual)``: ``t`` the time since the
+    controller's reset [s], ``x`` the measured state (n_x,), ``impact`` 1.0 at the first sample
+    after a leg switch (else 0.0), ``mem`` the controller's state
+    (``memory.size``,), ``p`` its run-time parameters (``params.size``,); ``u``, ``du`` the
+    plant input at the sample and its rate until the next one, ``residual`` the optimality
+    residual (NaN for a controller without one).  A controller whose :meth:`update` evaluates
+    this same function (compiled) gives the same walk on both paths to the last bit.
+
+    ``memory`` and ``params`` are the values after :meth:`Controller.reset` (``t0`` its time).
+    ``timed``: the native walk measures the sample's wall time (False for a controller that
+    reports none, so that both paths agree).
+    """
+
+    sample: ca.Function
+    memory: np.ndarray
+    params: np.ndarray
+    t0: float = 0.0
+    timed: bool = True
+
+
 @runtime_checkable
 class Controller(Protocol):
     """What the simulator needs of a controller."""
@@ -44,6 +78,19 @@ class Controller(Protocol):
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         """Input for the sample at ``t``.  ``impact`` is True at the first sample after a leg
         switch (theta1 relabelled) for controllers that care."""
+
+    # Optional: ``native_spec(self) -> NativeSpec``, after reset().  Controllers that have it
+    # run in the native walk; ``divergence_residual`` (float) makes a sample whose residual
+    # exceeds it end the walk as "solver_diverged".
+
+
+def native_sample_function(name: str, x: ca.SX, u: ca.SX) -> ca.Function:
+    """``sample(t, x, impact, mem, p) -> (u, 0, mem, NaN)`` for a static law u(x) (no
+    memory, no parameters)."""
+    t, impact, mem, p = ca.SX.sym("t"), ca.SX.sym("impact"), ca.SX.sym("mem", 0), ca.SX.sym("p", 0)
+    n_u = u.numel()
+    return ca.Function(name, [t, x, impact, mem, p], [u, ca.SX.zeros(n_u), mem, ca.SX(np.nan)],
+                       SAMPLE_INPUTS, SAMPLE_OUTPUTS)
 
 
 class Sample(NamedTuple):
@@ -94,8 +141,6 @@ def register_controller(name: str) -> Callable[[ControllerFactory], ControllerFa
 
 def make_controller(config: Config, model: Any) -> Controller:
     """Build the controller named by ``config.controller`` for ``model``."""
-    from rimless.params import ParameterError
-
     _load_builtin()
     try:
         factory = CONTROLLERS[config.controller]
@@ -114,8 +159,6 @@ def available_controllers() -> list[str]:
 
 def _load_builtin() -> None:
     # Importing the modules registers their controllers.
-    import importlib
-
     for mod in ("rimless.control.passive", "rimless.control.ozc", "rimless.control.nmpc",
                 "rimless.control.ipopt_nmpc"):
         try:

@@ -34,7 +34,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from rimless.codegen import compile_functions
+from rimless.codegen import CompiledFunction, compile_functions
 from rimless.control.ocp import COST_FORMS, CostForm, OptimalControlProblem, residual
 
 __all__ = ["CGMRESSolver", "Horizon", "SolverSettings", "gmres"]
@@ -287,14 +287,14 @@ class CGMRESSolver:
             f"{ocp.name}_dF{N}", [Usym, xsym, Tsym, psym, vU, vx, vT],
             [ca.jtimes(F, ca.vertcat(Usym, xsym, Tsym), ca.vertcat(vU, vx, vT))],
             ["U", "x", "T", "p", "vU", "vx", "vT"], ["dF"])
-        fns = [self._F_sx, self._dF_sx, ocp.dynamics]
-        if fused:
-            self._update_sx = self._build_update()
-            fns.append(self._update_sx)
-        compiled = compile_functions(fns, compile=compile)
-        self._F, self._dF, self._f = compiled[:3]
-        self._update_fn = compiled[3] if fused else None
+        compiled = compile_functions([self._F_sx, self._dF_sx, ocp.dynamics], compile=compile)
+        self._F, self._dF, self._f = compiled
         self.compiled = all(c.compiled for c in compiled)
+        self._compile = compile
+        # The fused update is compiled on the first update() (a controller that embeds
+        # update_function in generated code of its own never needs it); clones share it.
+        self._update_sx = self._build_update() if fused else None
+        self._shared: dict[str, CompiledFunction] = {}
         self._setup_state()
 
     def _setup_state(self) -> None:
@@ -310,26 +310,31 @@ class CGMRESSolver:
         self._U, self._dU = self._pairs[0]
         self._residual_norm: float | None = math.nan
         self.init_iterations = 0
-        if self._update_fn is not None:
-            # Two bindings that swap the (U, dU) pairs: the outputs of one update are the
-            # inputs of the next without a copy.
-            self._runs = [self._update_fn.bind(
-                [self._t, self._x, *self._pairs[k], self._p], [*self._pairs[1 - k], self._prior])
-                for k in (0, 1)]
+        self._runs: list[Any] | None = None
+
+    def _bind_update(self) -> list[Any]:
+        """Two bindings of the compiled fused update that swap the (U, dU) pairs: the outputs
+        of one update are the inputs of the next without a copy."""
+        fn = self._shared.get("update")
+        if fn is None:
+            fn = self._shared["update"] = CompiledFunction(self._update_sx,
+                                                           compile=self._compile)
+        self._runs = [fn.bind([self._t, self._x, *self._pairs[k], self._p],
+                              [*self._pairs[1 - k], self._prior]) for k in (0, 1)]
+        return self._runs
 
     @property
     def update_function(self) -> ca.Function | None:
         """The fused symbolic update ``(t, x, U, dU_prev, p) -> (U_new, dU, F_norm_prior)``
         (t is the time since init; None for ``fused=False``), e.g. for embedding in other
         generated code."""
-        return getattr(self, "_update_sx", None)
+        return self._update_sx
 
     def clone(self) -> CGMRESSolver:
         """A fresh solver (not initialised) for the same problem and settings, sharing the
         generated and compiled code: construction without code generation or compilation."""
         new = copy.copy(self)
         new._F, new._dF, new._f = self._F.clone(), self._dF.clone(), self._f.clone()
-        new._update_fn = None if self._update_fn is None else self._update_fn.clone()
         new._setup_state()
         return new
 
@@ -479,10 +484,11 @@ class CGMRESSolver:
             raise ValueError(f"x, p: expected shapes ({self.ocp.nx},), ({self.ocp.np},), got "
                              f"{np.shape(x)}, {np.shape(p)}") from None
         self._residual_norm = None  # computed on request
-        if self._update_fn is None:
+        if self._update_sx is None:
             self._reference_update()
         else:
-            if self._runs[self._k]():
+            runs = self._runs or self._bind_update()
+            if runs[self._k]():
                 raise RuntimeError("CGMRESSolver.update: the compiled update failed")
             self._k ^= 1
             self._U, self._dU = self._pairs[self._k]

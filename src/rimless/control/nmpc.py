@@ -6,12 +6,17 @@ and its rate du1 the input,
     xa = [theta1, theta2, dtheta1, dtheta2, u1],   dxa/dt = [dq; ddq(q, dq, u1, w=0); du1],
 
 with the stage cost L = 1/2 (xa - yd)^T Q (xa - yd) + 1/2 R du1^2 (eq 23, with the 1/2 of
-paper notes 7) and the terminal cost phi = 1/2 (xa - yd)^T Sf (xa - yd) (eq 22), yd = [0, theta2d, 0,
-0, 0] (only the weighted entries matter).  The weights and theta2d are parameters of the compiled
-code, so a sweep over R or theta2d does not recompile.
+paper notes 7) and the terminal cost phi = 1/2 (xa - yd)^T Sf (xa - yd) (eq 22),
+yd = [0, theta2d, 0, 0, 0] (only the weighted entries matter).  The weights and theta2d are
+parameters of the compiled code (run-time fields of ``[nmpc]``), so a sweep over R or theta2d
+does not recompile.
 
 The controller keeps u1 as its own integrator state (paper notes 10).  At a sample it forms
 xa = [measured x, u1], applies du1 = U[0] and runs one C/GMRES update with the measured state.
+The whole sample -- the fused C/GMRES update, the choice of U and the u1 integrator -- is one
+generated function, :func:`sample_function`, which this controller evaluates compiled and the
+native walk and the C export embed (:meth:`NMPCController.native_spec`), so all three give the
+same inputs to the last bit.
 Which U: ``apply="current"`` (default; Ohtsuka's ordering, as autogenu's simulator) applies the U
 held at the sample, the continuation's estimate for this sample's time and state, which is also
 the input its prediction xdot = f(xa, du1) assumes; the update then gives the estimate for the
@@ -34,13 +39,20 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from rimless.control.base import ControlAction, register_controller
+from rimless.codegen import CompiledFunction
+from rimless.control.base import (
+    SAMPLE_INPUTS,
+    SAMPLE_OUTPUTS,
+    ControlAction,
+    NativeSpec,
+    register_controller,
+)
 from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings
-from rimless.control.ocp import OptimalControlProblem
-from rimless.params import Config, NMPCParams
+from rimless.control.ocp import OptimalControlProblem, residual
+from rimless.params import Config, NMPCParams, section_code_key
 
-__all__ = ["NMPCController", "U1Integrator", "horizon", "ocp_parameters", "solver_settings",
-           "walker_ocp"]
+__all__ = ["NMPCController", "U1Integrator", "horizon", "ocp_parameters", "sample_function",
+           "solver_settings", "walker_ocp"]
 
 
 def walker_ocp(model: Any) -> OptimalControlProblem:
@@ -82,31 +94,70 @@ def horizon(params: NMPCParams) -> Horizon:
     return Horizon(Tf=params.Tf, alpha=params.horizon_alpha)
 
 
+def sample_function(solver: CGMRESSolver, params: NMPCParams,
+                    apply: Literal["current", "updated"]) -> ca.Function:
+    """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
+
+    ``mem = [U (N), dU (N), u1]``; ``t`` is the time since the controller's reset, ``x`` the
+    measured state (4,); the impact flag is not used (the continuation continues through a
+    leg switch).  With xa = [x, u1]: (U', dU') = the fused C/GMRES update at (t, xa);
+    du1 = U[0] (``apply="current"``) or U'[0] (``"updated"``); residual ||F|| at the applied U;
+    then the u1 integrator (paper notes 10): "ramp": u = u1, du = du1, u1' = u1 + dt du1;
+    "step": u1' = u1 + dt du1, u = u1', du = 0.
+    """
+    fused = solver.update_function
+    if fused is None:
+        raise ValueError("solver: needs the fused update (fused=True)")
+    dim, n_x = solver.dim, solver.ocp.nx - 1
+    t, x, impact = ca.SX.sym("t"), ca.SX.sym("x", n_x), ca.SX.sym("impact")
+    mem, p = ca.SX.sym("mem", 2 * dim + 1), ca.SX.sym("p", solver.ocp.np)
+    U, dU, u1 = mem[:dim], mem[dim:2 * dim], mem[2 * dim]
+    xa = ca.vertcat(x, u1)
+    U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
+    if apply == "current":
+        du1, res = U[0], F_prior
+    else:
+        F = residual(solver.ocp, solver.N, solver.settings.cost_form)
+        du1, res = U_new[0], ca.norm_2(F(U_new, xa, solver.horizon.length(t), p))
+    if params.input_mode == "ramp":
+        u, du, u1_next = u1, du1, u1 + params.dt * du1
+    else:
+        u1_next = u1 + params.dt * du1
+        u, du = u1_next, ca.SX(0.0)
+    return ca.Function("nmpc_sample", [t, x, impact, mem, p],
+                       [u, du, ca.vertcat(U_new, dU_new, u1_next), res],
+                       SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})
+
+
 # Solvers already generated in this process, keyed by everything the generated code depends on
-# (the weights and theta2d are run-time parameters).  A controller gets a clone: its own state
-# and buffers on the shared compiled code, so a sweep builds the code once per process.
-_PROTOTYPES: dict[tuple[Any, ...], CGMRESSolver] = {}
+# (the code-shaping fields of the model and of the [nmpc] section; the weights and theta2d are
+# run-time parameters).  A controller gets a clone of the solver (its own state on the shared
+# compiled code) and the shared compiled sample function, so a sweep builds the code once per
+# process.
+_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
 _MAX_PROTOTYPES = 32
 
 
-def _solver(model: Any, params: NMPCParams, compile: bool) -> CGMRESSolver:
-    key = (type(model), model.name, model.robot, model.ground, params.N, params.Tf,
-           params.horizon_alpha, params.dt, params.zeta, params.kmax, params.fd_step,
-           params.tolerance, params.cost_form, params.directional, compile)
-    proto = _PROTOTYPES.get(key)
-    if proto is None:
-        proto = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
-                             settings=solver_settings(params), compile=compile)
+def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
+               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
+    key = (type(model), model.name, model.robot, model.ground, section_code_key(params), apply,
+           compile)
+    hit = _PROTOTYPES.get(key)
+    if hit is None:
+        solver = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
+                              settings=solver_settings(params), compile=compile)
+        fn = sample_function(solver, params, apply)
+        hit = (solver, fn, CompiledFunction(fn, compile=compile))
         if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
             _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
-        _PROTOTYPES[key] = proto
-    return proto.clone()
+        _PROTOTYPES[key] = hit
+    return hit[0].clone(), hit[1], hit[2]
 
 
 class U1Integrator:
-    """The controller's copy of the hip torque u1, advanced by du1 as the plant is (paper notes 10).
-
-    Shared by the C/GMRES and the IPOPT controllers so that both handle u1 identically.
+    """The controller's copy of the hip torque u1, advanced by du1 as the plant is (paper notes
+    10), for controllers that solve in Python (the IPOPT reference); the C/GMRES controller has
+    the same rule in its generated :func:`sample_function`.
     """
 
     def __init__(self, params: NMPCParams) -> None:
@@ -158,36 +209,65 @@ class NMPCController:
         self.params = params
         self.period = params.dt
         self.n_u = 1
-        self.solver = _solver(model, params, compile)
+        self.divergence_residual = params.divergence_residual
+        self.solver, self._sample_sx, sample = _prototype(model, params, apply, compile)
         self.ocp = self.solver.ocp
         self.p = ocp_parameters(params)
-        self._u1 = U1Integrator(params)
+        dim = self.solver.dim
+        self._t0 = 0.0
+        # [t, x, mem, p] -> [u, du, mem_next, residual]: two bindings that swap the memory
+        # buffers, so the outputs of one sample are the inputs of the next without a copy.
+        self._t = np.zeros(1)
+        self._x = np.zeros(4)
+        self._impact = np.zeros(1)
+        self._mem = [np.zeros(2 * dim + 1), np.zeros(2 * dim + 1)]
+        self._u, self._du, self._res = np.zeros(1), np.zeros(1), np.zeros(1)
+        self._runs = [sample.bind([self._t, self._x, self._impact, self._mem[k], self.p],
+                                  [self._u, self._du, self._mem[1 - k], self._res])
+                      for k in (0, 1)]
+        self._k = 0
+
+    @property
+    def memory(self) -> np.ndarray:
+        """The controller's state [U (N), dU (N), u1] (a copy)."""
+        return self._mem[self._k].copy()
+
+    @property
+    def U(self) -> np.ndarray:
+        """The C/GMRES solution held now [du1_0, ..., du1_(N-1)] (a copy)."""
+        return self._mem[self._k][:self.solver.dim].copy()
 
     @property
     def u1(self) -> float:
         """The controller's integrator state u1 [N m]."""
-        return self._u1.u1
+        return float(self._mem[self._k][-1])
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
         """u1 = 0 and Newton-GMRES initialisation of U at (t0, [x0, 0])."""
-        self._u1.u1 = 0.0
-        self.solver.init(t0, self._u1.augment(np.asarray(x0, dtype=float)), self.p)
+        x0 = np.asarray(x0, dtype=float)
+        self.solver.init(t0, np.append(x0, 0.0), self.p)
+        self._t0 = float(t0)
+        self._k = 0
+        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
-        """One C/GMRES update at the sample ``t``; ``impact`` needs no special handling (the
-        continuation simply continues from the post-impact state)."""
+        """One control sample at ``t`` (:func:`sample_function`); ``impact`` needs no special
+        handling (the continuation simply continues from the post-impact state)."""
         start = time.perf_counter()
-        solver = self.solver
-        if self.apply == "current":
-            du1 = float(solver.U[0])
-            solver.update(t, self._u1.augment(x))
-            residual = solver.prior_residual_norm
-        else:
-            du1 = float(solver.update(t, self._u1.augment(x))[0])
-            residual = solver.residual_norm
-        u, du = self._u1.apply(du1)
+        self._t[0] = t - self._t0
+        self._x[:] = x
+        self._impact[0] = float(impact)
+        if self._runs[self._k]():
+            raise RuntimeError("NMPCController.update: the compiled sample failed")
+        self._k ^= 1
         elapsed = time.perf_counter() - start
-        return ControlAction(u=u, du=du, residual=residual, update_s=elapsed)
+        return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=float(self._res[0]),
+                             update_s=elapsed)
+
+    def native_spec(self) -> NativeSpec:
+        """The generated sample and the memory after :meth:`reset`, for the native walk."""
+        return NativeSpec(sample=self._sample_sx, memory=self.memory, params=self.p.copy(),
+                          t0=self._t0)
 
 
 @register_controller("nmpc")

@@ -17,7 +17,12 @@ import casadi as ca
 import numpy as np
 
 from rimless.codegen import CompiledFunction
-from rimless.control.base import ControlAction, register_controller
+from rimless.control.base import (
+    ControlAction,
+    NativeSpec,
+    native_sample_function,
+    register_controller,
+)
 from rimless.params import Config, OZCParams, ParameterError
 
 
@@ -48,7 +53,13 @@ class OutputZeroingController:
         self.params = params
         self.period = params.dt
         self.n_u = model.n_u
-        self._law = CompiledFunction(ozc_law(model, params))
+        law = ozc_law(model, params)
+        x = ca.SX.sym("x", law.numel_in(0))
+        # the per-sample rule as one generated function, evaluated here and embedded by the
+        # native walk (native_spec), so both paths compute the same input
+        self._sample_sx = native_sample_function("ozc_sample", x, law(x))
+        self._sample = CompiledFunction(self._sample_sx)
+        self._none = np.zeros(0)
         self._zero = np.zeros(self.n_u)
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
@@ -56,9 +67,14 @@ class OutputZeroingController:
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         t_start = time.perf_counter()
-        (u,) = self._law.call_into((np.ascontiguousarray(x, float),))
+        u = self._sample.call_into((np.zeros(1), np.ascontiguousarray(x, float),
+                                    np.zeros(1), self._none, self._none))[0]
         u = np.array(u, float).reshape(self.n_u)
         return ControlAction(u=u, du=self._zero, update_s=time.perf_counter() - t_start)
+
+    def native_spec(self) -> NativeSpec:
+        """The generated sample (the law, held), no memory, for the native walk."""
+        return NativeSpec(sample=self._sample_sx, memory=np.zeros(0), params=np.zeros(0))
 
 
 @register_controller("ozc")

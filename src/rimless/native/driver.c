@@ -3,19 +3,22 @@
  * This file is appended to CasADi-generated C (by rimless.native.walk) that defines
  *   rl_nw_step(xs, du, w, h) -> (xs_next, g)       RK4 over [x, u, E] (rimless.sim.integrator)
  *   rl_nw_guard(x) -> g                             front-foot height (the guard)
- *   rl_nw_aux(x) -> (hub_height, back_height, hub)  terminal checks and the hub offset
+ *   rl_nw_checks(x) -> (rule, hub)                  WalkerHybridSystem.checks: the terminal rule
+ *                                                   that holds (-1: none) and the hub offset
  *   rl_nw_impact(x) -> (x_plus, impulse, shift)     impact map, relabelling, foot advance
- *   rl_nw_ctrl(...)                                 the controller (NW_CTRL below)
- * and, before it, the macros
- *   NW_NX, NW_NU, NW_NW, NW_NQ, NW_HAS_TORSO, NW_EXACT (1: exact impacts, 0: next sample),
- *   NW_CTRL (0: u = 0, 1: static law u = k(x), 2: C/GMRES fused update), NW_GUARD_TOL,
- *   and for NW_CTRL == 2: NW_DIM (N nu), NW_NP (parameters), NW_RAMP (1: u1 ramps, 0: steps),
- *   NW_APPLY_CURRENT (1: apply the U held before the update, 0: the updated one).
+ *   rl_nw_ctrl(t, x, impact, mem, p)                the controller's own generated sample
+ *        -> (u, du, mem_next, residual)             (Controller.native_spec())
+ * and, before it, macros written from Python: the sizes NW_NX, NW_NU, NW_NW, NW_NQ, NW_NMEM,
+ * NW_NP, NW_TIMED (1: measure the sample's wall time), NW_EXACT (1: exact impacts, 0: next sample), NW_GUARD_TOL, the status codes NW_OK ...
+ * NW_TIME_LIMIT and the rule table NW_RULE_STATUS_TABLE (rimless.status), and the divergence
+ * reasons NW_DIVERGED_*.
  *
- * Every floating-point operation that decides the course of the run (sample and redraw times,
- * interval lengths, Brent's method, comparisons) is written as in the Python simulator, so that
- * both paths give the same trajectory up to rounding in the generated functions (which are the
- * same CasADi expressions, compiled with the same flags).
+ * The sampling rule (a sample is due within 1e-12 s of t0 + k period), the terminal rules and
+ * the stop rules are those of rimless.sim.loop and rimless.status.  Every floating-point
+ * operation that decides the course of the run (sample and redraw times, interval lengths,
+ * Brent's method, comparisons) is written as in the Python simulator, so that both paths give
+ * the same trajectory to the last bit (the generated functions are the same CasADi
+ * expressions, compiled with the same flags).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -26,11 +29,6 @@
 #define M_PI 3.14159265358979323846
 #endif
 
-#define NW_OK 0
-#define NW_FELL 1
-#define NW_STALLED 2
-#define NW_DIVERGED 3
-#define NW_TIME_LIMIT 4
 #define NW_ERR_ROWS -1
 #define NW_ERR_IMPACTS -2
 #define NW_ERR_SAMPLES -3
@@ -41,14 +39,10 @@
 #define NW_ERR_EVAL -8
 #define NW_ERR_DIST -9
 
-#if NW_CTRL == 2
-#define NW_FUSED rl_nw_ctrl
-/* CGMRES_SAMPLE_H */
-#endif
-
 #define NW_NXS (NW_NX + NW_NU + 1)
 /* zero-length arrays are not C: pad the input dimension of the passive wheel */
 #define NW_NU1 (NW_NU > 0 ? NW_NU : 1)
+#define NW_NMEM1 (NW_NMEM > 0 ? NW_NMEM : 1)
 
 typedef int (*nw_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
 
@@ -60,8 +54,8 @@ typedef struct {
 } nw_mem;
 
 static int nw_alloc(nw_mem *m) {
-  nw_work_fn fns[] = {rl_nw_step_work, rl_nw_guard_work, rl_nw_aux_work, rl_nw_impact_work,
-                      rl_nw_ctrl_work};
+  nw_work_fn fns[] = {rl_nw_step_work, rl_nw_guard_work, rl_nw_checks_work,
+                      rl_nw_impact_work, rl_nw_ctrl_work};
   casadi_int n_iw = 1, n_w = 1;
   for (size_t i = 0; i < sizeof(fns) / sizeof(fns[0]); ++i) {
     casadi_int a = 0, r = 0, iw = 0, w = 0;
@@ -109,23 +103,26 @@ static double nw_guard(nw_mem *m, const double *x) {
   return g;
 }
 
-static void nw_aux(nw_mem *m, const double *x, double *hub_h, double *back_h, double *hub) {
+/* WalkerHybridSystem.checks: the index of the terminal rule that holds (-1: none), the hub */
+static int nw_checks(nw_mem *m, const double *x, double *hub) {
+  double rule = -1.0;
   m->arg[0] = x;
-  m->res[0] = hub_h;
-  m->res[1] = back_h;
-  m->res[2] = hub;
-  rl_nw_aux(m->arg, m->res, m->iw, m->w, 0);
+  m->res[0] = &rule;
+  m->res[1] = hub;
+  rl_nw_checks(m->arg, m->res, m->iw, m->w, 0);
+  return (int)rule;
 }
 
-/* WalkerHybridSystem.terminal_status: -1 while admissible */
-static int nw_terminal(nw_mem *m, const double *x) {
-  double hub_h, back_h, hub[2];
+static const int nw_rule_status[NW_N_RULES] = NW_RULE_STATUS_TABLE;
+
+/* WalkerHybridSystem.terminal: the status of the first rule that holds, else -1; *rule gets
+ * its index into rimless.status.WALKER_RULES (0: the state is not finite) */
+static int nw_terminal(nw_mem *m, const double *x, int *rule) {
+  double hub[2];
   for (int i = 0; i < NW_NX; ++i)
-    if (!isfinite(x[i])) return NW_FELL;
-  if (NW_HAS_TORSO && fabs(x[1]) >= 0.5 * M_PI) return NW_FELL;
-  nw_aux(m, x, &hub_h, &back_h, hub);
-  if (hub_h <= 0.0) return NW_FELL;
-  if (x[NW_NQ] < 0.0 && back_h <= 0.0) return NW_STALLED;
+    if (!isfinite(x[i])) { *rule = 0; return nw_rule_status[0]; }
+  int k = nw_checks(m, x, hub);
+  if (k >= 0) { *rule = k; return nw_rule_status[k]; }
   return -1;
 }
 
@@ -207,7 +204,7 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
                      const double *foot) {
   if (r->n >= r->cap) return NW_ERR_ROWS;
   long long k = r->n++;
-  double hub_h, back_h, hub[2];
+  double hub[2];
   r->t[k] = t;
   memcpy(r->x + k * NW_NX, xs, sizeof(double) * NW_NX);
   if (NW_NU > 0) memcpy(r->u + k * NW_NU, xs + NW_NX, sizeof(double) * NW_NU);
@@ -215,7 +212,7 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
   r->e[k] = xs[NW_NXS - 1];
   r->foot[2 * k] = foot[0];
   r->foot[2 * k + 1] = foot[1];
-  nw_aux(m, xs, &hub_h, &back_h, hub);
+  nw_checks(m, xs, hub);
   r->hub[2 * k] = foot[0] + hub[0];
   r->hub[2 * k + 1] = foot[1] + hub[1];
   return 0;
@@ -224,27 +221,28 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
 /*
  * One whole walk.
  *
- * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol]
+ * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol, t_ctrl0, divergence_limit]
  * cfg_i: [has_duration, steps_limit (-1: none), n_dist, maxiter, n_avail]
  * x0 (NW_NX); dist (n_avail x NW_NW, row-major): the first n_avail of the n_dist rows the
  *   Python path draws (a seeded sequence does not depend on its length); a run that needs more
  *   returns NW_ERR_DIST and is repeated with all rows
- * ctrl: controller memory, updated in place (NW_CTRL == 2: [U (DIM), dU (DIM), u1, t0, p (NP)])
+ * mem (NW_NMEM): the controller's memory after its reset, updated in place; p (NW_NP)
  * rows: t (cap), x (cap NX), u (cap NU), w (cap NW), e (cap), foot (cap 2), hub (cap 2)
  * imp: per impact [t, x_minus (NX), x_plus (NX), impulse (2), foot (2)] (imp_cap rows),
  *      imp_index (imp_cap)
  * samp: per control sample [t, update_s, residual] (samp_cap rows)
- * counts (out): [rows, impacts, samples]; err_x (out): the abscissa of a NaN in Brent's method
- * Returns an NW_* status (>= 0) or an NW_ERR_* code (< 0).
+ * counts (out): [rows, impacts, samples, reason kind (0: none, 1: terminal rule, 2: divergence),
+ *   reason index]; err_x (out): the abscissa of a NaN in Brent's method
+ * Returns a status code (>= 0) or an NW_ERR_* code (< 0).
  */
 int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0,
-                   const double *dist, double *ctrl, double *out_t, double *out_x,
-                   double *out_u, double *out_w, double *out_e, double *out_foot,
+                   const double *dist, double *mem, const double *p, double *out_t,
+                   double *out_x, double *out_u, double *out_w, double *out_e, double *out_foot,
                    double *out_hub, long long cap, double *imp, long long *imp_index,
                    long long imp_cap, double *samp, long long samp_cap, long long *counts,
                    double *err_x) {
   const double t0 = cfg_d[0], t_stop = cfg_d[1], dt_c = cfg_d[2], dt_d = cfg_d[3];
-  const double xtol = cfg_d[4], rtol = cfg_d[5];
+  const double xtol = cfg_d[4], rtol = cfg_d[5], t_ctrl0 = cfg_d[6], div_limit = cfg_d[7];
   const int has_duration = (int)cfg_i[0];
   const long long steps_limit = cfg_i[1], n_dist = cfg_i[2];
   const int maxiter = (int)cfg_i[3];
@@ -254,13 +252,9 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
   double xs[NW_NXS], xs_next[NW_NXS], xs_tmp[NW_NXS], du[NW_NU1], w[NW_NW], foot[2] = {0., 0.};
   double t = t0, g_now, g_next;
   long long kc = 0, kd = 0, n_imp = 0, n_samp = 0;
-  int impact_pending = 0, status = -1, rc = 0, err = 0;
-#if NW_CTRL == 2
-  double *U = ctrl, *dU = ctrl + NW_DIM, *u1 = ctrl + 2 * NW_DIM, t_ctrl0 = ctrl[2 * NW_DIM + 1];
-  const double *p = ctrl + 2 * NW_DIM + 2;
-#endif
-  (void)ctrl;
-  counts[0] = counts[1] = counts[2] = 0;
+  int impact_pending = 0, status = -1, rc = 0, err = 0, reason_kind = 0, reason = 0;
+  double mem_next[NW_NMEM1];
+  counts[0] = counts[1] = counts[2] = counts[3] = counts[4] = 0;
   if ((rc = nw_alloc(&m)) != 0) { nw_free(&m); return rc; }
   memset(w, 0, sizeof(w));
   memset(du, 0, sizeof(du));
@@ -277,27 +271,27 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
       kd += 1;
     }
     if (fabs(t - tc) <= 1e-12 || t > tc) {
-      double u_new[NW_NU1], du_new[NW_NU1], residual = NAN, upd = NAN;
+      /* rimless.sim.loop.ControlSampler.sample */
+      double u_new[NW_NU1], du_new[NW_NU1], residual = NAN, upd, t_rel = t - t_ctrl0;
+      double impact = impact_pending ? 1.0 : 0.0;
       int finite = 1;
       memset(u_new, 0, sizeof(u_new));
       memset(du_new, 0, sizeof(du_new));
-#if NW_CTRL == 1
       {
         double start = nw_now();
-        m.arg[0] = xs;
+        m.arg[0] = &t_rel;
+        m.arg[1] = xs;
+        m.arg[2] = &impact;
+        m.arg[3] = mem;
+        m.arg[4] = p;
         m.res[0] = u_new;
-        rl_nw_ctrl(m.arg, m.res, m.iw, m.w, 0);
-        upd = nw_now() - start;
+        m.res[1] = du_new;
+        m.res[2] = mem_next;
+        m.res[3] = &residual;
+        if (rl_nw_ctrl(m.arg, m.res, m.iw, m.w, 0)) { rc = NW_ERR_EVAL; goto done; }
+        upd = NW_TIMED ? nw_now() - start : NAN;
       }
-#elif NW_CTRL == 2
-      {
-        double start = nw_now();
-        nw_cgmres_sample(t - t_ctrl0, xs, U, dU, u1, p, dt_c, u_new, du_new, &residual,
-                         m.arg, m.res, m.iw, m.w);
-        upd = nw_now() - start;
-      }
-#endif
-      (void)impact_pending;
+      memcpy(mem, mem_next, sizeof(double) * NW_NMEM);
       impact_pending = 0;
       if (n_samp >= samp_cap) { rc = NW_ERR_SAMPLES; goto done; }
       samp[3 * n_samp] = t;
@@ -306,18 +300,20 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
       n_samp++;
       for (int i = 0; i < NW_NU; ++i)
         if (!isfinite(u_new[i]) || !isfinite(du_new[i])) finite = 0;
-      memcpy(du, du_new, sizeof(du));
-      if (!finite) {
-        status = NW_DIVERGED;
+      if (!finite || residual > div_limit) {
+        status = NW_SOLVER_DIVERGED;
+        reason_kind = 2;
+        reason = finite ? NW_DIVERGED_2 : NW_DIVERGED_1;
         if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
         break;
       }
+      memcpy(du, du_new, sizeof(du));
       for (int i = 0; i < NW_NU; ++i) xs[NW_NX + i] = u_new[i];
       kc += 1;
     }
     if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
-    status = nw_terminal(&m, xs);
-    if (status >= 0) break;
+    status = nw_terminal(&m, xs, &reason);
+    if (status >= 0) { reason_kind = 1; break; }
     if (has_duration && t >= t_stop - 1e-12) { status = NW_OK; break; }
     if (t >= t_stop - 1e-12) { status = NW_TIME_LIMIT; break; }
     double a = t0 + (double)kc * dt_c, b = t0 + (double)kd * dt_d;
@@ -385,6 +381,8 @@ done:
   counts[0] = r.n;
   counts[1] = n_imp;
   counts[2] = n_samp;
+  counts[3] = reason_kind;
+  counts[4] = reason;
   nw_free(&m);
   return rc;
 }

@@ -1,10 +1,11 @@
 """``rimless export-c``: a controller's update as dependency-free C for a robot's computer.
 
-For ``nmpc`` (C/GMRES, eqs 18-26) the export holds the fused update (the very CasADi function
-the Python controller and the native walk evaluate), the residual F(U, x, T) of eq (18) and its
-directional derivative for the Newton-GMRES initialisation, and the horizon T(t); the
-hand-written part keeps the controller's state (U, dU/dt, the integrator u1 of eq 19) and
-applies the input exactly as :class:`rimless.control.nmpc.NMPCController` does.  For ``ozc``
+For ``nmpc`` (C/GMRES, eqs 18-26) the export holds the controller's generated sample (the fused
+update, the choice of U and the u1 integrator of eq 19: the very CasADi function the Python
+controller and the native walk evaluate, :func:`rimless.control.nmpc.sample_function`), the
+residual F(U, x, T) of eq (18) and its directional derivative for the Newton-GMRES
+initialisation, and the horizon T(t); the hand-written part keeps the controller's state (U,
+dU/dt, u1) between samples.  For ``ozc``
 (eqs 27-32) it is the static law.
 
 Files written to ``DIR``::
@@ -29,8 +30,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from rimless.control import RecordingController, make_controller
+from rimless.control.nmpc import NMPCController
+from rimless.control.ocp import residual
+from rimless.control.ozc import ozc_law
+from rimless.model import build_model
+from rimless.native.walk import _c_source
 from rimless.outputs import prepare_output_dir
 from rimless.params import Config, ParameterError
+from rimless.sim import simulate
 
 __all__ = ["EXPORTABLE", "export_c", "record_states"]
 
@@ -42,10 +50,6 @@ _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "int", "casadi_real": "d
 def record_states(config: Config, samples: int) -> np.ndarray:
     """``(k, 5)`` array [t, x] of the first ``samples`` samples of a Python walk of ``config``
     (k < samples if the walk ends first)."""
-    from rimless.control import RecordingController, make_controller
-    from rimless.model import build_model
-    from rimless.sim import simulate
-
     model = build_model(config.model, config.robot, config.ground)
     rec = RecordingController(make_controller(config, model))
     cfg = config.replace(**{"sim.steps": None, "sim.duration": samples * rec.period})
@@ -76,13 +80,10 @@ def _generate(fns: list[ca.Function], name: str) -> str:
 
 
 def _nmpc_files(config: Config, model: Any) -> dict[str, str]:
-    from rimless.control.nmpc import NMPCController
-    from rimless.control.ocp import residual
-    from rimless.native.walk import _c_source, cgmres_update_function
-
-    ctrl = NMPCController(model, config.nmpc, compile=False)
+    ctrl = NMPCController(model, config.nmpc, compile=False, apply=config.nmpc.apply)
     solver = ctrl.solver
-    fused, info = cgmres_update_function(ctrl)
+    sample = ctrl.native_spec().sample
+    info = {"dim": solver.dim, "n_p": int(ctrl.p.size), "apply": ctrl.apply}
     F = residual(ctrl.ocp, solver.N, solver.settings.cost_form)
     U, x0, T, p = F.sx_in()
     # The initialisation's Jacobian-vector product, dF/d[U, x, T] [v, 0, 0] as the Python
@@ -98,7 +99,7 @@ def _nmpc_files(config: Config, model: Any) -> dict[str, str]:
                      ["U", "x0", "T", "p", "vU"], ["dF"])
     t = ca.SX.sym("t")
     horizon = ca.Function("T", [t], [ca.SX(solver.horizon.length(t))], ["t"], ["T"])
-    fns = [_dense(fused, "rimless_nmpc_fused"), _dense(F, "rimless_nmpc_F"),
+    fns = [_dense(sample, "rimless_nmpc_sample"), _dense(F, "rimless_nmpc_F"),
            _dense(dF, "rimless_nmpc_dF"), _dense(horizon, "rimless_nmpc_T")]
     sz = _work_sizes(fns)
     params = np.asarray(ctrl.p, float)
@@ -128,8 +129,6 @@ apply "{info["apply"]}".
 #define RIMLESS_NMPC_DIM {info["dim"]}
 #define RIMLESS_NMPC_NP {info["n_p"]}
 #define RIMLESS_NMPC_DT {ctrl.period!r}
-#define RIMLESS_NMPC_RAMP {int(config.nmpc.input_mode == "ramp")}
-#define RIMLESS_NMPC_APPLY_CURRENT {int(info["apply"] == "current")}
 #define RIMLESS_NMPC_TOLERANCE {solver.settings.tolerance!r}
 #define RIMLESS_NMPC_MAX_INIT_ITERATIONS {solver.settings.max_init_iterations}
 #define RIMLESS_NMPC_P_DEFAULT {_c_array(params)}
@@ -162,17 +161,13 @@ void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_
 
 #endif
 """
-    impl = _c_source("export_nmpc.c").replace("/* CGMRES_SAMPLE_H */",
-                                              _c_source("cgmres_sample.h"))
+    impl = _c_source("export_nmpc.c")
     source = _generate(fns, "rimless_nmpc") + "\n" + impl
     return {"rimless_nmpc.h": header, "rimless_nmpc.c": source,
             "example_main.c": _c_source("export_example_nmpc.c")}
 
 
 def _ozc_files(config: Config, model: Any) -> dict[str, str]:
-    from rimless.control.ozc import ozc_law
-    from rimless.native.walk import _c_source
-
     law = _dense(ozc_law(model, config.ozc), "rimless_ozc_law")
     sz = _work_sizes([law])
     o = config.ozc
@@ -228,8 +223,6 @@ def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Pat
     list of Path
         The files written.
     """
-    from rimless.model import build_model
-
     if config.controller not in EXPORTABLE:
         raise ParameterError(f"--controller: {config.controller!r} cannot be exported (one of "
                              f"{', '.join(map(repr, EXPORTABLE))})")

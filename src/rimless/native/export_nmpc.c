@@ -5,12 +5,7 @@
  * ------------------------------------------------------------------------------------------- */
 #include "rimless_nmpc.h"
 
-#define NW_NX RIMLESS_NMPC_NX
 #define NW_DIM RIMLESS_NMPC_DIM
-#define NW_RAMP RIMLESS_NMPC_RAMP
-#define NW_APPLY_CURRENT RIMLESS_NMPC_APPLY_CURRENT
-#define NW_FUSED rimless_nmpc_fused
-/* CGMRES_SAMPLE_H */
 
 static void rn_residual(rimless_nmpc *c, const double *U, const double *xa, double T,
                         double *F) {
@@ -145,6 +140,26 @@ int rimless_nmpc_init(rimless_nmpc *c, double t0, const double x0[RIMLESS_NMPC_N
 
 void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_NX], double *u,
                          double *du) {
-  nw_cgmres_sample(t - c->t0, x, c->U, c->dU, &c->u1, c->p, RIMLESS_NMPC_DT, u, du,
-                   &c->residual, c->arg, c->res, c->iw, c->w);
+  /* the generated sample: (t, x, impact, [U, dU, u1], p) -> (u, du, [U, dU, u1]', ||F||) */
+  double mem[2 * NW_DIM + 1], mem_next[2 * NW_DIM + 1], t_rel = t - c->t0, impact = 0.0;
+  for (int i = 0; i < NW_DIM; ++i) {
+    mem[i] = c->U[i];
+    mem[NW_DIM + i] = c->dU[i];
+  }
+  mem[2 * NW_DIM] = c->u1;
+  c->arg[0] = &t_rel;
+  c->arg[1] = x;
+  c->arg[2] = &impact;
+  c->arg[3] = mem;
+  c->arg[4] = c->p;
+  c->res[0] = u;
+  c->res[1] = du;
+  c->res[2] = mem_next;
+  c->res[3] = &c->residual;
+  rimless_nmpc_sample(c->arg, c->res, c->iw, c->w, 0);
+  for (int i = 0; i < NW_DIM; ++i) {
+    c->U[i] = mem_next[i];
+    c->dU[i] = mem_next[NW_DIM + i];
+  }
+  c->u1 = mem_next[2 * NW_DIM];
 }

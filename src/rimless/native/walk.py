@@ -1,27 +1,32 @@
 """Whole 2D walks in native code: one ctypes call runs the entire hybrid simulation.
 
 The program of a configuration is one C library: the CasADi-generated C of the RK4 step over
-[x, u, E] (the very function :func:`rimless.sim.integrator.build_stepper` builds), the guard, the
-terminal checks, the impact map with relabelling and foot advance (eqs 2-5, paper notes 4) and the
-controller's update (output-zeroing law, eqs 27-32; or the fused C/GMRES update, eqs 18-26), and
-``driver.c``, a C transcription of the loop of :func:`rimless.sim.simulator.run`: time cut at
-every control sample and disturbance redraw, impacts located by a C port of scipy's ``brentq``
-(paper notes 11), rows recorded as the Python path does.  The disturbance comes from
-:func:`rimless.sim.disturbance_sequence` in Python (paper notes 13), so the two paths see the same
-numbers.  Buffers are preallocated here; the C returns the row, impact and sample counts.
+[x, u, E] (the very function :func:`rimless.sim.integrator.build_stepper` builds), the guard,
+the walker's terminal checks (:attr:`rimless.hybrid.WalkerHybridSystem.checks`, the function
+the Python path calls), the impact map with relabelling and foot advance (eqs 2-5, paper notes
+4) and the controller's own generated sample (:meth:`Controller.native_spec
+<rimless.control.NativeSpec>`: output-zeroing law, eqs 27-32; or the whole C/GMRES sample,
+eqs 18-26 with the u1 integrator), and ``driver.c``, the loop of
+:func:`rimless.sim.simulator.run` in C: time cut at every control sample and disturbance redraw
+(the rules of :mod:`rimless.sim.loop`), impacts located by a C port of scipy's ``brentq``
+(paper notes 11), rows recorded as the Python path does.  Status codes and the terminal rule
+table are written into the C from :mod:`rimless.status`.  The disturbance comes from
+:func:`rimless.sim.disturbance_sequence` in Python (paper notes 13), so the two paths see the
+same numbers.  Buffers are preallocated here; the C returns the row, impact and sample counts.
 
 The compiled library is cached on disk by :mod:`rimless.codegen` (the hash of its source and
-compiler), and the built program per process (:func:`program`), keyed by the settings that
-change the generated code.  ``update_s`` is measured in C around the controller's update
-(``clock_gettime``), so it is the cost of the update inside the native loop.
+compiler), and the built program per process (:func:`program`), keyed by the settings marked
+code-shaping in :mod:`rimless.params`: a sweep over run-time settings (seeds, disturbance, x0,
+the NMPC weights...) builds one program.  ``update_s`` is measured in C around the
+controller's sample (``clock_gettime``), so it is the cost of the update inside the native loop.
 """
 
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import math
 import os
+import platform
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -31,18 +36,29 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from rimless.params import Config
+from rimless.codegen import compile_library, find_compiler
+from rimless.control import make_controller
+from rimless.hybrid import WalkerHybridSystem
+from rimless.model import build_model
+from rimless.params import Config, ParameterError, code_key
+from rimless.sim.disturbance import disturbance_sequence
+from rimless.sim.integrator import build_stepper
+from rimless.sim.loop import diverged_detail, divergence_limit
+from rimless.sim.simulator import GUARD_TOL
+from rimless.sim.trajectory import Impact, Trajectory
+from rimless.status import (
+    DIVERGED_RESIDUAL,
+    DIVERGENCE_REASONS,
+    OUT_OF_TIME,
+    WALKER_RULES,
+    Status,
+)
+from rimless.status import c_defines as status_defines
 
-__all__ = ["NativeProgram", "NativeUnsupportedError", "cgmres_update_function", "native_enabled",
-           "native_flags", "native_supported", "program", "simulate_native",
-           "unsupported_reason"]
+__all__ = ["NativeProgram", "NativeUnsupportedError", "native_enabled", "native_flags",
+           "native_supported", "program", "simulate_native", "unsupported_reason"]
 
-#: Controllers with a native implementation, with what they need.
-NATIVE_CONTROLLERS = ("none", "ozc", "nmpc")
-#: Settings that only change the inputs of a run, not its generated code.
-_RUNTIME_SIM_FIELDS = ("steps", "duration", "max_duration", "x0", "disturbance_std_contact",
-                       "disturbance_std_hip", "seed", "impact_detection")
-_STATUS = {0: "ok", 1: "fell", 2: "stalled", 3: "solver_diverged", 4: "time_limit"}
+#: Why a native walk failed (negative return codes of driver.c).
 _ERRORS = {-1: "row buffer full", -2: "impact buffer full", -3: "sample buffer full",
            -4: "NaN guard in Brent's method", -5: "Brent's method did not converge",
            -6: "f(a) and f(b) must have different signs", -7: "out of memory",
@@ -73,8 +89,6 @@ def native_flags() -> tuple[str, ...]:
 
 
 def _cpu_has(*features: str) -> bool:
-    import platform
-
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return False
     try:
@@ -93,20 +107,27 @@ class NativeUnsupportedError(ValueError):
 
 
 def unsupported_reason(config: Config) -> str | None:
-    """Why ``config`` cannot run natively, or None when it can."""
+    """Why ``config`` cannot run natively, or None when it can: the model must be a built-in
+    walker and the controller must have ``native_spec()`` (a generated sample)."""
     if config.model not in ("rimless-torso", "rimless"):
         return f"model {config.model!r} has no native implementation"
-    if config.controller not in NATIVE_CONTROLLERS:
-        return (f"controller {config.controller!r} has no native implementation (native: "
-                f"{', '.join(NATIVE_CONTROLLERS)})")
-    if config.controller in ("ozc", "nmpc") and config.model != "rimless-torso":
-        return f"controller {config.controller!r} needs the model 'rimless-torso'"
-    if config.controller == "nmpc":
-        try:
-            import rimless.control.nmpc  # noqa: F401
-        except ImportError:
-            return "controller 'nmpc' is not available"
-    return _compiler_reason()
+    key = (config.model, config.controller)
+    if key not in _CONTROLLER_REASON:
+        _CONTROLLER_REASON[key] = _controller_reason(config)
+    return _CONTROLLER_REASON[key] or _compiler_reason()
+
+
+_CONTROLLER_REASON: dict[tuple[str, str], str | None] = {}
+
+
+def _controller_reason(config: Config) -> str | None:
+    try:
+        ctrl = make_controller(config, build_model(config.model, config.robot, config.ground))
+    except ParameterError as e:
+        return str(e)
+    if not callable(getattr(ctrl, "native_spec", None)):
+        return f"controller {config.controller!r} has no native_spec() (no generated sample)"
+    return None
 
 
 _COMPILER: dict[tuple[str, ...], str | None] = {}
@@ -114,8 +135,6 @@ _COMPILER: dict[tuple[str, ...], str | None] = {}
 
 def _compiler_reason() -> str | None:
     """Why there is no compiler (None: there is one), looked up once per environment."""
-    from rimless.codegen import find_compiler
-
     env = tuple(os.environ.get(k, "") for k in ("RIMLESS_NO_COMPILE", "CC", "PATH"))
     if env not in _COMPILER:
         compiler, reason = find_compiler()
@@ -134,14 +153,14 @@ def native_supported(config: Config) -> bool:
     return unsupported_reason(config) is None
 
 
+#: The sections a native 2D walk reads; the program is keyed by their code-shaping fields.
+_SECTIONS = ("robot", "ground", "sim", "ozc", "nmpc")
+
+
 def _program_key(config: Config) -> tuple:
-    """The settings that change the generated code (hashable; the run-time settings of
-    ``_RUNTIME_SIM_FIELDS`` are left out)."""
-    sim = tuple((f.name, getattr(config.sim, f.name)) for f in dataclasses.fields(config.sim)
-                if f.name not in _RUNTIME_SIM_FIELDS)
-    return (config.model, config.controller, config.robot, config.ground, sim,
-            config.ozc if config.controller == "ozc" else None,
-            config.nmpc if config.controller == "nmpc" else None)
+    """The settings that change the generated code (:func:`rimless.params.code_key`): run-time
+    settings (seeds, disturbance, x0, stop rules, the NMPC weights...) share one program."""
+    return code_key(config, _SECTIONS)
 
 
 @dataclass(frozen=True)
@@ -150,6 +169,8 @@ class _Layout:
     n_u: int
     n_w: int
     n_q: int
+    n_mem: int
+    n_p: int
 
 
 class NativeProgram:
@@ -161,12 +182,6 @@ class NativeProgram:
     """
 
     def __init__(self, config: Config) -> None:
-        from rimless.control import make_controller
-        from rimless.hybrid import WalkerHybridSystem
-        from rimless.model import build_model
-        from rimless.sim.integrator import build_stepper
-        from rimless.sim.simulator import GUARD_TOL
-
         reason = unsupported_reason(config)
         if reason is not None:
             raise NativeUnsupportedError(f"controller: {reason}")
@@ -174,110 +189,74 @@ class NativeProgram:
         model = build_model(config.model, config.robot, config.ground)
         system = WalkerHybridSystem(model)
         self.model, self.system = model, system
-        # The Python controller: its period, name and reset (C/GMRES initialisation) are the
-        # ones the Python path uses.
-        self.controller = make_controller(config, model)
-        self.kind = config.controller
-        self.layout = _Layout(system.n_x, system.n_u, system.n_w, model.n_q)
+        controller = make_controller(config, model)
+        self.name = controller.name
+        self.period = float(controller.period)
+        spec = controller.native_spec()
+        self.layout = _Layout(system.n_x, system.n_u, system.n_w, model.n_q,
+                              int(spec.memory.size), int(spec.params.size))
         n_x, n_u, n_q = system.n_x, system.n_u, model.n_q
-        self.period = float(self.controller.period)
         # The integrator of the Python path: same interval bound, same substeps, same code.
         h_max = min(self.period, float(config.sim.disturbance_dt))
         step = build_stepper(system, h_max, config.sim.substep)[0].fn
 
         x = ca.SX.sym("x", n_x)
         q, dq = x[:n_q], x[n_q:]
-        # Terminal checks of WalkerHybridSystem.terminal_status and its base position.
-        aux = ca.Function("nw_aux", [x], system.checks(x), ["x"],
-                          ["hub_height", "back_height", "hub"])
         dqa_plus, impulse = model.impact_map(q, dq)
         q_new = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, n_q)))
         impact = ca.Function("nw_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,
                                                 model.front_foot(q)],
                              ["x"], ["x_plus", "impulse", "foot_shift"])
-        guard = ca.Function("nw_guard", [x], [system.guard(x)], ["x"], ["g"])
-        ctrl, defines = self._controller_function(config, x)
-        defines.update(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
-                       NW_HAS_TORSO=int(model.has_torso), NW_GUARD_TOL=repr(GUARD_TOL))
+        sample = spec.sample
+        defines: dict[str, Any] = dict(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
+                                       NW_NMEM=self.layout.n_mem, NW_NP=self.layout.n_p,
+                                       NW_TIMED=int(spec.timed),
+                                       NW_GUARD_TOL=repr(GUARD_TOL), **status_defines())
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
-        self._functions = [ca.Function("nw_step", step.sx_in(), step.call(step.sx_in()),
-                                       ["xs", "du", "w", "h"], ["xs_next", "g"]),
-                           guard, aux, impact, ctrl]
+        self._functions = [_renamed(step, "nw_step"), _renamed(system.guard, "nw_guard"),
+                           _renamed(system.checks, "nw_checks"), impact,
+                           _renamed(sample, "nw_ctrl")]
         self._lock = threading.Lock()
 
     # -- construction ------------------------------------------------------------------
-    def _controller_function(self, config: Config, x: ca.SX) -> tuple[ca.Function, dict]:
-        n_u = self.layout.n_u
-        if self.kind == "ozc":
-            from rimless.control.ozc import ozc_law
-
-            law = ozc_law(self.model, config.ozc)
-            return ca.Function("nw_ctrl", [x], [law(x)], ["x"], ["u"]), {"NW_CTRL": 1}
-        if self.kind == "nmpc":
-            return self._cgmres_function(config)
-        # "none": u = 0 (a function is still generated so that the driver links)
-        return ca.Function("nw_ctrl", [x], [ca.SX.zeros(max(n_u, 1))], ["x"], ["u"]), \
-            {"NW_CTRL": 0}
-
-    def _cgmres_function(self, config: Config) -> tuple[ca.Function, dict]:
-        fn, info = cgmres_update_function(self.controller)
-        self.dim, self.n_p = info["dim"], info["n_p"]
-        return fn, {"NW_CTRL": 2, "NW_DIM": self.dim, "NW_NP": self.n_p,
-                    "NW_RAMP": int(config.nmpc.input_mode == "ramp"),
-                    "NW_APPLY_CURRENT": int(info["apply"] == "current")}
-
     def library(self, exact: bool = True) -> Any:
         """The loaded library (compiled or from the disk cache on first use)."""
-        lib = self._libs.get(exact)
-        if lib is None:
-            from rimless.codegen import compile_library
-
-            head = "".join(f"#define {k} {v}\n" for k, v in self._defines[exact].items())
-            driver = _c_source("driver.c").replace("/* CGMRES_SAMPLE_H */",
-                                                   _c_source("cgmres_sample.h"))
-            lib = compile_library(self._functions, extra_source="\n" + head + driver,
-                                  extra_flags=native_flags())
-            fn = lib.rl_native_walk
-            fn.restype = ctypes.c_int
-            fn.argtypes = None
-            self._libs[exact] = lib
+        with self._lock:
+            lib = self._libs.get(exact)
+            if lib is None:
+                head = "".join(f"#define {k} {v}\n" for k, v in self._defines[exact].items())
+                lib = compile_library(self._functions,
+                                      extra_source="\n" + head + _c_source("driver.c"),
+                                      extra_flags=native_flags())
+                fn = lib.rl_native_walk
+                fn.restype = ctypes.c_int
+                fn.argtypes = None
+                self._libs[exact] = lib
         return lib
 
     # -- running -----------------------------------------------------------------------
-    def _controller_memory(self, t0: float, x0: np.ndarray) -> np.ndarray:
-        ctrl = self.controller
-        ctrl.reset(t0, x0.copy())
-        if self.kind != "nmpc":
-            return np.zeros(1)
-        solver = ctrl.solver
-        return np.concatenate([solver.U, solver.dU, [ctrl.u1, t0], np.asarray(ctrl.p, float)])
-
     def _disturbance(self, sim: Any, n: int) -> np.ndarray:
-        from rimless.sim.disturbance import disturbance_sequence
-
         d = disturbance_sequence(sim.seed, n, sim.disturbance_std_contact,
                                  sim.disturbance_std_hip)
         return np.ascontiguousarray(d[:, :self.layout.n_w])
 
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
-            _key: tuple | None = None):
-        """Simulate ``config`` (same model/controller/integrator settings as the build).
+            _key: tuple | None = None) -> Trajectory:
+        """Simulate ``config`` (same code-shaping settings as the build; run-time settings such
+        as the seed, the disturbance, x0, the stop rule or the NMPC weights may differ).
 
         Returns the :class:`~rimless.sim.Trajectory` that :func:`rimless.sim.simulate` gives,
         with ``metadata["simulator"] = "native"``.
         """
-        from rimless.sim.trajectory import Impact, Trajectory
-
         if (_key or _program_key(config)) != self.key:
             raise ValueError("config: differs from the program's in settings that change the "
                              "generated code; build its own program")
         sim = config.sim
         lay = self.layout
         n_x, n_u, n_w = lay.n_x, lay.n_u, lay.n_w
-        x0 = (np.asarray(sim.x0[: lay.n_q] + sim.x0[2: 2 + lay.n_q], float) if lay.n_q == 1
-              else np.asarray(sim.x0, float))
+        x0 = config.initial_state()
         t0 = 0.0
         dt_c, dt_d = self.period, float(sim.disturbance_dt)
         t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
@@ -294,11 +273,21 @@ class NativeProgram:
         n_redraws = int(math.floor((t_stop - t0) / dt_d)) + 3
         imp_cap = steps_limit if steps_limit >= 0 else max(64, n_samples // 8)
         lib = self.library(sim.impact_detection == "exact")
-        cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL])
+        # This run's controller (its run-time parameters; a clone of the shared generated
+        # code), reset as the Python path resets it: its memory and parameters go to the C.
+        controller = make_controller(config, self.model)
+        controller.reset(t0, x0.copy())
+        spec = controller.native_spec()
+        mem0 = np.ascontiguousarray(spec.memory, float).reshape(-1)
+        p = np.ascontiguousarray(spec.params, float).reshape(-1)
+        if (mem0.size, p.size) != (lay.n_mem, lay.n_p):
+            raise ValueError(f"controller: native_spec() memory/parameters of sizes "
+                             f"{mem0.size}/{p.size}, the program has {lay.n_mem}/{lay.n_p}")
+        limit = divergence_limit(controller)
+        cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL, spec.t0, limit])
         cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
                           _BRENT_MAXITER, len(dist)], np.int64)
-        with self._lock:
-            mem = self._controller_memory(t0, x0)
+        p_buf = p if p.size else np.zeros(1)
         while True:
             cap = n_samples + n_redraws + 2 * imp_cap + 8
             bufs = {"t": np.empty(cap), "x": np.empty((cap, n_x)), "u": np.empty((cap, n_u)),
@@ -307,11 +296,11 @@ class NativeProgram:
             imp = np.empty((imp_cap, 2 * n_x + 5))
             imp_index = np.empty(imp_cap, np.int64)
             samp = np.empty((n_samples + 2, 3))
-            counts = np.zeros(3, np.int64)
+            counts = np.zeros(5, np.int64)
             err_x = np.zeros(1)
-            m = mem.copy()
+            mem = np.concatenate([mem0, [0.0]])  # one spare entry: never a zero-size buffer
             rc = lib.rl_native_walk(
-                _ptr(cfg_d), _ptr(cfg_i), _ptr(x0), _ptr(dist), _ptr(m),
+                _ptr(cfg_d), _ptr(cfg_i), _ptr(x0), _ptr(dist), _ptr(mem), _ptr(p_buf),
                 *(_ptr(bufs[k]) for k in ("t", "x", "u", "w", "e", "foot", "hub")),
                 ctypes.c_longlong(cap), _ptr(imp), _ptr(imp_index), ctypes.c_longlong(imp_cap),
                 _ptr(samp), ctypes.c_longlong(len(samp)), _ptr(counts), _ptr(err_x))
@@ -328,7 +317,17 @@ class NativeProgram:
                              f"continue.")
         if rc < 0:
             raise RuntimeError(f"native walk: {_ERRORS.get(rc, f'error {rc}')}")
-        n, k, ns = (int(c) for c in counts)
+        n, k, ns, kind, index = (int(c) for c in counts)
+        status = Status.from_code(rc)
+        reason, detail = "", ""
+        if kind == 1:
+            reason = WALKER_RULES[index].reason
+        elif kind == 2:
+            reason = DIVERGENCE_REASONS[index]
+            if reason == DIVERGED_RESIDUAL:
+                detail = diverged_detail(float(samp[ns - 1, 2]), limit)
+        elif status == Status.TIME_LIMIT:
+            reason = OUT_OF_TIME.reason
         impacts = [Impact(t=float(row[0]), index=int(i), x_minus=row[1:1 + n_x].copy(),
                           x_plus=row[1 + n_x:1 + 2 * n_x].copy(),
                           impulse=row[1 + 2 * n_x:3 + 2 * n_x].copy(),
@@ -337,12 +336,20 @@ class NativeProgram:
         traj = Trajectory(
             t=bufs["t"][:n].copy(), x=bufs["x"][:n].copy(), u=bufs["u"][:n].copy(),
             w=bufs["w"][:n].copy(), work=bufs["e"][:n].copy(), hub=bufs["hub"][:n].copy(),
-            foot=bufs["foot"][:n].copy(), impacts=impacts, status=_STATUS[rc],
+            foot=bufs["foot"][:n].copy(), impacts=impacts, status=status, reason=reason,
             state_names=tuple(self.system.state_names), sample_t=samp[:ns, 0].copy(),
             update_s=samp[:ns, 1].copy(), residual=samp[:ns, 2].copy())
-        traj.metadata.update({"controller": self.controller.name, "model": config.model,
+        if detail:
+            traj.metadata["detail"] = detail
+        traj.metadata.update({"controller": self.name, "model": config.model,
                               "params": config.to_dict(), "simulator": "native"})
         return traj
+
+
+def _renamed(fn: ca.Function, name: str) -> ca.Function:
+    """``fn`` under another name (the generated C symbol rl_<name>), same expression graph."""
+    args = fn.sx_in()
+    return ca.Function(name, args, fn.call(args), list(fn.name_in()), list(fn.name_out()))
 
 
 def _c_source(name: str) -> str:
@@ -352,38 +359,6 @@ def _c_source(name: str) -> str:
 
 def _ptr(a: np.ndarray) -> ctypes.c_void_p:
     return ctypes.c_void_p(a.ctypes.data)
-
-
-def cgmres_update_function(controller: Any) -> tuple[ca.Function, dict[str, Any]]:
-    """The C/GMRES controller's whole update as one CasADi function (eqs 18-26).
-
-    ``nw_ctrl(t, x, U, dU_prev, p) -> (U_new, dU, F_norm)`` with t the time since the
-    controller's reset, x the augmented state [theta1, theta2, dtheta1, dtheta2, u1].  It is
-    the solver's own fused update (:class:`rimless.control.cgmres.CGMRESSolver`), so the
-    arithmetic is the Python path's; ``F_norm`` is the residual the controller reports: at the
-    U held before the update when it applies that one (Ohtsuka's ordering,
-    ``apply="current"``), else at the updated U (the residual function of eq 18).
-
-    Returns the function and ``{"dim", "n_p", "apply"}``.
-    """
-    from rimless.control.ocp import residual
-
-    solver = controller.solver
-    fused = getattr(solver, "update_function", None)
-    if fused is None:
-        raise NativeUnsupportedError("controller: the C/GMRES solver exposes no fused update")
-    apply = getattr(controller, "apply", "current")
-    args = [ca.SX.sym(fused.name_in(i), *fused.size_in(i)) for i in range(fused.n_in())]
-    t, xa, _, _, p = args
-    out = dict(zip(fused.name_out(), fused.call(args), strict=True))
-    if apply == "current":
-        norm = out["F_norm_prior"]
-    else:
-        F = residual(controller.ocp, solver.N, solver.settings.cost_form)
-        norm = ca.norm_2(F(out["U_new"], xa, solver.horizon.length(t), p))
-    fn = ca.Function("nw_ctrl", args, [out["U_new"], out["dU"], norm],
-                     ["t", "x", "U", "dU_prev", "p"], ["U_new", "dU", "F_norm"], {"cse": True})
-    return fn, {"dim": int(solver.dim), "n_p": int(fused.numel_in(4)), "apply": apply}
 
 
 _PROGRAMS: OrderedDict[tuple, NativeProgram] = OrderedDict()

@@ -193,7 +193,8 @@ class RemoteController:
     reply.  ``update`` returns the server's ``u`` and ``du`` exactly; ``update_s`` is the
     controller's own update time measured in the server, and ``info["round_trip_s"]`` the wall
     time of the request seen from here.  A failing request raises :class:`RemoteError`, which
-    the simulator reports as status ``solver_diverged`` with the error in its metadata.
+    the simulator reports as status ``solver_diverged``, reason "controller raised", with the
+    error in ``metadata["detail"]``.
     """
 
     def __init__(self, client: ControllerClient, config: Config, reply: dict[str, Any]) -> None:

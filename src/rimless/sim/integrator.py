@@ -4,8 +4,8 @@ One call integrates one interval of length h (at most ``h_max``) with ``n`` equa
 where n = ceil(h_max / substep) is fixed when the function is built (so the generated code is
 straight-line).  Within the interval the disturbance w is constant and the plant input ramps,
 u' = du (du = 0 is a zero-order hold).  E integrates the actuator power (eq 33) with the
-dynamics, not by summing samples (paper notes 12).  The function also returns the guard at the end so
-one call per interval suffices.
+dynamics, not by summing samples (paper notes 12).  The function also returns the guard at the
+end so one call per interval suffices.
 """
 
 from __future__ import annotations

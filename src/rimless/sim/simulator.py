@@ -5,10 +5,13 @@ redraw (``sim.disturbance_dt``).  Between cuts the input ramps as the controller
 hold when du = 0), the disturbance is constant, and one compiled RK4 call integrates
 [x, u, E].  When the guard crosses zero from above inside an interval the crossing time is
 located by Brent's method on the same integrator (|g| < 1e-10), the reset is applied, and the
-interval is finished from the event (paper notes 11).  ``impact_detection="next_sample"`` applies the
-reset at the first cut where the guard is not positive instead.
+interval is finished from the event (paper notes 11).  ``impact_detection="next_sample"``
+applies the reset at the first cut where the guard is not positive instead.
 
-The simulator knows the HybridSystem and Controller protocols only.
+A control sample (when it is due, the impact flag, what ends the walk, the diagnostics) is
+:class:`rimless.sim.loop.ControlSampler`, the one definition the MuJoCo loop uses as well; the
+terminal rules are the hybrid system's (:mod:`rimless.status`).  The simulator knows the
+HybridSystem and Controller protocols only.
 """
 
 from __future__ import annotations
@@ -19,12 +22,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.optimize import brentq
 
+from rimless.control import make_controller
 from rimless.hybrid import HybridSystem, WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, SimParams
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
+from rimless.sim.loop import ControlSampler, SampleClock
 from rimless.sim.trajectory import Impact, Trajectory
+from rimless.status import Status, Stop, time_stop
 
 if TYPE_CHECKING:
     from rimless.control import Controller
@@ -46,15 +52,11 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
     """Build the model, hybrid system and controller of ``config`` and run it.
 
     ``controller`` overrides the one named in the config (e.g. a remote controller)."""
-    from rimless.control import make_controller
-
     model = build_model(config.model, config.robot, config.ground)
     system = WalkerHybridSystem(model)
     if controller is None:
         controller = make_controller(config, model)
-    x0 = np.asarray(config.sim.x0[: model.n_q] + config.sim.x0[2: 2 + model.n_q], float) \
-        if model.n_q == 1 else np.asarray(config.sim.x0, float)
-    traj = run(system, controller, x0=x0, sim=config.sim)
+    traj = run(system, controller, x0=config.initial_state(), sim=config.sim)
     traj.metadata.update({"controller": controller.name, "model": config.model,
                           "params": config.to_dict()})
     return traj
@@ -80,7 +82,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     x0 = np.asarray(x0, float)
     if x0.shape != (n_x,):
         raise ValueError(f"x0: expected shape ({n_x},), got {x0.shape}")
-    dt_c, dt_d = float(controller.period), float(sim.disturbance_dt)
+    dt_d = float(sim.disturbance_dt)
     t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
     n_dist = int(math.ceil((t_stop - t0) / dt_d)) + 2
     if disturbance is None:
@@ -88,21 +90,19 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                                            sim.disturbance_std_hip)
     if disturbance.shape[1] != n_w:
         disturbance = disturbance[:, :n_w]
-    step = _stepper(system, min(dt_c, dt_d), sim.substep)
+    sampler = ControlSampler(controller, t0=t0, n_u=n_u)
+    redraw = SampleClock(t0, dt_d)
+    step = _stepper(system, min(sampler.clock.period, dt_d), sim.substep)
     exact = sim.impact_detection == "exact"
+    has_duration = sim.duration is not None
+    steps_limit = sim.steps if (sim.steps is not None and not has_duration) else None
 
     foot = np.zeros(2) if foot0 is None else np.asarray(foot0, float)
     xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
-    du = np.zeros(n_u)
     t = t0
-    kc = kd = 0  # index of the next control sample / disturbance redraw
     w = np.zeros(n_w)
-    impact_pending = False
     T, X, U, Wl, E, H, F = [], [], [], [], [], [], []
-    sample_t, update_s, residual = [], [], []
     impacts: list[Impact] = []
-    status = None
-    error = None
 
     def record() -> None:
         x = xs[:n_x]
@@ -114,49 +114,25 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         F.append(foot.copy())
         H.append(system.base_position(x, foot))
 
-    controller.reset(t0, x0)
+    sampler.reset(t0, x0)
     g_now = float(system.guard(xs[:n_x]))
     while True:
-        tc, td = t0 + kc * dt_c, t0 + kd * dt_d
-        if abs(t - td) <= 1e-12 or t > td:
-            w = disturbance[min(kd, len(disturbance) - 1)]
-            kd += 1
-        if abs(t - tc) <= 1e-12 or t > tc:
-            try:
-                act = controller.update(t, xs[:n_x].copy(), impact=impact_pending)
-            except Exception as e:  # a controller that cannot produce an input
-                status = "solver_diverged"
-                record()
-                residual.append(np.nan)
-                sample_t.append(t)
-                update_s.append(np.nan)
-                error = f"{type(e).__name__}: {e}"
-                break
-            impact_pending = False
-            u_new = np.asarray(act.u, float).reshape(n_u)
-            du = np.asarray(act.du, float).reshape(n_u)
-            sample_t.append(t)
-            update_s.append(np.nan if act.update_s is None else act.update_s)
-            residual.append(np.nan if act.residual is None else act.residual)
-            if not (np.all(np.isfinite(u_new)) and np.all(np.isfinite(du))):
-                status = "solver_diverged"
+        if redraw.due(t):
+            w = disturbance[min(redraw.k, len(disturbance) - 1)]
+            redraw.advance()
+        if sampler.due(t):
+            stop = sampler.sample(t, xs[:n_x].copy())
+            if stop is not None:
                 record()
                 break
-            xs[n_x:n_x + n_u] = u_new
-            kc += 1
+            xs[n_x:n_x + n_u] = sampler.u
         record()
-        st = system.terminal_status(xs[:n_x], foot)
-        if st is not None:
-            status = st
+        stop = system.terminal(xs[:n_x], foot) or time_stop(t, t_stop, has_duration)
+        if stop is not None:
             break
-        if sim.duration is not None and t >= t_stop - 1e-12:
-            status = "ok"
-            break
-        if t >= t_stop - 1e-12:
-            status = "time_limit"
-            break
-        t_next = min(t0 + kc * dt_c, t0 + kd * dt_d, t_stop)
+        t_next = min(sampler.clock.next_time, redraw.next_time, t_stop)
         h = t_next - t
+        du = sampler.du
         xs_next, g_next = step.call_into((xs, du, w, np.array([h])))
         g_next = float(g_next[0])
         fired = False
@@ -190,18 +166,16 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                                   impulse=np.asarray(rs.info.get("impulse", np.zeros(2))),
                                   foot=foot.copy()))
             g_now = float(system.guard(xs[:n_x]))
-            impact_pending = True
-            if sim.steps is not None and sim.duration is None and len(impacts) >= sim.steps:
+            sampler.note_impact()
+            if steps_limit is not None and len(impacts) >= steps_limit:
                 record()
-                status = "ok"
+                stop = Stop(Status.OK)
                 break
     traj = Trajectory(
         t=np.array(T), x=np.array(X).reshape(-1, n_x), u=np.array(U).reshape(len(T), n_u),
         w=np.array(Wl).reshape(-1, n_w), work=np.array(E), hub=np.array(H).reshape(-1, 2),
-        foot=np.array(F).reshape(-1, 2), impacts=impacts, status=status or "ok",
-        state_names=tuple(system.state_names), sample_t=np.array(sample_t),
-        update_s=np.array(update_s, float), residual=np.array(residual, float),
-    )
-    if error is not None:
-        traj.metadata["error"] = error
+        foot=np.array(F).reshape(-1, 2), impacts=impacts, status=stop.status,
+        reason=stop.reason, state_names=tuple(system.state_names), **sampler.diagnostics())
+    if stop.detail:
+        traj.metadata["detail"] = stop.detail
     return traj

@@ -9,7 +9,10 @@ from typing import Any
 
 import numpy as np
 
-STATUSES = ("ok", "fell", "stalled", "solver_diverged", "time_limit")
+from rimless.metrics import gait_metrics
+from rimless.status import Status
+
+STATUSES = tuple(s.value for s in Status)
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,11 @@ class Trajectory:
     absolute power [J]; ``hub`` (n, 2) hub position [m]; ``foot`` (n, 2) stance foot [m].
     Controller diagnostics per control sample: ``sample_t``, ``update_s`` (wall time [s], NaN if
     not measured) and ``residual`` (||F||, NaN for controllers without one).
+
+    ``status`` (a :class:`~rimless.status.Status`) says how the walk ended and ``reason`` why
+    (the text of the rule that stopped it, empty for a walk that ended as asked); numbers
+    behind the reason, where there are any, are in ``metadata["detail"]``.  The same in 2D, 3D
+    and native walks.
     """
 
     t: np.ndarray
@@ -49,12 +57,16 @@ class Trajectory:
     hub: np.ndarray
     foot: np.ndarray
     impacts: list[Impact]
-    status: str
+    status: Status
     state_names: tuple[str, ...]
+    reason: str = ""
     sample_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     update_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
     metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.status = Status(self.status)
 
     @property
     def steps(self) -> int:
@@ -65,12 +77,11 @@ class Trajectory:
         return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
 
     def summary(self) -> dict[str, Any]:
-        """The JSON object of ``rimless walk`` (DESIGN.md)."""
-        from rimless.metrics import gait_metrics
-
+        """The JSON object of ``rimless walk`` (the command-line contract)."""
         m = gait_metrics(self)
         out: dict[str, Any] = {
-            "status": self.status,
+            "status": self.status.value,
+            "reason": self.reason,
             "steps": self.steps,
             "duration_s": self.duration,
             "speed_mps": m.speed,
@@ -109,7 +120,8 @@ class Trajectory:
             "impact_x_plus": np.array([i.x_plus for i in imp], float).reshape(-1, nx),
             "impact_impulse": np.array([i.impulse for i in imp], float).reshape(-1, 2),
             "impact_foot": np.array([i.foot for i in imp], float).reshape(-1, 2),
-            "status": np.array(self.status),
+            "status": np.array(self.status.value),
+            "reason": np.array(self.reason),
             "state_names": np.array(self.state_names),
             "metadata": np.array(json.dumps(_jsonable(self.metadata))),
         }
@@ -127,6 +139,7 @@ class Trajectory:
                                                       strict=True)]
             return cls(t=z["t"], x=z["x"], u=z["u"], w=z["w"], work=z["work"], hub=z["hub"],
                        foot=z["foot"], impacts=impacts, status=str(z["status"]),
+                       reason=str(z["reason"]) if "reason" in z else "",
                        state_names=tuple(str(s) for s in z["state_names"]),
                        sample_t=z["sample_t"], update_s=z["update_s"], residual=z["residual"],
                        metadata=json.loads(str(z["metadata"])))

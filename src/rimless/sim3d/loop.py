@@ -15,10 +15,13 @@ Each physics step of ``mujoco.timestep``:
    instead of dtheta2 - dtheta1: the same quantity, measured by the encoder).
 
 The controller's internal model is the nominal 2D model on level ground (the paper's Section 3.3:
-"the mathematical model for the control is defined as 2D").  The run stops with status "fell"
-when the hub or torso touches the ground, the hub axis tilts beyond ``roll_limit``, the heading
-turns beyond ``yaw_limit``, the robot leaves the terrain, or the state is not finite; "stalled"
-when the wheel rolls back onto the spoke behind; "solver_diverged" when the controller fails.
+"the mathematical model for the control is defined as 2D").  The control sample is the one of
+the 2D simulator (:class:`rimless.sim.loop.ControlSampler`: due times, impact flag, divergence,
+diagnostics).  The run stops (:data:`RULES_3D`, with the 2D walker's rules where they apply)
+with status "fell" when the state is not finite, the torso is at or below horizontal, the hub
+or torso touches the ground, the hub axis tilts beyond ``roll_limit``, the heading turns beyond
+``yaw_limit`` or the robot leaves the terrain; "stalled" when the wheel rolls back onto the
+spoke behind; "solver_diverged" when the controller fails.
 
 The result is a :class:`rimless.sim.Trajectory` with one row per physics step, so that
 ``summary()`` gives the same JSON object as ``rimless walk``.
@@ -35,22 +38,41 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
+from rimless.control import make_controller
+from rimless.metrics import specific_resistance
+from rimless.model import build_model
 from rimless.params import Config, GroundParams
+from rimless.sim.loop import ControlSampler
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.sim3d.builder import Robot3D, build_robot
 from rimless.sim3d.estimator import StateEstimator
+from rimless.status import (
+    COMPLETED,
+    NOT_FINITE,
+    ROLLED_BACK,
+    TORSO_DOWN,
+    Status,
+    Stop,
+    TerminalRule,
+    time_stop,
+    torso_beyond_horizontal,
+)
 
 if TYPE_CHECKING:
     from rimless.control import Controller
 
 STATE_NAMES = ("theta1", "theta2", "dtheta1", "dtheta2")
+#: The 3D rules beyond the planar walker's (NOT_FINITE, TORSO_DOWN, ROLLED_BACK).
+BODY_CONTACT = TerminalRule(Status.FELL, "hub or torso touched the ground")
+ROLLED_OVER = TerminalRule(Status.FELL, "roll beyond mujoco.roll_limit")
+TURNED = TerminalRule(Status.FELL, "yaw beyond mujoco.yaw_limit")
+OFF_TERRAIN = TerminalRule(Status.FELL, "left the terrain")
+RULES_3D = (NOT_FINITE, BODY_CONTACT, TORSO_DOWN, ROLLED_OVER, TURNED, OFF_TERRAIN, ROLLED_BACK)
 PLUS_WINDOW_S = 0.03  # [s] longest wait for the old stance foot to leave (end of a soft impact)
 
 
 def controller_model(config: Config):
     """The controller's internal model: the 2D rimless wheel with torso on level ground."""
-    from rimless.model import build_model
-
     return build_model("rimless-torso", config.robot, GroundParams())
 
 
@@ -100,10 +122,8 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         ``u`` the applied torque [N m], ``work`` the actuator work [J], ``hub`` (x, z) [m],
         ``foot`` the stance foot (x, z) = hub - l1 (sin theta1, cos theta1) [m].  Metadata holds
         the wall times (``setup_s``, ``loop_s``), the loop's real-time factor, the largest roll
-        and yaw, the lateral drift and, for a run that stopped early, the ``reason``.
+        and yaw and the lateral drift; ``status`` and ``reason`` say how it ended.
     """
-    from rimless.control import make_controller
-
     wall0 = time.perf_counter()
     robot = build_robot(config) if robot is None else robot
     if controller is None:
@@ -125,20 +145,13 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     l1 = r.l1
     # one row per physics step: t, x (4), tau, work, hub x, hub z, roll, yaw
     rec = np.zeros((n_steps + 1, 11))
-    sample_t: list[float] = []
-    update_s: list[float] = []
-    residual: list[float] = []
     impacts: list[Impact] = []
     open_impact: dict | None = None
-    period = float(controller.period)
-    t_next = 0.0
+    sampler = ControlSampler(controller, t0=0.0, n_u=1)
     t_k = 0.0
-    u_k = du_k = 0.0
     work = 0.0
     heading_dist = 0.0
-    impact_pending = False
-    status: str | None = None
-    reason = ""
+    stop: Stop | None = None
     buf: deque[tuple] = deque(maxlen=delay_steps + 1)
     xpos = data.xpos
     qvel = data.qvel
@@ -147,7 +160,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     terrain = robot.terrain
     check_terrain = not terrain.is_flat
     steps_target = sim.steps if sim.duration is None else None
-    controller.reset(0.0, x0.copy())
+    sampler.reset(0.0, x0)
     if on_step is not None:
         on_step(data, 0)
     row = 0
@@ -167,41 +180,29 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             open_impact = {"t": t, "index": row, "x_minus": x_minus,
                            "foot": (hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0]))}
             if e.switched > 0:
-                impact_pending = True
+                sampler.note_impact()
             else:
-                status, reason = "stalled", "rolled back onto the spoke behind"
+                stop = Stop.of(ROLLED_BACK)
         elif open_impact is not None and (e.n_contact <= 1
                                           or t - open_impact["t"] >= PLUS_WINDOW_S):
             impacts.append(_close(open_impact, x))
             open_impact = None
-        if status is None:
-            status, reason = _check_fall(e, hub_x, hub_y, terrain if check_terrain else None, mj)
-        if status is None and steps_target is not None \
+        if stop is None:
+            stop = _check_fall(e, hub_x, hub_y, terrain if check_terrain else None, mj)
+        if stop is None and steps_target is not None \
                 and len(impacts) + (open_impact is not None) >= steps_target:
-            status = "ok"
+            stop = Stop.of(COMPLETED)
         buf.append(x)
-        if status is None and t >= t_next - 1e-9 and i < n_steps:
-            try:
-                act = controller.update(t, np.array(buf[0]), impact=impact_pending)
-                u_k, du_k = float(act.u[0]), float(act.du[0])
-            except Exception as exc:  # a controller that cannot produce an input
-                status, reason = "solver_diverged", f"{type(exc).__name__}: {exc}"
-                act = None
-            if act is not None:
-                sample_t.append(t)
-                update_s.append(np.nan if act.update_s is None else act.update_s)
-                residual.append(np.nan if act.residual is None else act.residual)
-                if not (math.isfinite(u_k) and math.isfinite(du_k)):
-                    status, reason = "solver_diverged", "non-finite input"
-            impact_pending = False
+        if stop is None and i < n_steps and sampler.due(t):
+            stop = sampler.sample(t, np.array(buf[0]))
             t_k = t
-            t_next += period
-            while t_next <= t + 1e-9:  # a period shorter than the physics step
-                t_next += period
+            while sampler.due(t):  # a control period shorter than the physics step
+                sampler.clock.advance()
+        u_k, du_k = float(sampler.u[0]), float(sampler.du[0])
         tau = min(lim, max(-lim, u_k + du_k * (t + 0.5 * h - t_k)))
         rec[row] = (t, *x, tau, work, hub_x, hub_z, e.roll, e.yaw)
         row += 1
-        if status is not None or i == n_steps:
+        if stop is not None or i == n_steps:
             break
         ctrl[0] = tau
         v0 = qvel[hip_v]
@@ -218,11 +219,14 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     wall, loop_s = end - wall0, end - loop0
     X, hub = rec[:, 1:5], rec[:, 7:9]
     foot = hub - l1 * np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 0])])
+    if stop is None:  # the whole duration (or max_duration before sim.steps impacts)
+        stop = time_stop(float(rec[-1, 0]), t_stop, sim.duration is not None) \
+            or Stop.of(COMPLETED)
     traj = Trajectory(
         t=rec[:, 0].copy(), x=X.copy(), u=rec[:, 5:6].copy(), w=np.zeros((row, 2)),
         work=rec[:, 6].copy(), hub=hub.copy(), foot=foot, impacts=impacts,
-        status=status or "ok", state_names=STATE_NAMES, sample_t=np.array(sample_t),
-        update_s=np.array(update_s, float), residual=np.array(residual, float))
+        status=stop.status, reason=stop.reason, state_names=STATE_NAMES,
+        **sampler.diagnostics())
     traj.metadata.update({
         "controller": controller.name, "model": "mujoco-3d", "params": config.to_dict(),
         "terrain": mj.terrain, "wall_s": wall, "setup_s": wall - loop_s, "loop_s": loop_s,
@@ -237,15 +241,13 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         "heading_speed_mps": heading_dist / rec[-1, 0] if rec[-1, 0] > 0 else float("nan"),
         "specific_resistance_late": _late_sr(rec, r.m1 + r.m2, r.g),
     })
-    if reason:
-        traj.metadata["reason"] = reason
+    if stop.detail:
+        traj.metadata["detail"] = stop.detail
     return traj
 
 
 def _late_sr(rec: np.ndarray, mass: float, g: float) -> float:
     """SR (eq 33) over the walk after its start transient: from t = min(5 s, T / 2) on."""
-    from rimless.metrics import specific_resistance
-
     t = rec[:, 0]
     if len(t) < 3 or t[-1] <= 0:
         return float("nan")
@@ -266,19 +268,20 @@ def _close(open_impact: dict, x_now) -> Impact:
                   foot=np.array(open_impact["foot"], float))
 
 
-def _check_fall(e, hub_x: float, hub_y: float, terrain, mj) -> tuple[str | None, str]:
-    """("fell", why) when the run must stop; ``terrain`` None skips the on-terrain test."""
+def _check_fall(e, hub_x: float, hub_y: float, terrain, mj) -> Stop | None:
+    """The first of :data:`RULES_3D` that holds (the stall rule is the estimator's, checked at
+    the leg switch); ``terrain`` None skips the on-terrain test."""
     x = e.x
     if not all(map(math.isfinite, x)):
-        return "fell", "state not finite"
+        return Stop.of(NOT_FINITE)
     if e.fall_contact:
-        return "fell", "hub or torso touched the ground"
-    if abs(x[1]) >= 0.5 * math.pi:
-        return "fell", "torso below horizontal"
+        return Stop.of(BODY_CONTACT)
+    if torso_beyond_horizontal(x[1]):
+        return Stop.of(TORSO_DOWN)
     if abs(e.roll) > mj.roll_limit:
-        return "fell", f"roll {e.roll:.2f} rad beyond roll_limit"
+        return Stop.of(ROLLED_OVER, f"roll {e.roll:.2f} rad")
     if abs(e.yaw) > mj.yaw_limit:
-        return "fell", f"yaw {e.yaw:.2f} rad beyond yaw_limit"
+        return Stop.of(TURNED, f"yaw {e.yaw:.2f} rad")
     if terrain is not None and not terrain.contains(hub_x, hub_y, margin=0.3):
-        return "fell", "left the terrain"
-    return None, ""
+        return Stop.of(OFF_TERRAIN)
+    return None

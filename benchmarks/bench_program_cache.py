@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 
@@ -24,6 +26,7 @@ R_VALUES = (0.01, 0.02, 0.045, 0.1, 0.5, 1.0)
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--warm", action="store_true", help="only fill the disk cache")
     args = ap.parse_args()
     import rimless.native.walk as nw
     from rimless.experiments.engine import read_runs, run_sweep
@@ -37,20 +40,22 @@ def main() -> None:
         init(self, *a, **k)
 
     nw.NativeProgram.__init__ = counting_init
-    # warm the disk cache and the model building once, outside the measurement
-    warm = runs_from_overrides([{"controller": "nmpc", "nmpc.R": 0.3}])
-    with tempfile.TemporaryDirectory() as d:
-        run_sweep(warm, d + "/w", progress=False)
-    built.clear()
+    if not args.warm:
+        # compile into the disk cache in another process, so that this one starts cold in
+        # memory, as a new sweep worker does
+        subprocess.run([sys.executable, __file__, "--warm"], check=True)
     runs = runs_from_overrides([{"controller": "nmpc", "nmpc.R": r} for r in R_VALUES])
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_sweep(runs, d + "/s", progress=False)
         total = time.perf_counter() - t0
         rows = read_runs(d + "/s")
+    if args.warm:
+        return
     walls = [r["wall_s"] for r in rows]
     out = {"runs": len(rows), "programs_built": len(built),
            "per_run_wall_s_median": statistics.median(walls),
+           "per_run_wall_s_mean": statistics.fmean(walls),
            "sweep_wall_s": total,
            "statuses": sorted({r["status"] for r in rows})}
     if args.json:

@@ -108,15 +108,9 @@ def available_simulators() -> list[str]:
     return list(SIMULATORS)
 
 
-def simulator_batch(name: str) -> tuple[BatchFn, dict[str, str]]:
-    """``(batch, extra_columns)`` of the simulator ``name`` (what the sweep engine takes)."""
-    sim = get_simulator(name)
-    return sim.batch, dict(sim.extra_columns)
-
-
 register_simulator("2d", run_batch2d, sections=SECTIONS_2D, preset="paper-2d")
 register_simulator("3d", run_batch3d, sections=(*SECTIONS_2D, "mujoco"), preset="paper-3d",
                    extra_columns=EXTRA_COLUMNS_3D)
 
 __all__ = ["SECTIONS_2D", "SIMULATORS", "Simulator", "available_simulators", "get_simulator",
-           "register_simulator", "simulator_batch"]
+           "register_simulator"]

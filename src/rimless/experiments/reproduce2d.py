@@ -36,6 +36,7 @@ from rimless.experiments.calibrate import (
     load_calibration,
     save_calibration,
 )
+from rimless.experiments.engine import dask_client
 from rimless.experiments.paper2d import (
     KD_GRID,
     KP_GRID,
@@ -50,9 +51,11 @@ from rimless.experiments.paper2d import (
     study_2d,
 )
 from rimless.experiments.report2d import render_report, table4_markdown
+from rimless.experiments.spec import _known_controllers
 from rimless.experiments.study import StudyRows, run_study
 from rimless.outputs import atomic_write_text, prepare_output_dir, write_csv, write_json
 from rimless.params import ParameterError
+from rimless.sim.trajectory import Trajectory
 
 
 @dataclass(frozen=True)
@@ -123,8 +126,6 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     client : distributed.Client, optional
         Run every sweep on this client (else ``workers``/``scheduler`` as the sweep engine).
     """
-    from rimless.experiments.spec import _known_controllers
-
     t_start = time.perf_counter()
     out = Path(out)
     _check(seeds, sigma, steps, sigma_ratio, workers)
@@ -135,8 +136,6 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     if client is not None:
         ctx: Any = contextlib.nullcontext(client)
     elif workers > 1 or scheduler is not None:
-        from rimless.experiments.engine import dask_client
-
         ctx = dask_client(workers, scheduler)
     else:
         ctx = contextlib.nullcontext(None)
@@ -196,7 +195,7 @@ def _ci_dict(ci, n: int) -> dict[str, Any]:
 
 def _figures(out: Path, a: Analysis2D, rows: StudyRows, cal: Calibration | None) -> list[str]:
     """Figs 2-10 and ours from the analysis and the saved reference walks; the names written."""
-    from rimless.sim.trajectory import Trajectory
+    # matplotlib (~0.5 s) only where figures are drawn: the studies' analysis never needs it
     from rimless.viz import paper_figs as pf
 
     s = a.setup

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from rimless.control import available_controllers as _registered_controllers
 from rimless.control import make_controller
 from rimless.model import build_model
 from rimless.params import PRESETS, Config, ParameterError, make_config
@@ -158,9 +159,7 @@ def _version() -> str:
 
 def available_controllers() -> list[str]:
     """Names in the controller registry (the built-in modules that exist are imported)."""
-    from rimless.control import available_controllers as names
-
-    return names()
+    return _registered_controllers()
 
 
 def _field_of(message: str) -> str:

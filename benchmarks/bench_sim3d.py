@@ -1,7 +1,7 @@
 """Speed of the 3D walk (the real-time factors of the README's speed table).
 
 For each controller (``ozc``, ``nmpc`` with the 3D start fix of
-:data:`rimless.sim3d.reproduce3d.NMPC_3D_OVERRIDES`) and terrain (flat, 1): a 20 s walk,
+:data:`rimless.experiments.paper3d.NMPC_3D_OVERRIDES`) and terrain (flat, 1): a 20 s walk,
 ``repeats`` times after one warm-up (which builds the controller's compiled code); reported:
 the loop's simulated seconds per wall second (median), the set-up time (world and controller),
 and the same walk in the 2D hybrid simulator for the 3D/2D wall-time ratio.  Also the bare cost
@@ -35,11 +35,11 @@ import time
 import numpy as np
 
 import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco)
+from rimless.experiments.paper3d import NMPC_3D_OVERRIDES
 from rimless.params import make_config
 from rimless.sim import simulate
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.loop import initial_state, run_walk3d
-from rimless.sim3d.reproduce3d import NMPC_3D_OVERRIDES
 
 
 def mj_step_us(terrain: str, n: int = 3000) -> float:

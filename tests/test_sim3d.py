@@ -15,7 +15,7 @@ from rimless.control import available_controllers
 from rimless.params import ParameterError, make_config
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.loop import run_walk3d
-from rimless.sim3d.reproduce3d import NMPC_3D_OVERRIDES
+from rimless.experiments.paper3d import NMPC_3D_OVERRIDES
 from rimless.sim3d.terrain import gaussian_field, make_terrain
 
 mujoco = pytest.importorskip("mujoco")
@@ -216,22 +216,34 @@ def test_cli_walk3d_json_and_errors(tmp_path):
 
 @pytest.mark.slow
 def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
-    from rimless.sim3d.reproduce3d import reproduce_3d
+    from rimless.experiments.reproduce3d import reproduce_3d
 
-    res = reproduce_3d(out=tmp_path, seeds=2, duration=1.0)
-    for name in ("table8.md", "table9.md", "table10.md", "tables.csv", "report3d.md",
-                 "fig15_16_18_19_torso.png", "fig21_24_input_weight.png",
-                 "sr_vs_roughness.png", "sr_vs_roughness.csv", "sr_vs_control_period.png",
-                 "sr_vs_sensing_delay.png", "terrain_1.png", "runs/runs.parquet"):
+    res = reproduce_3d(out=tmp_path, seeds=2, duration=1.0, progress=False)
+    has_nmpc = "nmpc" in available_controllers()
+    names = ["table8.md", "table9.md", "table10.md", "tables.csv", "report3d.md",
+             "fig15_16_18_19_torso.png", "sr_vs_roughness.png", "sr_vs_roughness.csv",
+             "sr_vs_control_period.png", "sr_vs_sensing_delay.png", "terrain_1.png",
+             "fig17_ozc_comparison.png", "fig17_ozc_comparison.csv",
+             "fig13_flat_stills.png", "fig14_terrain1_stills.png", "runs/runs.parquet"]
+    if has_nmpc:
+        names += ["fig21_24_input_weight.png", "fig20_nmpc_comparison.png"]
+    for name in names:
         assert (tmp_path / name).stat().st_size > 0, name
     assert "| OZC | flat | 0.383 |" in (tmp_path / "table8.md").read_text()
+    report = (tmp_path / "report3d.md").read_text()
+    assert "Table VIII" in report and "fig17_ozc_comparison.png" in report
     assert not list(tmp_path.glob(".*tmp*"))
+    # the walks of the torso figures and the stills are sweep runs with their trajectories kept
+    assert len(list((tmp_path / "walks" / "traj").glob("*.npz"))) == (4 if has_nmpc else 2)
     # a second call finds every run stored (resume by run id) and simulates none again
     from rimless.experiments.engine import read_runs
 
     n = len(read_runs(tmp_path / "runs"))
     assert n == res.n_runs
-    reproduce_3d(out=tmp_path, seeds=2, duration=1.0)
+    again = reproduce_3d(out=tmp_path, seeds=2, duration=1.0, progress=False)
     assert len(read_runs(tmp_path / "runs")) == n
-    sweep = json.loads((tmp_path / "runs" / "sweep.json").read_text())
-    assert sweep["n_done"] == 0 and sweep["n_skipped"] == n
+    for sub in ("runs", "walks", "model2d"):
+        sweep = json.loads((tmp_path / sub / "sweep.json").read_text())
+        assert sweep["n_done"] == 0 and sweep["n_skipped"] == sweep["n_runs"], sub
+    assert [{k: v for k, v in t.items() if k != "realtime_factor"} for t in again.tables] == \
+        [{k: v for k, v in t.items() if k != "realtime_factor"} for t in res.tables]

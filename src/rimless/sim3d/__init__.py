@@ -1,5 +1,6 @@
 """The 3D robot of Section 5 in MuJoCo: world builder, terrains, state estimator, simulation loop,
-offscreen rendering and the reproduction of Tables VIII-X.
+the sweep engine's 3D batch function and offscreen rendering (the study of Tables VIII-X that
+uses them is :mod:`rimless.experiments.reproduce3d`).
 
 Offscreen rendering on the CPU needs MUJOCO_GL to be chosen before :mod:`mujoco` is first
 imported; it defaults here to ``egl`` (:mod:`rimless.sim3d.render` falls back to ``osmesa`` in a

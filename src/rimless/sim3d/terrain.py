@@ -17,13 +17,13 @@ the paper's "uneven terrain no. 1-3"); ``seed:K`` (any other seed K >= 0).
 from __future__ import annotations
 
 import functools
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from rimless.outputs import atomic_path
 from rimless.params import MujocoParams, ParameterError
 
 BLEND = 0.5  # [m] length of the smooth transition from the start pad into the random field
@@ -170,7 +170,8 @@ def save_preview(terrain: Heightfield, path: str | Path, *, path_xy: np.ndarray 
     ax.set_title(title or f"terrain {name}: RMS {terrain.rms * 1e3:.1f} mm, "
                           f"correlation {terrain.correlation:.2f} m")
     fig.colorbar(im, ax=ax, label="height [mm]", shrink=0.8)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)

@@ -15,7 +15,8 @@ TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".c", ".h", ".cfg", ".ini", ".ym
 SKIP_PARTS = {"__pycache__", ".pytest_cache", ".ruff_cache"}
 #: Modules other people are cleaning up at the moment: deliberately NOT skipped, so that a
 #: reference left in them fails here too.
-MUST_BE_SEARCHED = ("src/rimless/experiments/reproduce2d.py", "src/rimless/sim3d/reproduce3d.py")
+MUST_BE_SEARCHED = ("src/rimless/experiments/reproduce2d.py",
+                    "src/rimless/experiments/reproduce3d.py")
 
 # Built from pieces so that this file does not match itself.
 FORBIDDEN = {

@@ -147,6 +147,7 @@ def make_terrain(params: MujocoParams, *, length: float | None = None) -> Height
 def save_preview(terrain: Heightfield, path: str | Path, *, path_xy: np.ndarray | None = None,
                  title: str | None = None) -> None:
     """PNG of the heightfield (top view, colour = height), optionally with the hub's path."""
+    # matplotlib (~0.5 s) only for a preview: the 3D walks that build terrains never draw
     import matplotlib
 
     matplotlib.use("Agg")

@@ -12,10 +12,10 @@ import pytest
 
 import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco is imported)
 from rimless.control import available_controllers
+from rimless.experiments.paper3d import NMPC_3D_OVERRIDES
 from rimless.params import ParameterError, make_config
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.loop import run_walk3d
-from rimless.experiments.paper3d import NMPC_3D_OVERRIDES
 from rimless.sim3d.terrain import gaussian_field, make_terrain
 
 mujoco = pytest.importorskip("mujoco")

@@ -27,6 +27,10 @@ import numpy as np
 from rimless.experiments.spec import runs_from_overrides
 from rimless.experiments.stats import MeanCI, mean_ci
 from rimless.experiments.study import GroupRows, Sweep
+from rimless.params import from_flat, make_config
+from rimless.rows import run_one
+from rimless.sim3d.loop import run_walk3d
+from rimless.sim3d.render import FrameRecorder
 
 Range = tuple[float, float]
 
@@ -126,8 +130,6 @@ class World3D:
 
     @classmethod
     def of_preset(cls) -> World3D:
-        from rimless.params import make_config
-
         c = make_config("paper-3d")
         return cls(timestep=c.mujoco.timestep, rim_spacing=c.mujoco.rim_spacing,
                    roughness_rms=c.mujoco.roughness_rms,
@@ -208,10 +210,6 @@ def study_3d(setup: Setup3D) -> list[Sweep]:
 
 
 def _posed_walk(settings: dict[str, Any]):
-    from rimless.params import from_flat
-    from rimless.sim3d.loop import run_walk3d
-    from rimless.sim3d.render import FrameRecorder
-
     config = from_flat(settings)
     rec = FrameRecorder(POSE_FPS, config.sim.duration)
     traj = run_walk3d(config, on_step=rec)
@@ -225,8 +223,6 @@ def run_posed_walks(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | Non
     """The batch function of the ``walks`` sweep: 3D walks whose saved trajectory also holds
     the robot's pose (``metadata["qpos"]``, MuJoCo ``qpos`` every 1 / ``pose_fps`` s) for the
     stills and the hub's path on the terrain.  Rows have the engine's metric columns only."""
-    from rimless.rows import run_one
-
     return [run_one(s, run_id=rid, traj_dir=traj_dir, simulate=_posed_walk) for rid, s in batch]
 
 

@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from rimless.control import available_controllers
+from rimless.experiments.engine import dask_client
 from rimless.experiments.paper3d import (
     FIXED,
     LABELS,
@@ -50,7 +52,10 @@ from rimless.experiments.paper3d import (
 from rimless.experiments.report3d import render_report, table10_md, table_md
 from rimless.experiments.study import StudyRows, run_study
 from rimless.outputs import atomic_write_text, prepare_output_dir, write_csv
-from rimless.params import ParameterError
+from rimless.params import ParameterError, make_config
+from rimless.sim.trajectory import Trajectory
+from rimless.sim3d.render import render_stills
+from rimless.sim3d.terrain import make_terrain, save_preview
 
 #: Fraction of the walk at which the stills are taken.
 STILL_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
@@ -86,10 +91,6 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
     duration : float
         Simulated seconds per walk (paper: 20).
     """
-    import rimless.sim3d  # noqa: F401  (MUJOCO_GL before mujoco)
-    from rimless.control import available_controllers
-    from rimless.experiments.engine import dask_client
-
     out = Path(out)
     if seeds < 2:
         raise ParameterError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
@@ -141,10 +142,7 @@ def _comparison_bars(a: Analysis3D, controller: str) -> list[dict[str, Any]]:
 
 def _figures(out: Path, a: Analysis3D, rows: StudyRows) -> tuple[list[str], list[str]]:
     """Every figure from the analysis and the saved walks; (files written, notes)."""
-    from rimless.params import make_config
-    from rimless.sim.trajectory import Trajectory
-    from rimless.sim3d.render import render_stills
-    from rimless.sim3d.terrain import make_terrain, save_preview
+    # matplotlib (~0.5 s) only where figures are drawn: the study and its analysis never need it
     from rimless.viz import paper3d_figs as f3
     from rimless.viz.paper_figs import comparison
 

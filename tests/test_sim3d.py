@@ -15,7 +15,7 @@ from rimless.control import available_controllers
 from rimless.experiments.paper3d import NMPC_3D_OVERRIDES
 from rimless.params import ParameterError, make_config
 from rimless.sim3d.builder import build_robot
-from rimless.sim3d.loop import run_walk3d
+from rimless.sim3d.loop import RULES_3D, run_walk3d
 from rimless.sim3d.terrain import gaussian_field, make_terrain
 
 mujoco = pytest.importorskip("mujoco")
@@ -152,7 +152,7 @@ def test_flat_ozc_is_periodic_and_within_15_percent_of_2d():
 def test_passive_torso_falls_and_says_so():
     traj = run_walk3d(_cfg(controller="none", **{"sim.duration": 5.0}))
     assert traj.status == "fell"
-    assert traj.metadata["reason"]
+    assert traj.reason in {r.reason for r in RULES_3D if r.status == "fell"}
     assert traj.t[-1] < 5.0
 
 
@@ -169,7 +169,7 @@ def test_both_controllers_walk_20_s(controller, terrain):
     ov = dict(NMPC_3D_OVERRIDES) if controller == "nmpc" else {}
     traj = run_walk3d(_cfg(controller=controller, terrain=terrain, **ov))
     s = traj.summary()
-    assert traj.status == "ok", traj.metadata.get("reason")
+    assert traj.status == "ok", traj.reason
     assert s["duration_s"] == pytest.approx(20.0)
     assert s["steps"] > 80
     assert s["speed_mps"] > 0.5

@@ -125,3 +125,17 @@ def test_a_sweep_over_R_shares_one_native_program(monkeypatch):
     simulate_native(make_config("paper-2d", {"controller": "nmpc", "nmpc.N": 4,
                                              "sim.steps": 2}))
     assert len(built) == 2
+
+
+def test_run_time_solver_settings_stay_the_controllers_own():
+    """Controllers share generated code by the code-shaping fields only; a run-time field
+    (the Newton tolerance) is still each controller's own."""
+    from rimless.control import make_controller
+    from rimless.model import build_model
+
+    cfg = make_config("paper-2d", {"controller": "nmpc"})
+    model = build_model(cfg.model, cfg.robot, cfg.ground)
+    loose = make_controller(cfg.replace(**{"nmpc.tolerance": 1e-3}), model)
+    tight = make_controller(cfg, model)
+    assert loose.solver.settings.tolerance == 1e-3 and tight.solver.settings.tolerance == 1e-8
+    assert loose.native_spec().sample is tight.native_spec().sample

@@ -33,6 +33,7 @@ takes longer to settle.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Literal
 
@@ -140,8 +141,8 @@ _MAX_PROTOTYPES = 32
 
 def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
                ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
-    key = (type(model), model.name, model.robot, model.ground, section_code_key(params), apply,
-           compile)
+    key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
+           section_code_key(params), apply, compile)
     hit = _PROTOTYPES.get(key)
     if hit is None:
         solver = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
@@ -151,7 +152,10 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
         if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
             _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
         _PROTOTYPES[key] = hit
-    return hit[0].clone(), hit[1], hit[2]
+    solver = hit[0].clone()
+    # the run-time setting of the solver (only its Newton initialisation reads it)
+    solver.settings = dataclasses.replace(solver.settings, tolerance=params.tolerance)
+    return solver, hit[1], hit[2]
 
 
 class U1Integrator:

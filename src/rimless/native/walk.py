@@ -153,14 +153,17 @@ def native_supported(config: Config) -> bool:
     return unsupported_reason(config) is None
 
 
-#: The sections a native 2D walk reads; the program is keyed by their code-shaping fields.
-_SECTIONS = ("robot", "ground", "sim", "ozc", "nmpc")
+#: The sections a native 2D walk reads; the program is keyed by their code-shaping fields (of
+#: the controller's own section for the built-in controllers).
+_SECTIONS = ("robot", "ground", "sim")
+_CONTROLLER_SECTIONS = {"none": (), "ozc": ("ozc",), "nmpc": ("nmpc",)}
 
 
 def _program_key(config: Config) -> tuple:
     """The settings that change the generated code (:func:`rimless.params.code_key`): run-time
     settings (seeds, disturbance, x0, stop rules, the NMPC weights...) share one program."""
-    return code_key(config, _SECTIONS)
+    own = _CONTROLLER_SECTIONS.get(config.controller, ("ozc", "nmpc"))
+    return code_key(config, _SECTIONS + own)
 
 
 @dataclass(frozen=True)

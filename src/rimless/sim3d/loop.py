@@ -41,7 +41,7 @@ import numpy as np
 from rimless.control import make_controller
 from rimless.metrics import specific_resistance
 from rimless.model import build_model
-from rimless.params import Config, GroundParams
+from rimless.params import Config, GroundParams, ParameterError
 from rimless.sim.loop import ControlSampler
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.sim3d.builder import Robot3D, build_robot
@@ -124,6 +124,9 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
         the wall times (``setup_s``, ``loop_s``), the loop's real-time factor, the largest roll
         and yaw and the lateral drift; ``status`` and ``reason`` say how it ended.
     """
+    if config.model != "rimless-torso":
+        raise ParameterError(f"model: the 3D robot is the wheel with a torso ('rimless-torso'), "
+                             f"got {config.model!r}")
     wall0 = time.perf_counter()
     robot = build_robot(config) if robot is None else robot
     if controller is None:
@@ -131,7 +134,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     mj, sim, r = config.mujoco, config.sim, config.robot
     model = robot.model
     data = mujoco.MjData(model)
-    x0 = np.asarray(config.sim.x0, float)
+    x0 = config.initial_state()
     initial_state(robot, data, x0)
     loop0 = time.perf_counter()
     est = StateEstimator(robot, stance=0)

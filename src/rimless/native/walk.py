@@ -218,6 +218,7 @@ class NativeProgram:
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
+        self._controllers: dict[tuple, Any] = {}
         self._functions = [_renamed(step, "nw_step"), _renamed(system.guard, "nw_guard"),
                            _renamed(system.checks, "nw_checks"), impact,
                            _renamed(sample, "nw_ctrl")]
@@ -240,6 +241,18 @@ class NativeProgram:
         return lib
 
     # -- running -----------------------------------------------------------------------
+    def _controller(self, config: Config) -> Any:
+        """The controller of ``config`` (built once per controller settings: building one costs
+        about a millisecond, a native walk a few)."""
+        key = (config.controller, config.ozc if config.controller == "ozc" else None,
+               config.nmpc if config.controller == "nmpc" else None)
+        ctrl = self._controllers.get(key)
+        if ctrl is None:
+            if len(self._controllers) >= 64:
+                self._controllers.pop(next(iter(self._controllers)))
+            ctrl = self._controllers[key] = make_controller(config, self.model)
+        return ctrl
+
     def _disturbance(self, sim: Any, n: int) -> np.ndarray:
         d = disturbance_sequence(sim.seed, n, sim.disturbance_std_contact,
                                  sim.disturbance_std_hip)
@@ -276,11 +289,12 @@ class NativeProgram:
         n_redraws = int(math.floor((t_stop - t0) / dt_d)) + 3
         imp_cap = steps_limit if steps_limit >= 0 else max(64, n_samples // 8)
         lib = self.library(sim.impact_detection == "exact")
-        # This run's controller (its run-time parameters; a clone of the shared generated
-        # code), reset as the Python path resets it: its memory and parameters go to the C.
-        controller = make_controller(config, self.model)
-        controller.reset(t0, x0.copy())
-        spec = controller.native_spec()
+        # This run's controller (its run-time parameters on the shared generated code), reset
+        # as the Python path resets it: its memory and parameters go to the C.
+        with self._lock:
+            controller = self._controller(config)
+            controller.reset(t0, x0.copy())
+            spec = controller.native_spec()
         mem0 = np.ascontiguousarray(spec.memory, float).reshape(-1)
         p = np.ascontiguousarray(spec.params, float).reshape(-1)
         if (mem0.size, p.size) != (lay.n_mem, lay.n_p):

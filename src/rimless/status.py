@@ -27,9 +27,6 @@ class Status(enum.StrEnum):
     SOLVER_DIVERGED = "solver_diverged"
     TIME_LIMIT = "time_limit"
 
-    def __str__(self) -> str:
-        return self.value
-
     @property
     def code(self) -> int:
         return _CODES[self]

@@ -218,7 +218,7 @@ class NativeProgram:
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
-        self._controllers: dict[tuple, Any] = {}
+        self._controllers: dict[tuple, Any] = {_controller_key(config): controller}
         self._functions = [_renamed(step, "nw_step"), _renamed(system.guard, "nw_guard"),
                            _renamed(system.checks, "nw_checks"), impact,
                            _renamed(sample, "nw_ctrl")]
@@ -244,8 +244,7 @@ class NativeProgram:
     def _controller(self, config: Config) -> Any:
         """The controller of ``config`` (built once per controller settings: building one costs
         about a millisecond, a native walk a few)."""
-        key = (config.controller, config.ozc if config.controller == "ozc" else None,
-               config.nmpc if config.controller == "nmpc" else None)
+        key = _controller_key(config)
         ctrl = self._controllers.get(key)
         if ctrl is None:
             if len(self._controllers) >= 64:
@@ -361,6 +360,12 @@ class NativeProgram:
         traj.metadata.update({"controller": self.name, "model": config.model,
                               "params": config.to_dict(), "simulator": "native"})
         return traj
+
+
+def _controller_key(config: Config) -> tuple:
+    """What a built-in controller is built from, beyond the program's own key."""
+    return (config.controller, config.ozc if config.controller == "ozc" else None,
+            config.nmpc if config.controller == "nmpc" else None)
 
 
 def _renamed(fn: ca.Function, name: str) -> ca.Function:

@@ -12,8 +12,6 @@ import numpy as np
 from rimless.metrics import gait_metrics
 from rimless.status import Status
 
-STATUSES = tuple(s.value for s in Status)
-
 
 @dataclass(frozen=True)
 class Impact:

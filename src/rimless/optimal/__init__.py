@@ -1,0 +1,2 @@
+"""Energy-optimal periodic gaits: trajectory optimisation through the impact (the lower bound
+on specific resistance)."""

@@ -139,3 +139,25 @@ def test_run_time_solver_settings_stay_the_controllers_own():
     tight = make_controller(cfg, model)
     assert loose.solver.settings.tolerance == 1e-3 and tight.solver.settings.tolerance == 1e-8
     assert loose.native_spec().sample is tight.native_spec().sample
+
+
+@pytest.mark.parametrize("controller", ["ozc", "nmpc"])
+def test_clock_restarted_at_touchdown_samples_at_each_impact_on_both_paths(controller):
+    """sim.sample_clock = "impact": a sample at every touchdown instant and every period after
+    it, the redraws likewise; the Python and native walks agree to the last bit, and the free
+    clock is left as it was."""
+    over = {"controller": controller, "sim.steps": 4, "sim.seed": 2,
+            "sim.disturbance_std_contact": 1.0, "sim.disturbance_std_hip": 1.0}
+    cfg = make_config("paper-2d", {**over, "sim.sample_clock": "impact"})
+    a, b = simulate(cfg), simulate_native(cfg)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.sample_t, b.sample_t)
+    st, dt = a.sample_t, cfg.nmpc.dt if controller == "nmpc" else cfg.ozc.dt
+    for imp, nxt in zip(a.impacts[:-1], a.impacts[1:], strict=True):  # the walk ends at the last
+        k = np.searchsorted(st, imp.t)
+        assert st[k] == imp.t  # sampled at the touchdown itself
+        gaps = np.diff(st[k:np.searchsorted(st, nxt.t)])
+        np.testing.assert_allclose(gaps, dt, atol=1e-12)
+    free = simulate(make_config("paper-2d", over))
+    assert not any(i.t in set(free.sample_t) for i in free.impacts)
+    assert a.summary()["specific_resistance"] != free.summary()["specific_resistance"]

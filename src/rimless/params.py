@@ -197,6 +197,14 @@ class SimParams(_Validated):
         default="exact", metadata={"doc": "locate impacts by root finding ('exact', paper notes "
                                           "11) or apply them at the next sample ('next_sample')",
                                    "role": RUNTIME})
+    sample_clock: Literal["free", "impact"] = field(
+        default="free", metadata={"doc": "'free': control samples and disturbance redraws at "
+                                         "t0 + k period, as the paper's controller runs; "
+                                         "'impact': both clocks restart at every touchdown (a "
+                                         "sample at the touchdown instant), which makes the "
+                                         "post-impact state a Poincare section (gait analysis, "
+                                         "paper notes 28)",
+                                  "role": RUNTIME})
     disturbance_std_contact: float = _f(0.0, "sigma_c, std of the contact torque [N m]", 0.0, 1e3,
                                         role=RUNTIME)
     disturbance_std_hip: float = _f(0.0, "sigma_h, std of the hip torque [N m]", 0.0, 1e3,

@@ -222,7 +222,8 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
  * One whole walk.
  *
  * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol, t_ctrl0, divergence_limit]
- * cfg_i: [has_duration, steps_limit (-1: none), n_dist, maxiter, n_avail]
+ * cfg_i: [has_duration, steps_limit (-1: none), n_dist, maxiter, n_avail, resync (1: the
+ *   control and redraw clocks restart at every touchdown, sim.sample_clock = "impact")]
  * x0 (NW_NX); dist (n_avail x NW_NW, row-major): the first n_avail of the n_dist rows the
  *   Python path draws (a seeded sequence does not depend on its length); a run that needs more
  *   returns NW_ERR_DIST and is repeated with all rows
@@ -247,11 +248,13 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
   const long long steps_limit = cfg_i[1], n_dist = cfg_i[2];
   const int maxiter = (int)cfg_i[3];
   const long long n_avail = cfg_i[4];
+  const int resync = (int)cfg_i[5];
   nw_mem m;
   nw_rows r = {out_t, out_x, out_u, out_w, out_e, out_foot, out_hub, cap, 0};
   double xs[NW_NXS], xs_next[NW_NXS], xs_tmp[NW_NXS], du[NW_NU1], w[NW_NW], foot[2] = {0., 0.};
   double t = t0, g_now, g_next;
-  long long kc = 0, kd = 0, n_imp = 0, n_samp = 0;
+  double c0 = t0, d0 = t0; /* origins of the control and redraw clocks */
+  long long kc = 0, kd = 0, kr = 0, n_imp = 0, n_samp = 0; /* kr: next disturbance row */
   int impact_pending = 0, status = -1, rc = 0, err = 0, reason_kind = 0, reason = 0;
   double mem_next[NW_NMEM1];
   counts[0] = counts[1] = counts[2] = counts[3] = counts[4] = 0;
@@ -263,12 +266,13 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
 
   g_now = nw_guard(&m, xs);
   for (;;) {
-    double tc = t0 + (double)kc * dt_c, td = t0 + (double)kd * dt_d;
+    double tc = c0 + (double)kc * dt_c, td = d0 + (double)kd * dt_d;
     if (fabs(t - td) <= 1e-12 || t > td) {
-      long long k = kd < n_dist - 1 ? kd : n_dist - 1;
+      long long k = kr < n_dist - 1 ? kr : n_dist - 1;
       if (k >= n_avail) { rc = NW_ERR_DIST; goto done; }
       memcpy(w, dist + k * NW_NW, sizeof(double) * NW_NW);
       kd += 1;
+      kr += 1;
     }
     if (fabs(t - tc) <= 1e-12 || t > tc) {
       /* rimless.sim.loop.ControlSampler.sample */
@@ -316,7 +320,7 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
     if (status >= 0) { reason_kind = 1; break; }
     if (has_duration && t >= t_stop - 1e-12) { status = NW_OK; break; }
     if (t >= t_stop - 1e-12) { status = NW_TIME_LIMIT; break; }
-    double a = t0 + (double)kc * dt_c, b = t0 + (double)kd * dt_d;
+    double a = c0 + (double)kc * dt_c, b = d0 + (double)kd * dt_d;
     double t_next = a;
     if (b < t_next) t_next = b;
     if (t_stop < t_next) t_next = t_stop;
@@ -369,6 +373,12 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
       memcpy(xs, x_plus, sizeof(x_plus));
       g_now = nw_guard(&m, xs);
       impact_pending = 1;
+      if (resync) { /* rimless.sim.loop.ControlSampler.restart and a new redraw clock */
+        c0 = t;
+        d0 = t;
+        kc = 0;
+        kd = 0;
+      }
       if (steps_limit >= 0 && n_imp >= steps_limit) {
         if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
         status = NW_OK;

@@ -44,7 +44,7 @@ from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
 from rimless.sim.loop import diverged_detail, divergence_limit
-from rimless.sim.simulator import GUARD_TOL
+from rimless.sim.simulator import GUARD_TOL, disturbance_rows
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.status import (
     DIVERGED_RESIDUAL,
@@ -275,7 +275,7 @@ class NativeProgram:
         t0 = 0.0
         dt_c, dt_d = self.period, float(sim.disturbance_dt)
         t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
-        n_dist = int(math.ceil((t_stop - t0) / dt_d)) + 2
+        n_dist = disturbance_rows(t_stop - t0, dt_d, sim.sample_clock == "impact")
         if disturbance is not None:
             dist = np.ascontiguousarray(np.asarray(disturbance, float)[:, :n_w])
             n_dist = len(dist)
@@ -284,8 +284,9 @@ class NativeProgram:
             # usually needs and all n_dist rows only if the run asks for more.
             dist = self._disturbance(sim, min(n_dist, _FIRST_DRAW))
         steps_limit = sim.steps if (sim.steps is not None and sim.duration is None) else -1
-        n_samples = int(math.floor((t_stop - t0) / dt_c)) + 3
-        n_redraws = int(math.floor((t_stop - t0) / dt_d)) + 3
+        resync = 2 if sim.sample_clock == "impact" else 1  # a sample and a redraw per step more
+        n_samples = resync * (int(math.floor((t_stop - t0) / dt_c)) + 3)
+        n_redraws = resync * (int(math.floor((t_stop - t0) / dt_d)) + 3)
         imp_cap = steps_limit if steps_limit >= 0 else max(64, n_samples // 8)
         lib = self.library(sim.impact_detection == "exact")
         # This run's controller (its run-time parameters on the shared generated code), reset
@@ -302,7 +303,8 @@ class NativeProgram:
         limit = divergence_limit(controller)
         cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL, spec.t0, limit])
         cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
-                          _BRENT_MAXITER, len(dist)], np.int64)
+                          _BRENT_MAXITER, len(dist), int(resync == 2)],
+                         np.int64)
         p_buf = p if p.size else np.zeros(1)
         while True:
             cap = n_samples + n_redraws + 2 * imp_cap + 8

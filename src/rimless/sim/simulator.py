@@ -7,6 +7,8 @@ hold when du = 0), the disturbance is constant, and one compiled RK4 call integr
 located by Brent's method on the same integrator (|g| < 1e-10), the reset is applied, and the
 interval is finished from the event (paper notes 11).  ``impact_detection="next_sample"``
 applies the reset at the first cut where the guard is not positive instead.
+``sample_clock="impact"`` restarts the control and disturbance clocks at every touchdown (a
+sample at the touchdown instant; paper notes 28).
 
 A control sample (when it is due, the impact flag, what ends the walk, the diagnostics) is
 :class:`rimless.sim.loop.ControlSampler`, the one definition the MuJoCo loop uses as well; the
@@ -48,6 +50,14 @@ def _stepper(system: HybridSystem, h_max: float, substep: float):
     return hit[1]
 
 
+def disturbance_rows(span: float, dt_d: float, resync: bool) -> int:
+    """Rows of the disturbance sequence a run of ``span`` seconds may read: one per redraw,
+    and, when the clocks restart at every touchdown, at most one more per step (a step is
+    longer than a redraw period)."""
+    n = int(math.ceil(span / dt_d)) + 2
+    return 2 * n if resync else n
+
+
 def simulate(config: Config, *, controller: Controller | None = None) -> Trajectory:
     """Build the model, hybrid system and controller of ``config`` and run it.
 
@@ -84,7 +94,8 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         raise ValueError(f"x0: expected shape ({n_x},), got {x0.shape}")
     dt_d = float(sim.disturbance_dt)
     t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
-    n_dist = int(math.ceil((t_stop - t0) / dt_d)) + 2
+    resync = sim.sample_clock == "impact"
+    n_dist = disturbance_rows(t_stop - t0, dt_d, resync)
     if disturbance is None:
         disturbance = disturbance_sequence(sim.seed, n_dist, sim.disturbance_std_contact,
                                            sim.disturbance_std_hip)
@@ -101,6 +112,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
     t = t0
     w = np.zeros(n_w)
+    row = 0  # the next disturbance row (the redraw count: one clock or one per step)
     T, X, U, Wl, E, H, F = [], [], [], [], [], [], []
     impacts: list[Impact] = []
 
@@ -118,7 +130,8 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     g_now = float(system.guard(xs[:n_x]))
     while True:
         if redraw.due(t):
-            w = disturbance[min(redraw.k, len(disturbance) - 1)]
+            w = disturbance[min(row, len(disturbance) - 1)]
+            row += 1
             redraw.advance()
         if sampler.due(t):
             stop = sampler.sample(t, xs[:n_x].copy())
@@ -167,6 +180,9 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                                   foot=foot.copy()))
             g_now = float(system.guard(xs[:n_x]))
             sampler.note_impact()
+            if resync:
+                sampler.restart(t)
+                redraw = SampleClock(t, dt_d)
             if steps_limit is not None and len(impacts) >= steps_limit:
                 record()
                 stop = Stop(Status.OK)

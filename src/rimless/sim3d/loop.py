@@ -127,6 +127,9 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     if config.model != "rimless-torso":
         raise ParameterError(f"model: the 3D robot is the wheel with a torso ('rimless-torso'), "
                              f"got {config.model!r}")
+    if config.sim.sample_clock != "free":
+        raise ParameterError("sim.sample_clock: the 3D walk runs the free clock ('free'); "
+                             "'impact' needs the exact touchdowns of the 2D model")
     wall0 = time.perf_counter()
     robot = build_robot(config) if robot is None else robot
     if controller is None:

@@ -64,6 +64,8 @@ DIVERGENCE_REASONS: tuple[str, ...] = (DIVERGED_RAISED, DIVERGED_NON_FINITE, DIV
 
 # Stop rules on time and steps.
 COMPLETED = TerminalRule(Status.OK, "")
+#: A gait-analysis walk that came within tolerance of the fixed point after a touchdown.
+CONVERGED = TerminalRule(Status.OK, "reached the fixed point")
 OUT_OF_TIME = TerminalRule(Status.TIME_LIMIT, "sim.max_duration reached before sim.steps impacts")
 
 
@@ -103,5 +105,5 @@ def c_defines() -> dict[str, int | str]:
     return out
 
 
-__all__ = ["DIVERGENCE_REASONS", "WALKER_RULES", "Status", "Stop", "TerminalRule", "c_defines",
-           "time_stop", "torso_beyond_horizontal"]
+__all__ = ["CONVERGED", "DIVERGENCE_REASONS", "WALKER_RULES", "Status", "Stop", "TerminalRule",
+           "c_defines", "time_stop", "torso_beyond_horizontal"]

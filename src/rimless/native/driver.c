@@ -221,7 +221,9 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
 /*
  * One whole walk.
  *
- * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol, t_ctrl0, divergence_limit]
+ * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol, t_ctrl0, divergence_limit, converge_tol,
+ *   target (NW_NX)]: with converge_tol > 0 the walk ends "ok" (reason kind 3) at the first
+ *   touchdown whose post-impact state is within converge_tol of target in every component
  * cfg_i: [has_duration, steps_limit (-1: none), n_dist, maxiter, n_avail, resync (1: the
  *   control and redraw clocks restart at every touchdown, sim.sample_clock = "impact")]
  * x0 (NW_NX); dist (n_avail x NW_NW, row-major): the first n_avail of the n_dist rows the
@@ -232,8 +234,8 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
  * imp: per impact [t, x_minus (NX), x_plus (NX), impulse (2), foot (2)] (imp_cap rows),
  *      imp_index (imp_cap)
  * samp: per control sample [t, update_s, residual] (samp_cap rows)
- * counts (out): [rows, impacts, samples, reason kind (0: none, 1: terminal rule, 2: divergence),
- *   reason index]; err_x (out): the abscissa of a NaN in Brent's method
+ * counts (out): [rows, impacts, samples, reason kind (0: none, 1: terminal rule, 2: divergence,
+ *   3: converged), reason index]; err_x (out): the abscissa of a NaN in Brent's method
  * Returns a status code (>= 0) or an NW_ERR_* code (< 0).
  */
 int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0,
@@ -249,6 +251,8 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
   const int maxiter = (int)cfg_i[3];
   const long long n_avail = cfg_i[4];
   const int resync = (int)cfg_i[5];
+  const double conv_tol = cfg_d[8];
+  const double *target = cfg_d + 9;
   nw_mem m;
   nw_rows r = {out_t, out_x, out_u, out_w, out_e, out_foot, out_hub, cap, 0};
   double xs[NW_NXS], xs_next[NW_NXS], xs_tmp[NW_NXS], du[NW_NU1], w[NW_NW], foot[2] = {0., 0.};
@@ -378,6 +382,17 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
         d0 = t;
         kc = 0;
         kd = 0;
+      }
+      if (conv_tol > 0.0) {
+        int near = 1;
+        for (int i = 0; i < NW_NX; ++i)
+          if (!(fabs(xs[i] - target[i]) <= conv_tol)) near = 0;
+        if (near) {
+          if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
+          status = NW_OK;
+          reason_kind = 3;
+          break;
+        }
       }
       if (steps_limit >= 0 && n_imp >= steps_limit) {
         if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;

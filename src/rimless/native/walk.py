@@ -47,6 +47,7 @@ from rimless.sim.loop import diverged_detail, divergence_limit
 from rimless.sim.simulator import GUARD_TOL, disturbance_rows
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.status import (
+    CONVERGED,
     DIVERGED_RESIDUAL,
     DIVERGENCE_REASONS,
     OUT_OF_TIME,
@@ -258,12 +259,19 @@ class NativeProgram:
         return np.ascontiguousarray(d[:, :self.layout.n_w])
 
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
+            memory: np.ndarray | None = None, converge: tuple[np.ndarray, float] | None = None,
             _key: tuple | None = None) -> Trajectory:
         """Simulate ``config`` (same code-shaping settings as the build; run-time settings such
         as the seed, the disturbance, x0, the stop rule or the NMPC weights may differ).
 
         Returns the :class:`~rimless.sim.Trajectory` that :func:`rimless.sim.simulate` gives,
         with ``metadata["simulator"] = "native"``.
+
+        ``memory``: start the controller from this memory (its ``native_spec().memory`` layout)
+        instead of resetting it (gait analysis: a walk from a state of the closed loop).
+        ``converge = (x_target, tol)``: end "ok" (reason :data:`~rimless.status.CONVERGED`) at
+        the first touchdown whose post-impact state is within ``tol`` of ``x_target`` in every
+        component.
         """
         if (_key or _program_key(config)) != self.key:
             raise ValueError("config: differs from the program's in settings that change the "
@@ -293,15 +301,20 @@ class NativeProgram:
         # as the Python path resets it: its memory and parameters go to the C.
         with self._lock:
             controller = self._controller(config)
-            controller.reset(t0, x0.copy())
+            if memory is None:
+                controller.reset(t0, x0.copy())
             spec = controller.native_spec()
-        mem0 = np.ascontiguousarray(spec.memory, float).reshape(-1)
+        mem0 = np.ascontiguousarray(spec.memory if memory is None else memory,
+                                    float).reshape(-1)
         p = np.ascontiguousarray(spec.params, float).reshape(-1)
         if (mem0.size, p.size) != (lay.n_mem, lay.n_p):
             raise ValueError(f"controller: native_spec() memory/parameters of sizes "
                              f"{mem0.size}/{p.size}, the program has {lay.n_mem}/{lay.n_p}")
         limit = divergence_limit(controller)
-        cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL, spec.t0, limit])
+        target, tol = (np.zeros(n_x), 0.0) if converge is None else converge
+        cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL,
+                          t0 if memory is not None else spec.t0, limit, float(tol),
+                          *np.asarray(target, float).reshape(n_x)])
         cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
                           _BRENT_MAXITER, len(dist), int(resync == 2)],
                          np.int64)
@@ -344,6 +357,8 @@ class NativeProgram:
             reason = DIVERGENCE_REASONS[index]
             if reason == DIVERGED_RESIDUAL:
                 detail = diverged_detail(float(samp[ns - 1, 2]), limit)
+        elif kind == 3:
+            reason = CONVERGED.reason
         elif status == Status.TIME_LIMIT:
             reason = OUT_OF_TIME.reason
         impacts = [Impact(t=float(row[0]), index=int(i), x_minus=row[1:1 + n_x].copy(),

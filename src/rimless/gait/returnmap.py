@@ -1,0 +1,271 @@
+"""The return map of the closed-loop walker on the post-impact section, with its exact Jacobian.
+
+**Section.**  With the control and disturbance clocks restarted at every touchdown
+(``sim.sample_clock = "impact"``, paper notes 28) the state of the closed loop just after an
+impact is z = [x+, mem]: the plant state after the impact map and the relabelling, and the
+controller's memory (:meth:`Controller.native_spec <rimless.control.NativeSpec>`: nothing for
+output-zeroing control, [U, dU, u1] for C/GMRES NMPC).  The return map P takes z to the same
+quantity one step later: a control sample at the touchdown (told ``impact``), samples every
+period after it, the flow between them, the next touchdown, the impact map.  The NMPC is
+analysed with its horizon at full length (``nmpc.horizon_alpha = 0``, paper notes 29): the
+growing horizon of the paper's walks makes the closed loop time-varying, and the analysis needs
+a controller whose sample does not depend on the time.
+
+**Values** come from the same compiled functions as the simulator's: the RK4 interval of
+:func:`rimless.sim.integrator.build_stepper`, the controller's generated sample, the guard
+located by Brent's method, the impact map; the loop is that of :func:`rimless.sim.simulator.run`
+with w = 0, so P(z) is what a walk started at z gives.
+
+**Jacobian** by automatic differentiation: CasADi Jacobians of the RK4 interval (with respect
+to [x, u, E], the input rate and the interval length) and of the controller's sample (with
+respect to x and its memory) are chained sample by sample; at the touchdown the crossing time
+s solves g(x(s)) = 0, so ds/dz = -(dg/dz) / (dg/ds) (the saltation of the discretised flow),
+and the impact map's Jacobian closes the step.  The result is the derivative of the discretised
+map to rounding; finite differences (``method="fd"``) are kept for comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import brentq
+
+from rimless.codegen import CompiledFunction
+from rimless.control import make_controller
+from rimless.hybrid import WalkerHybridSystem
+from rimless.model import build_model
+from rimless.params import Config, ParameterError
+from rimless.sim.integrator import build_stepper
+from rimless.sim.loop import SampleClock, divergence_limit
+from rimless.sim.simulator import GUARD_TOL, run
+from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RESIDUAL, OUT_OF_TIME, Status, Stop
+
+__all__ = ["MapResult", "ReturnMap", "analysis_config"]
+
+#: The longest step a return map follows before it calls the step "time_limit" [s].
+MAX_STEP_TIME = 5.0
+
+
+def analysis_config(config: Config) -> Config:
+    """``config`` as gait analysis runs it: clocks restarted at every touchdown (paper notes
+    28), and the NMPC horizon at full length from the start (paper notes 29)."""
+    over: dict[str, object] = {"sim.sample_clock": "impact"}
+    if config.controller.startswith("nmpc"):
+        over["nmpc.horizon_alpha"] = 0.0
+    return config.replace(**over)
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """One step of the return map from z."""
+
+    status: Status
+    reason: str
+    z: np.ndarray  # the state one step later (NaN-free only when status is ok)
+    jacobian: np.ndarray | None  # dP/dz (n_z, n_z), when asked for and the step completed
+    period: float  # step time [s]
+    work: float  # actuator work over the step, integral of |power| [J]
+    step_length: float  # horizontal advance of the stance foot [m]
+    x_minus: np.ndarray  # plant state just before the touchdown
+
+
+class ReturnMap:
+    """The closed loop of ``config`` (its model and built-in controller) on the post-impact
+    section; ``config`` is taken through :func:`analysis_config`.
+
+    Attributes: ``n_x``, ``n_mem``, ``n_z = n_x + n_mem``, ``state_names`` (the plant's, then
+    ``mem0``, ``mem1``, ...), ``config`` (the analysed configuration).
+    """
+
+    def __init__(self, config: Config, *, compile: bool = True) -> None:
+        cfg = analysis_config(config)
+        self.config = cfg
+        model = build_model(cfg.model, cfg.robot, cfg.ground)
+        system = WalkerHybridSystem(model)
+        controller = make_controller(cfg, model)
+        if not callable(getattr(controller, "native_spec", None)):
+            raise ParameterError(f"controller: {cfg.controller!r} has no generated sample "
+                                 f"function; gait analysis runs 'ozc', 'nmpc' or 'none'")
+        controller.reset(0.0, cfg.initial_state())
+        spec = controller.native_spec()
+        sample = spec.sample
+        t_s, x_s, imp_s, mem_s, p_s = sample.sx_in()
+        outs = sample.call([t_s, x_s, imp_s, mem_s, p_s])
+        if ca.depends_on(ca.vertcat(*outs[:3]), t_s):
+            raise ParameterError(f"controller: {cfg.controller!r} depends on the time; the "
+                                 f"return map needs a time-invariant closed loop")
+        self.model, self.system, self.controller = model, system, controller
+        self.n_x, self.n_u, self.n_w = system.n_x, system.n_u, system.n_w
+        self.n_mem = int(spec.memory.size)
+        self.n_z = self.n_x + self.n_mem
+        self.state_names = tuple(system.state_names) + tuple(f"mem{i}"
+                                                             for i in range(self.n_mem))
+        self.p = np.ascontiguousarray(spec.params, float)
+        self.period = float(controller.period)
+        self.dt_d = float(cfg.sim.disturbance_dt)
+        self.limit = divergence_limit(controller)
+        self.total_mass = cfg.robot.m1 + (cfg.robot.m2 if model.has_torso else 0.0)
+        self.g = cfg.robot.g
+        self.memory0 = np.array(spec.memory, float)
+
+        step_fn, _ = build_stepper(system, min(self.period, self.dt_d), cfg.sim.substep)
+        self._step = step_fn  # the simulator's own interval (values)
+        xs, du, w, h = step_fn.fn.sx_in()
+        xs1, g1 = step_fn.fn.call([xs, du, w, h])
+        out = ca.vertcat(xs1, g1)
+        self._step_jac = CompiledFunction(ca.Function(
+            "gait_step_jac", [xs, du, w, h], [ca.densify(ca.jacobian(out, ca.vertcat(xs, du, h)))]),
+            compile=compile)
+        self._sample = CompiledFunction(sample, compile=compile)
+        u, du_o, mem1 = outs[0], outs[1], outs[2]
+        self._sample_jac = CompiledFunction(ca.Function(
+            "gait_sample_jac", [t_s, x_s, imp_s, mem_s, p_s],
+            [ca.densify(ca.jacobian(ca.vertcat(u, du_o, mem1), ca.vertcat(x_s, mem_s)))]),
+            compile=compile)
+        x = ca.SX.sym("x", self.n_x)
+        nq = model.n_q
+        q, dq = x[:nq], x[nq:]
+        dqa_plus, _ = model.impact_map(q, dq)
+        x_plus = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, nq)), dqa_plus[:nq])
+        self._reset = CompiledFunction(ca.Function(
+            "gait_reset", [x], [x_plus, ca.densify(ca.jacobian(x_plus, x)), model.front_foot(q)]),
+            compile=compile)
+
+    # ------------------------------------------------------------------------------------------
+    def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.asarray(z, float).reshape(self.n_z)
+        return z[:self.n_x].copy(), z[self.n_x:].copy()
+
+    def settled_state(self, steps: int = 30, x0: np.ndarray | None = None) -> np.ndarray:
+        """z after ``steps`` steps of an undisturbed walk of the analysed closed loop from
+        ``x0`` (default ``sim.x0``), the controller reset as a walk resets it."""
+        sim = dataclasses.replace(self.config.sim, steps=steps, duration=None,
+                                  disturbance_std_contact=0.0, disturbance_std_hip=0.0)
+        x0 = self.config.initial_state() if x0 is None else np.asarray(x0, float)
+        ctrl = make_controller(self.config, self.model)
+        traj = run(self.system, ctrl, x0=x0, sim=sim)
+        if traj.status != Status.OK or not traj.impacts:
+            raise FixedPointError(f"the settling walk ended {traj.status} ({traj.reason}) "
+                                  f"after {len(traj.impacts)} steps")
+        return np.concatenate([traj.impacts[-1].x_plus, ctrl.native_spec().memory])
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        return self.evaluate(z, jacobian=False).z
+
+    def evaluate(self, z: np.ndarray, *, jacobian: bool = True) -> MapResult:
+        """One step from z = [x+, mem]; with ``jacobian`` also dP/dz (automatic differentiation
+        through the samples, the flow, the touchdown and the impact map)."""
+        n_x, n_u, n_mem, n_z = self.n_x, self.n_u, self.n_mem, self.n_z
+        x0, mem = self.split(z)
+        xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
+        w = np.zeros(self.n_w)
+        du = np.zeros(n_u)
+        # derivatives of [x, u, E], du and mem with respect to z
+        J_xs = np.zeros((n_x + n_u + 1, n_z))
+        J_xs[:n_x, :n_x] = np.eye(n_x)
+        J_du = np.zeros((n_u, n_z))
+        J_mem = np.zeros((n_mem, n_z))
+        J_mem[:, n_x:] = np.eye(n_mem)
+        clock, redraw = SampleClock(0.0, self.period), SampleClock(0.0, self.dt_d)
+        t, first = 0.0, True
+        g_now = float(self.system.guard(xs[:n_x]))
+        t_stop = MAX_STEP_TIME
+        one = np.ones(1)
+
+        def ended(stop: Stop) -> MapResult:
+            return MapResult(stop.status, stop.reason, np.full(n_z, np.nan), None, t, xs[-1],
+                             math.nan, xs[:n_x].copy())
+
+        while True:
+            if redraw.due(t):
+                redraw.advance()
+            if clock.due(t):
+                args = (np.array([t]), np.ascontiguousarray(xs[:n_x]), one if first else 0 * one,
+                        mem, self.p)
+                u, du_new, mem_new, res = (np.array(a, float) for a in self._sample.call_into(args))
+                if jacobian:
+                    Js = np.array(self._sample_jac.call_into(args)[0], float).reshape(
+                        2 * n_u + n_mem, n_x + n_mem, order="F")
+                    Jin = np.vstack([J_xs[:n_x], J_mem])
+                    Jo = Js @ Jin
+                    J_xs[n_x:n_x + n_u] = Jo[:n_u]
+                    J_du = Jo[n_u:2 * n_u]
+                    J_mem = Jo[2 * n_u:]
+                first = False
+                if not (np.all(np.isfinite(u)) and np.all(np.isfinite(du_new))):
+                    return ended(Stop(Status.SOLVER_DIVERGED, DIVERGED_NON_FINITE))
+                if float(res[0]) > self.limit:
+                    return ended(Stop(Status.SOLVER_DIVERGED, DIVERGED_RESIDUAL))
+                xs[n_x:n_x + n_u] = u.reshape(n_u)
+                du = du_new.reshape(n_u)
+                mem = mem_new.reshape(n_mem)
+                clock.advance()
+            stop = self.system.terminal(xs[:n_x], np.zeros(2))
+            if stop is not None:
+                return ended(stop)
+            if t >= t_stop - 1e-12:
+                return ended(Stop.of(OUT_OF_TIME))
+            t_next = min(clock.next_time, redraw.next_time, t_stop)
+            h = t_next - t
+            xs_next, g_next = self._step.call_into((xs, du, w, np.array([h])))
+            g_next = float(g_next[0])
+            if g_now > 0.0 and g_next <= 0.0:
+                def gfun(s: float, xs=xs, du=du) -> float:
+                    return float(self._step.call_into((xs, du, w, np.array([s])))[1][0])
+
+                s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps,
+                              maxiter=200)
+                xs_ev, g_ev = self._step.call_into((xs, du, w, np.array([s_ev])))
+                if abs(g_ev[0]) > GUARD_TOL:
+                    s_ev, xs_ev = h, xs_next
+                xs_ev = np.array(xs_ev, float)
+                x_minus = xs_ev[:n_x].copy()
+                x_plus, R, shift = (np.array(a, float)
+                                    for a in self._reset.call_into((x_minus,)))
+                J = None
+                if jacobian:
+                    Jst = self._step_jacobian(xs, du, w, s_ev)
+                    nxs = n_x + n_u + 1
+                    dz = Jst[:, :nxs] @ J_xs + Jst[:, nxs:nxs + n_u] @ J_du  # at fixed s
+                    dh = Jst[:, -1:]
+                    ds = -dz[-1:] / dh[-1, 0]  # the touchdown: g(x(s)) = 0
+                    J_end = dz[:n_x] + dh[:n_x] @ ds
+                    J = np.vstack([R.reshape(n_x, n_x, order="F") @ J_end, J_mem])
+                z_next = np.concatenate([x_plus.reshape(n_x), mem])
+                return MapResult(Status.OK, "", z_next, J, t + s_ev, float(xs_ev[-1]),
+                                 float(shift.reshape(-1)[0]), x_minus)
+            if jacobian:
+                Jst = self._step_jacobian(xs, du, w, h)
+                nxs = n_x + n_u + 1
+                J_xs = Jst[:nxs, :nxs] @ J_xs + Jst[:nxs, nxs:nxs + n_u] @ J_du
+            xs = np.array(xs_next, float)
+            t = t_next
+            g_now = g_next
+
+    def _step_jacobian(self, xs: np.ndarray, du: np.ndarray, w: np.ndarray, h: float
+                       ) -> np.ndarray:
+        nxs = self.n_x + self.n_u + 1
+        J = self._step_jac.call_into((xs, du, w, np.array([h])))[0]
+        return np.array(J, float).reshape(nxs + 1, nxs + self.n_u + 1, order="F")
+
+    def fd_jacobian(self, z: np.ndarray, step: float = 1e-6) -> np.ndarray:
+        """dP/dz by central differences (step relative to max(1, |z_i|))."""
+        z = np.asarray(z, float)
+        J = np.empty((self.n_z, self.n_z))
+        for i in range(self.n_z):
+            e = np.zeros(self.n_z)
+            e[i] = step * max(1.0, abs(z[i]))
+            J[:, i] = (self(z + e) - self(z - e)) / (2 * e[i])
+        return J
+
+    def specific_resistance(self, r: MapResult) -> float:
+        """SR of the step (eq 33): work / (M g advance)."""
+        return r.work / (self.total_mass * self.g * r.step_length)
+
+
+class FixedPointError(ValueError):
+    """No fixed point could be found (the message says why)."""

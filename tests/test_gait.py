@@ -1,0 +1,86 @@
+"""Gait analysis as physics: the passive rimless wheel's closed-form fixed point and multiplier,
+the exact Jacobian against finite differences, a walk from a fixed point staying on it, the
+return map equal to the simulators' step."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rimless.gait.fixedpoint import find_fixed_point
+from rimless.gait.returnmap import ReturnMap, analysis_config
+from rimless.native.walk import program
+from rimless.params import make_config
+from rimless.status import Status
+
+G, GAMMA = 9.81, 0.08
+A = math.pi / 8  # half the inter-leg angle of 8 legs
+
+
+def drake_wheel(slope: float = GAMMA, omega0: float = 1.5):
+    """Drake's passive rimless wheel: point mass m = 1 on legs l = 1, g = 9.81, 8 legs."""
+    return make_config("paper-2d", {
+        "model": "rimless", "controller": "none", "robot.m1": 1.0, "robot.m2": 0.0,
+        "robot.I1": 0.0, "robot.l1": 1.0, "robot.g": G, "ground.slope": slope,
+        "sim.x0": (-A + slope, omega0)})
+
+
+def analytic_omega() -> float:
+    return 1.0 / math.tan(2 * A) * math.sqrt(4 * G * math.sin(A) * math.sin(GAMMA))
+
+
+@pytest.fixture(scope="module")
+def wheel_map():
+    return ReturnMap(drake_wheel())
+
+
+def test_passive_wheel_fixed_point_and_multiplier_are_the_closed_form(wheel_map):
+    """omega* = cot(2a) sqrt(4 g/l sin a sin gamma), multiplier cos^2(2a), to 1e-9 by the exact
+    Jacobian; finite differences reach the multiplier only to their truncation error."""
+    fp = find_fixed_point(wheel_map)
+    assert fp.status == "ok"
+    assert abs(fp.x[1] - analytic_omega()) < 1e-9
+    assert abs(fp.x[0] - (-A + GAMMA)) < 1e-12
+    mult = np.sort(np.abs(fp.multipliers))[::-1]
+    assert abs(mult[0] - math.cos(2 * A) ** 2) < 1e-9
+    assert mult[1] < 1e-9  # the coordinate the section fixes
+    fd = find_fixed_point(wheel_map, method="fd")
+    fd_err = abs(np.max(np.abs(fd.multipliers)) - math.cos(2 * A) ** 2)
+    ad_err = abs(mult[0] - math.cos(2 * A) ** 2)
+    assert fd.method == "fd" and fd_err < 1e-6
+    assert ad_err < fd_err  # the exact Jacobian is the better one
+
+
+@pytest.mark.parametrize("controller", ["ozc", "nmpc"])
+def test_exact_jacobian_agrees_with_central_differences(controller):
+    rm = ReturnMap(make_config("paper-2d", {"controller": controller}))
+    fp = find_fixed_point(rm)
+    assert fp.status == "ok" and fp.residual < 1e-8
+    J = rm.evaluate(fp.z).jacobian
+    Jfd = rm.fd_jacobian(fp.z, step=1e-5)
+    # plant rows and columns: where the closed loop's slow dynamics live
+    n = rm.n_x
+    np.testing.assert_allclose(J[:n, :n], Jfd[:n, :n], atol=2e-6 if controller == "ozc" else 1e-4)
+    assert 0.0 < fp.spectral_radius < 1.0 and fp.speed > 0.5
+    assert fp.specific_resistance > 0
+
+
+def test_a_walk_from_the_fixed_point_stays_on_it(wheel_map):
+    """The native walk started at the computed fixed point (controller memory included) returns
+    to it after one step and after 50 to 1e-9: the map is the simulator's step."""
+    for cfg in (drake_wheel(), make_config("paper-2d", {"controller": "ozc"}),
+                make_config("paper-2d", {"controller": "nmpc"})):
+        rm = wheel_map if cfg.model == "rimless" else ReturnMap(cfg)
+        fp = find_fixed_point(rm)
+        run_cfg = analysis_config(cfg).replace(**{"sim.x0": tuple(fp.x), "sim.steps": 50})
+        traj = program(run_cfg).run(run_cfg, memory=fp.memory)
+        assert traj.status == Status.OK and len(traj.impacts) == 50
+        np.testing.assert_allclose(traj.impacts[0].x_plus, rm(fp.z)[:rm.n_x], rtol=0,
+                                   atol=1e-12)
+        assert np.max(np.abs(traj.impacts[-1].x_plus - fp.x)) < 1e-9
+
+
+def test_below_the_threshold_slope_there_is_no_rolling_fixed_point():
+    fp = find_fixed_point(drake_wheel(slope=0.002, omega0=0.3))
+    assert fp.status == "not_found" and "stalled" in fp.message
+    assert fp.to_json()["status"] == "not_found"

@@ -367,6 +367,171 @@ def export_c(
     typer.echo(f"rimless export-c: wrote {', '.join(f.name for f in files)} to {out}", err=True)
 
 
+# ---------------------------------------------------------------- optimal-gait (rimless.optimal)
+optimal_app = typer.Typer(add_completion=False, rich_markup_mode=None,
+                          pretty_exceptions_enable=False)
+app.add_typer(optimal_app, name="optimal-gait")
+
+TorqueLimit = Annotated[float, typer.Option(
+    "--torque-limit", help="bound U on |u1| [N m]; 0: unbounded (torque spikes, see "
+                           "docs/optimal-gait.md)")]
+
+
+def _gait_settings(speed: float | None, torque_limit: float, torso_min: float,
+                   torso_max: float, intervals: int, degree: int):
+    import math
+
+    from rimless.optimal import GaitSettings
+
+    if not math.isfinite(torque_limit) or torque_limit < 0:
+        raise UsageError(f"--torque-limit: must be a number >= 0 (0: unbounded), got "
+                         f"{torque_limit}")
+    if not (math.isfinite(torso_min) and math.isfinite(torso_max)):
+        raise UsageError("--torso-min/--torso-max: must be finite numbers [rad]")
+    s = GaitSettings(speed=speed, torque_limit=torque_limit if torque_limit > 0 else None,
+                     torso_bounds=(torso_min, torso_max), n_intervals=intervals, degree=degree)
+    s.check()
+    return s
+
+
+@optimal_app.callback(invoke_without_command=True)
+def optimal_gait(
+    ctx: typer.Context,
+    speed: Annotated[float | None, typer.Option(
+        help="average speed [m/s] (default: the speed of the preset's OZC walk)")] = None,
+    free_speed: Annotated[bool, typer.Option(help="leave the speed free")] = False,
+    torque_limit: TorqueLimit = 10.0,
+    torso_min: Annotated[float, typer.Option(help="lower bound on theta2 [rad]")] = -1.4,
+    torso_max: Annotated[float, typer.Option(help="upper bound on theta2 [rad]")] = 1.4,
+    intervals: Annotated[int, typer.Option(help="collocation intervals of the first mesh "
+                                                "(doubled until SR changes by < 0.5%)")] = 20,
+    degree: Annotated[int, typer.Option(help="collocation degree (Legendre points)")] = 3,
+    start: Annotated[str, typer.Option(help="initial guess: the cycle of ozc or nmpc")] = "ozc",
+    second_start: Annotated[bool, typer.Option(
+        help="also solve from the other controller's cycle and report both")] = False,
+    replay_steps: Annotated[int, typer.Option(
+        help="steps of the closed-loop replay in the simulator (0: one open-loop step only)")
+                            ] = 20,
+    preset: Preset = "paper-2d",
+    set_: Sets = None,
+    config: ConfigFile = None,
+    json_: Json = False,
+    out: Annotated[Path | None, typer.Option(
+        help="directory for gait.csv/.npz/.json and fig_optimal_gait.png")] = None,
+) -> None:
+    """Energy-optimal periodic gait (direct collocation, IPOPT): SR_min at a speed, with its
+    replay in the hybrid simulator.  `rimless optimal-gait frontier` for SR_min against
+    speed."""
+    if ctx.invoked_subcommand is not None:
+        return
+    try:
+        if start not in ("ozc", "nmpc"):
+            raise UsageError(f"--start: expected ozc or nmpc, got {start!r}")
+        if speed is not None and free_speed:
+            raise UsageError("--speed and --free-speed: give one of them")
+        if replay_steps < 0:
+            raise UsageError(f"--replay-steps: must be >= 0, got {replay_steps}")
+        cfg = build_config(preset, config, set_, {})
+        if cfg.model != "rimless-torso":
+            raise UsageError("model: the optimal gait needs the torso model 'rimless-torso'")
+        settings = _gait_settings(speed, torque_limit, torso_min, torso_max, intervals, degree)
+        if out is not None:
+            from rimless.outputs import prepare_output_dir
+
+            prepare_output_dir(out)
+        from dataclasses import replace
+
+        from rimless.optimal.check import gait_with_checks
+
+        if speed is None and not free_speed:
+            from rimless.sim import simulate
+
+            walk = simulate(cfg.replace(controller="ozc"))
+            v = walk.summary()["speed_mps"]
+            if walk.status != "ok" or v is None:
+                raise UsageError(f"--speed: the preset's OZC walk did not walk "
+                                 f"({walk.status}); give --speed")
+            settings = replace(settings, speed=float(v))
+        checked = gait_with_checks(cfg, settings, start=start, replay_steps=replay_steps,
+                                   second_start=({"ozc": "nmpc", "nmpc": "ozc"}[start]
+                                                 if second_start else None))
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    summary = checked.summary()
+    if out is not None:
+        from rimless.experiments.optimal_report import write_gait
+
+        summary["files"] = write_gait(out, checked)
+    if json_:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        rp = summary["replay"] or {}
+        typer.echo(f"rimless optimal-gait: {summary['status']} ({summary['solver_status']}); "
+                   f"speed {summary['speed_mps']} m/s, SR_min "
+                   f"{summary['specific_resistance']}, period {summary['period_s']} s, "
+                   f"{summary['mesh']['intervals']} intervals; replay SR "
+                   f"{rp.get('specific_resistance')}, periodicity error "
+                   f"{rp.get('periodicity_error')}", err=True)
+
+
+@optimal_app.command("frontier")
+def optimal_frontier(
+    out: Annotated[Path, typer.Option(help="output directory (created)")],
+    speed_min: Annotated[float, typer.Option(help="lowest speed [m/s]")] = 0.40,
+    speed_max: Annotated[float, typer.Option(help="highest speed [m/s]")] = 1.10,
+    speed_step: Annotated[float, typer.Option(help="speed step [m/s]")] = 0.05,
+    torque_limit: TorqueLimit = 10.0,
+    sigma: Annotated[float, typer.Option(
+        help="disturbance sigma [N m] of the disturbed controller walks (default: the "
+             "calibrated paper-2d value)")] = 2.733,
+    seeds: Annotated[int, typer.Option(help="seeds of the disturbed walks (0: none)")] = 10,
+    preset: Preset = "paper-2d",
+    set_: Sets = None,
+    config: ConfigFile = None,
+    json_: Json = False,
+) -> None:
+    """SR_min against speed with OZC's and NMPC's simulated cycles (and disturbed walks) on the
+    same axes, the torque sweep, report.md, CSV and figures into DIR."""
+    import math
+
+    try:
+        if not (0 < speed_min <= speed_max) or not speed_step > 0:
+            raise UsageError("--speed-min/--speed-max/--speed-step: need 0 < min <= max and "
+                             "step > 0")
+        if not (math.isfinite(sigma) and sigma >= 0):
+            raise UsageError(f"--sigma: must be a number >= 0, got {sigma}")
+        if seeds < 0:
+            raise UsageError(f"--seeds: must be >= 0, got {seeds}")
+        cfg = build_config(preset, config, set_, {})
+        settings = _gait_settings(None, torque_limit, -1.4, 1.4, 20, 3)
+        from rimless.outputs import prepare_output_dir
+
+        prepare_output_dir(out)
+        n = int(math.floor((speed_max - speed_min) / speed_step + 1e-9)) + 1
+        speeds = [round(speed_min + i * speed_step, 6) for i in range(n)]
+        from rimless.control import available_controllers
+        from rimless.experiments.optimal_report import frontier_study, write_frontier
+
+        st = frontier_study(cfg, speeds=speeds, settings=settings, sigma=sigma,
+                            seeds=tuple(range(1, seeds + 1)),
+                            nmpc="nmpc" in available_controllers(),
+                            log=lambda m: typer.echo(f"rimless optimal-gait: {m}", err=True))
+        files = write_frontier(out, st)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    summary = {"out": str(out), "files": files, "paper_speed_mps": st.paper_speed,
+               "sr_min_paper_speed": st.sr_min_paper, "timings": st.timings,
+               "curve": [{"speed_mps": p.speed, "sr_min": p.sr_min if p.status == "ok"
+                          else None, "status": p.status} for p in st.curve]}
+    if json_:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        typer.echo(f"rimless optimal-gait frontier: wrote {out}; see {out / 'report.md'}",
+                   err=True)
+
+
 def main() -> None:
     """Entry point: usage errors become one line on stderr with exit status 2."""
     try:  # typer >= 0.20 vendors click

@@ -478,24 +478,28 @@ class MeshHistory:
     sr: list[float] = field(default_factory=list)
     rel_change: float = float("nan")
     converged: bool = False
+    start: str = ""  # where the first mesh's initial guess came from
 
     def as_dict(self) -> dict[str, Any]:
         return {"intervals": self.intervals[-1] if self.intervals else None,
                 "history": [{"intervals": n, "specific_resistance": _num(v)}
                             for n, v in zip(self.intervals, self.sr, strict=True)],
-                "rel_change": _num(self.rel_change), "converged": self.converged}
+                "rel_change": _num(self.rel_change), "converged": self.converged,
+                "initial_guess": self.start}
 
 
 def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
                  guess: Guess | None = None, start: str = "ozc", mesh_tol: float = 5e-3,
-                 max_intervals: int = 320, model: WalkerModel | None = None
+                 max_intervals: int = 320, min_intervals: int = 80,
+                 model: WalkerModel | None = None
                  ) -> tuple[GaitSolution, MeshHistory]:
     """The energy-optimal periodic gait of ``config``'s robot and ground.
 
     Starts from ``guess`` or from the last step of a simulated 20-step walk of ``start``
     ("ozc" or "nmpc"), solves on ``settings.n_intervals`` intervals, then doubles the
     intervals (each mesh started from the previous solution) until the relative change of SR
-    is below ``mesh_tol`` or ``max_intervals`` is reached."""
+    is below ``mesh_tol`` (on a mesh of at least ``min_intervals``: a change between two coarse
+    meshes can be small by chance) or ``max_intervals`` is reached."""
     s = settings or GaitSettings()
     s.check()
     if config.model != "rimless-torso":
@@ -509,24 +513,24 @@ def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
 
             config = apply_overrides(config, {"theta2d": 0.5 * (lo + hi)})
         guess = guess_from_walk(config, start)
-    hist = MeshHistory()
+    hist = MeshHistory(start=guess.source)
     sol = solve_gait(model, s, guess)
     hist.intervals.append(s.n_intervals)
-    hist.sr.append(sol.specific_resistance)
+    hist.sr.append(sol.specific_resistance if sol.ok else float("nan"))
     n = s.n_intervals
     while sol.ok and 2 * n <= max_intervals:
         n *= 2
         s2 = _with(s, n_intervals=n)
         nxt = solve_gait(model, s2, guess_from_solution(sol))
         hist.intervals.append(n)
-        hist.sr.append(nxt.specific_resistance)
+        hist.sr.append(nxt.specific_resistance if nxt.ok else float("nan"))
         if not nxt.ok:
             sol = nxt
             break
         hist.rel_change = abs(nxt.specific_resistance - sol.specific_resistance) / abs(
             nxt.specific_resistance)
         sol = nxt
-        if hist.rel_change < mesh_tol:
+        if hist.rel_change < mesh_tol and n >= min_intervals:
             hist.converged = True
             break
     return sol, hist

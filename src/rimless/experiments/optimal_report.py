@@ -171,10 +171,10 @@ def write_frontier(out: Path, st: FrontierStudy) -> list[str]:
                                                       for r in ctrl])
     write_csv(out / "torque_sweep.csv", TORQUE_COLUMNS, [[r[c] for c in TORQUE_COLUMNS]
                                                          for r in torque])
-    write_json(out / "frontier.json", {
+    write_json(out / "frontier.json", _finite({
         "torque_limit_nm": st.settings.torque_limit, "paper_speed_mps": st.paper_speed,
         "sr_min_paper_speed": st.sr_min_paper, "sigma_nm": st.sigma, "seeds": list(st.seeds),
-        "curve": curve, "controllers": ctrl, "torque_sweep": torque, "timings": st.timings},
+        "curve": curve, "controllers": ctrl, "torque_sweep": torque, "timings": st.timings}),
         default=_json_default)
     names = ["frontier.csv", "controllers.csv", "torque_sweep.csv", "frontier.json"]
     ok = [p for p in curve if p["status"] == "ok"]
@@ -188,6 +188,17 @@ def write_frontier(out: Path, st: FrontierStudy) -> list[str]:
     atomic_write_text(out / "report.md", frontier_report(st, names))
     names.append("report.md")
     return names
+
+
+def _finite(o: Any) -> Any:
+    """``o`` with NaN/inf floats as None (strict JSON)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_finite(v) for v in o]
+    return o
 
 
 def _json_default(o: Any) -> Any:
@@ -279,6 +290,19 @@ class OptimalReference:
                 "mesh_rel_change": self.rel_change, "rows": list(self.rows),
                 "wall_s": self.wall_s}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> OptimalReference:
+        """The inverse of :meth:`as_dict` (JSON nulls back to NaN)."""
+        def num(v: Any) -> float:
+            return math.nan if v is None else float(v)
+
+        rows = tuple({k: (v if k == "label" else num(v)) for k, v in r.items()}
+                     for r in d["rows"])
+        return cls(paper_speed=num(d["paper_speed_mps"]), torque_limit=d["torque_limit_nm"],
+                   sr_min=num(d["sr_min"]), status=str(d["status"]),
+                   intervals=int(d["intervals"]), rel_change=num(d["mesh_rel_change"]),
+                   rows=rows, wall_s=num(d["wall_s"]))
+
 
 def optimal_reference(config: Config, paper_speed: float,
                       rows: Sequence[tuple[str, float, float]], *,
@@ -308,8 +332,11 @@ def optimal_reference(config: Config, paper_speed: float,
                             wall_s=time.perf_counter() - t0)
 
 
-def write_reference(out: Path, ref: OptimalReference) -> list[str]:
-    write_json(out / "optimal_reference.json", ref.as_dict(), default=_json_default)
+def write_reference(out: Path, ref: OptimalReference, *,
+                    inputs: dict[str, Any] | None = None) -> list[str]:
+    """``optimal_reference.json`` (with the ``inputs`` it was computed from, for reuse) and
+    ``optimal_reference.csv``."""
+    write_json(out / "optimal_reference.json", _finite({**ref.as_dict(), "inputs": inputs}))
     cols = ["label", "sr", "speed_mps", "ratio", "sr_min_own_speed", "ratio_own_speed"]
     write_csv(out / "optimal_reference.csv", cols, [[r[c] for c in cols] for r in ref.rows])
     return ["optimal_reference.json", "optimal_reference.csv"]

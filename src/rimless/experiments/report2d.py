@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
+from rimless.experiments.optimal_report import OptimalReference, reference_section
 from rimless.experiments.paper2d import (
     PAPER_2D,
     ROW_NAMES,
@@ -253,11 +254,13 @@ def _differences_section(s: SpeedEffect, t: Table4, r_grid: Sequence[float]) -> 
 
 
 def render_report(a: Analysis2D, *, figures: Sequence[str], timings: Mapping[str, float],
-                  workers: int = 1, scheduler: str | None = None) -> str:
+                  workers: int = 1, scheduler: str | None = None,
+                  optimal: OptimalReference | None = None) -> str:
     """``report.md``: what reproduces and what does not, from the analysis ``a``.
 
     ``figures``: the figure files written (named in the file list); ``timings``: wall times of
-    the stages [s] (``total_s`` is the report's wall time).
+    the stages [s] (``total_s`` is the report's wall time); ``optimal``: SR_min at the paper
+    speed and the rows' ratios to it (a section of its own, when given).
     """
     s = a.setup
     L = ["# Reproduction of Section 4 (2D walking) of Hanazawa et al. 2024\n",
@@ -275,6 +278,7 @@ def render_report(a: Analysis2D, *, figures: Sequence[str], timings: Mapping[str
     L += _gain_section(a.gains, s.r_ref)
     L += _r_section(a.r_sweep)
     L += _differences_section(a.speed, a.table4, s.r_grid)
+    L += reference_section(optimal)  # SR_min at the paper speed (rimless.optimal)
     L += ["## Files\n",
           "`table4.csv`, `table4.md`, " + ", ".join(f"`{f}`" for f in figures)
           + " (each PNG with its CSV), `fig_gain_sweep.png`, `gain_sweep.json`, "

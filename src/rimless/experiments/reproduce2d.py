@@ -162,10 +162,12 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     _write_data(out, analysis)
     figs = _figures(out, analysis, rows, cal)
     timings["outputs_s"] = time.perf_counter() - t0
+    optimal = _optimal_reference(out, analysis)
     wall = time.perf_counter() - t_start
     timings["total_s"] = wall
     atomic_write_text(out / "report.md", render_report(analysis, figures=figs, timings=timings,
-                                                       workers=workers, scheduler=scheduler))
+                                                       workers=workers, scheduler=scheduler,
+                                                       optimal=optimal))
     write_json(out / "timings.json", timings)
     table = [e.as_dict() for e in analysis.table4.entries]
     return Reproduce2D(out=out, wall_s=wall, sigma=sigma, nmpc=has_nmpc, table=table,
@@ -187,6 +189,49 @@ def _write_data(out: Path, a: Analysis2D) -> None:
                   list(zip(p.seeds, p.ozc_sr, p.nmpc_sr, p.diff_sr, p.ozc_speed, p.nmpc_speed,
                            strict=True)))
     write_json(out / "gain_sweep.json", a.gains.as_dict(), default=str)
+
+
+def _optimal_reference(out: Path, a: Analysis2D) -> Any:
+    """SR_min at the paper's walking speed (OZC's undisturbed walk) and the Table IV rows as
+    ratios to it (:mod:`rimless.experiments.optimal_report`): ``optimal_reference.json`` and
+    ``.csv``, reused when a re-run asks for the same speeds and rows.  None (and no file) when
+    it cannot be computed."""
+    import json
+
+    from rimless.experiments.optimal_report import (
+        OptimalReference,
+        optimal_reference,
+        write_reference,
+    )
+    from rimless.params import make_config
+
+    t4, r_ref = a.table4, a.setup.r_ref
+    labels = {"ozc": "OZC", "ozc_disturbed": "OZC in disturbance",
+              "nmpc": f"NMPC (R = {r_ref:g})",
+              "nmpc_disturbed": f"NMPC in disturbance (R = {r_ref:g})"}
+    rows = []
+    for key, label in labels.items():
+        sr, sp = t4.get(key, "SR"), t4.get(key, "speed_mps")
+        if sr is not None and sp is not None:
+            rows.append((label, float(sr.ours), float(sp.ours)))
+    ozc = t4.get("ozc", "speed_mps")
+    if ozc is None or not (math.isfinite(ozc.ours) and ozc.ours > 0):
+        return None
+    want = {"paper_speed_mps": float(ozc.ours), "rows": [list(r) for r in rows],
+            "torque_limit_nm": 10.0}
+    path = out / "optimal_reference.json"
+    if path.exists():
+        with contextlib.suppress(ValueError, KeyError, TypeError):
+            old = json.loads(path.read_text())
+            if old.get("inputs") == json.loads(json.dumps(want)):
+                return OptimalReference.from_dict(old)
+    try:
+        ref = optimal_reference(make_config("paper-2d"), float(ozc.ours), rows,
+                                torque_limit=10.0)
+    except (ParameterError, RuntimeError, ValueError):
+        return None
+    write_reference(out, ref, inputs=want)
+    return ref
 
 
 def _ci_dict(ci, n: int) -> dict[str, Any]:

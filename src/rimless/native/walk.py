@@ -260,7 +260,7 @@ class NativeProgram:
 
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
             memory: np.ndarray | None = None, converge: tuple[np.ndarray, float] | None = None,
-            _key: tuple | None = None) -> Trajectory:
+            x0: np.ndarray | None = None, _key: tuple | None = None) -> Trajectory:
         """Simulate ``config`` (same code-shaping settings as the build; run-time settings such
         as the seed, the disturbance, x0, the stop rule or the NMPC weights may differ).
 
@@ -269,6 +269,8 @@ class NativeProgram:
 
         ``memory``: start the controller from this memory (its ``native_spec().memory`` layout)
         instead of resetting it (gait analysis: a walk from a state of the closed loop).
+        ``x0``: the initial state instead of ``sim.x0``.  The controller's memory at the end
+        is ``metadata["memory"]``.
         ``converge = (x_target, tol)``: end "ok" (reason :data:`~rimless.status.CONVERGED`) at
         the first touchdown whose post-impact state is within ``tol`` of ``x_target`` in every
         component.
@@ -279,7 +281,7 @@ class NativeProgram:
         sim = config.sim
         lay = self.layout
         n_x, n_u, n_w = lay.n_x, lay.n_u, lay.n_w
-        x0 = config.initial_state()
+        x0 = config.initial_state() if x0 is None else np.array(x0, float).reshape(n_x)
         t0 = 0.0
         dt_c, dt_d = self.period, float(sim.disturbance_dt)
         t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
@@ -375,7 +377,8 @@ class NativeProgram:
         if detail:
             traj.metadata["detail"] = detail
         traj.metadata.update({"controller": self.name, "model": config.model,
-                              "params": config.to_dict(), "simulator": "native"})
+                              "params": config.to_dict(), "simulator": "native",
+                              "memory": mem[:lay.n_mem].tolist()})
         return traj
 
 

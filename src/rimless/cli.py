@@ -367,6 +367,193 @@ def export_c(
     typer.echo(f"rimless export-c: wrote {', '.join(f.name for f in files)} to {out}", err=True)
 
 
+# ---------------------------------------------------------------- gait (rimless.gait)
+gait_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                       pretty_exceptions_enable=False,
+                       help="Gait analysis of the closed loop: fixed points and Floquet "
+                            "multipliers, basins of attraction, mean first-passage time "
+                            "(clocks restarted at every touchdown, NMPC at full horizon; "
+                            "paper notes 28, 29).")
+app.add_typer(gait_app, name="gait")
+Controller = Annotated[str | None, typer.Option(help="ozc, nmpc or none")]
+Model = Annotated[str | None, typer.Option(help="rimless-torso or rimless")]
+Workers = Annotated[int, typer.Option(help="worker processes")]
+
+
+def _gait_config(preset: str, model: str | None, controller: str | None, slope: float | None,
+                 config: Path | None, sets: list[str] | None) -> Config:
+    return build_config(preset, config, sets, {"model": model, "controller": controller,
+                                               "ground.slope": slope})
+
+
+def _pair(text: str | None, what: str, conv: Any = float) -> tuple | None:
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return tuple(conv(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"{what}: expected two comma-separated values, got {text!r}") from None
+
+
+@gait_app.command("fixed-point")
+def gait_fixed_point(
+    preset: Preset = "paper-2d", model: Model = None, controller: Controller = None,
+    slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
+    method: Annotated[str, typer.Option(help="Jacobian: ad (exact) or fd (differences)")] = "ad",
+    set_: Sets = None, config: ConfigFile = None, json_: Json = False,
+) -> None:
+    """The closed loop's period-one gait by Newton's method on the return map: state on the
+    post-impact section, Floquet multipliers, spectral radius, speed, SR, step period."""
+    try:
+        if method not in ("ad", "fd"):
+            raise UsageError(f"--method: {method!r} is not one of 'ad', 'fd'")
+        cfg = _gait_config(preset, model, controller, slope, config, set_)
+        from rimless.gait.fixedpoint import find_fixed_point
+
+        fp = find_fixed_point(cfg, method=method)  # type: ignore[arg-type]
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    out = fp.to_json()
+    if json_:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    typer.echo(json.dumps({k: v for k, v in out.items() if k != "memory"}, indent=2), err=True)
+
+
+@gait_app.command("basin")
+def gait_basin(
+    out: Annotated[Path, typer.Option(help="output directory (created)")],
+    preset: Preset = "paper-2d", model: Model = None, controller: Controller = None,
+    slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
+    axes: Annotated[str | None, typer.Option(
+        help="two state names, e.g. dtheta1,theta2 (default for the torso model)")] = None,
+    x_range: Annotated[str | None, typer.Option(help="LO,HI of the first axis")] = None,
+    y_range: Annotated[str | None, typer.Option(help="LO,HI of the second axis")] = None,
+    grid: Annotated[str, typer.Option(help="cells per axis, N or NX,NY")] = "100",
+    max_steps: Annotated[int, typer.Option(help="steps before a start counts as other")] = 60,
+    workers: Workers = 2, set_: Sets = None, config: ConfigFile = None,
+) -> None:
+    """Basin of attraction on a 2D slice of the section: basin.csv, basin.parquet,
+    basin.json and fig_basin.png in --out."""
+    try:
+        cfg = _gait_config(preset, model, controller, slope, config, set_)
+        ax = _pair(axes, "--axes", str)
+        n = _pair(grid if "," in grid else f"{grid},{grid}", "--grid", int)
+        ranges = None
+        if x_range is not None or y_range is not None:
+            if x_range is None or y_range is None:
+                raise UsageError("--x-range, --y-range: give both or neither")
+            ranges = (_pair(x_range, "--x-range"), _pair(y_range, "--y-range"))
+        if n is not None and min(n) < 1:
+            raise UsageError(f"--grid: at least one cell per axis, got {grid!r}")
+        from rimless.gait.basin import check_axes
+        from rimless.outputs import prepare_output_dir
+
+        if ax is not None:
+            check_axes(cfg.model, ax)  # type: ignore[arg-type]
+        prepare_output_dir(out)
+        from rimless.experiments.gait_study import basin_summary, finite_or_none, write_basin
+        from rimless.gait.fixedpoint import find_fixed_point
+
+        fp = find_fixed_point(cfg)
+        if fp.status != "ok":
+            raise UsageError(f"fixed point: none found ({fp.message})")
+        res = write_basin(cfg, out, fp=fp, axes=ax, ranges=ranges, n=n,  # type: ignore[arg-type]
+                          max_steps=max_steps, workers=workers)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    summ = finite_or_none(basin_summary(res))
+    summ.pop("fixed_point")
+    typer.echo(json.dumps(summ), err=True)
+
+
+@gait_app.command("mfpt")
+def gait_mfpt(
+    disturbance_std: Annotated[float, typer.Option(
+        help="sigma of both disturbance torques [N m]")],
+    preset: Preset = "paper-2d", model: Model = None, controller: Controller = None,
+    slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
+    method: Annotated[str, typer.Option(help="markov or montecarlo")] = "markov",
+    radii: Annotated[str, typer.Option(help="mesh radii [std], coarse to fine")] = "1.0,0.7,0.5",
+    samples: Annotated[int, typer.Option(help="one-step walks per mesh state")] = 40,
+    walks: Annotated[int, typer.Option(help="Monte Carlo walks")] = 200,
+    max_steps: Annotated[int, typer.Option(help="Monte Carlo step limit per walk")] = 2000,
+    workers: Workers = 2, set_: Sets = None, config: ConfigFile = None, json_: Json = False,
+) -> None:
+    """Mean first-passage time (steps until any non-ok status) under the disturbance."""
+    try:
+        if method not in ("markov", "montecarlo"):
+            raise UsageError(f"--method: {method!r} is not one of 'markov', 'montecarlo'")
+        try:
+            rs = tuple(float(r) for r in radii.split(","))
+        except ValueError:
+            raise UsageError(f"--radii: expected comma-separated numbers, got {radii!r}") from None
+        if not rs or min(rs) <= 0:
+            raise UsageError(f"--radii: every radius must be > 0, got {radii!r}")
+        if samples < 1 or walks < 1 or max_steps < 1:
+            raise UsageError("--samples, --walks, --max-steps: must be >= 1")
+        cfg = _gait_config(preset, model, controller, slope, config, set_)
+        from rimless.experiments.gait_study import mfpt
+
+        res = mfpt(cfg, disturbance_std, method=method, workers=workers, radii=rs,
+                   samples=samples, walks=walks, max_steps=max_steps)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    out = res.to_json()
+    if json_:
+        sys.stdout.write(json.dumps(out) + "\n")
+    else:
+        typer.echo(json.dumps(out, indent=2), err=True)
+
+
+@gait_app.command("report")
+def gait_report_cmd(
+    out: Annotated[Path, typer.Option(help="output directory (created)")],
+    sigmas: Annotated[str, typer.Option(help="disturbance levels [N m]")
+                      ] = "0.5,1,2,2.733,4,6,8,10",
+    mc_sigmas: Annotated[str, typer.Option(help="levels also run by Monte Carlo")] = "8,10",
+    basin_grid: Annotated[int, typer.Option(help="cells per basin axis")] = 60,
+    radii: Annotated[str, typer.Option(help="mesh radii [std], coarse to fine")] = "1.0,0.7",
+    samples: Annotated[int, typer.Option(help="one-step walks per mesh state")] = 40,
+    mc_walks: Annotated[int, typer.Option(help="Monte Carlo walks per level")] = 200,
+    workers: Workers = 2,
+) -> None:
+    """The gait study of the paper's controllers (OZC, retuned OZC, NMPC at R = 0.045):
+    multipliers, basins, MFPT against sigma; report.md and figures in --out."""
+    try:
+        def floats(text: str, opt: str) -> tuple[float, ...]:
+            try:
+                vals = tuple(float(v) for v in text.split(",") if v.strip())
+            except ValueError:
+                raise UsageError(f"{opt}: expected comma-separated numbers, got {text!r}"
+                                 ) from None
+            if not vals or min(vals) <= 0:
+                raise UsageError(f"{opt}: every value must be > 0, got {text!r}")
+            return vals
+
+        sg, mcs, rs = floats(sigmas, "--sigmas"), floats(mc_sigmas, "--mc-sigmas"), \
+            floats(radii, "--radii")
+        if basin_grid < 2 or samples < 1 or mc_walks < 1:
+            raise UsageError("--basin-grid >= 2, --samples >= 1, --mc-walks >= 1")
+        from rimless.outputs import prepare_output_dir
+
+        prepare_output_dir(out)
+        from rimless.experiments.gait_study import gait_report
+
+        gait_report(out, sigmas=sg, mc_sigmas=mcs, basin_grid=basin_grid, radii=rs,
+                    samples=samples, mc_walks=mc_walks, workers=workers)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    typer.echo(f"rimless gait report: wrote {out / 'report.md'}", err=True)
+
+
 # ---------------------------------------------------------------- optimal-gait (rimless.optimal)
 optimal_app = typer.Typer(add_completion=False, rich_markup_mode=None,
                           pretty_exceptions_enable=False)

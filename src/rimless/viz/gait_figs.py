@@ -1,0 +1,76 @@
+"""Figures of the gait analysis: basins of attraction and mean first-passage time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+
+from rimless.viz.figures import paper_style, save_figure  # noqa: E402
+
+#: Colours of the basin classes (converged, other, fell, stalled, solver_diverged, time_limit).
+CLASS_COLOURS = ("#4c9a2a", "#bbbbbb", "#c0392b", "#e3a33b", "#6c3483", "#2e86c1")
+
+
+def plot_basins(panels: Sequence[dict], path: str | Path, classes: Sequence[str]) -> None:
+    """One panel per controller: ``{"title", "xs", "ys", "cls", "axes", "fixed_point"}`` with
+    ``cls`` the (len(ys), len(xs)) class codes, the fixed point marked."""
+    n = len(panels)
+    fig, axs = plt.subplots(1, n, figsize=(4.2 * n, 3.8), squeeze=False)
+    cmap = ListedColormap(CLASS_COLOURS[:len(classes)])
+    for ax, p in zip(axs[0], panels, strict=True):
+        xs, ys = np.asarray(p["xs"]), np.asarray(p["ys"])
+        dx = (xs[-1] - xs[0]) / max(1, len(xs) - 1) / 2
+        dy = (ys[-1] - ys[0]) / max(1, len(ys) - 1) / 2
+        ax.imshow(p["cls"], origin="lower", aspect="auto", cmap=cmap, vmin=-0.5,
+                  vmax=len(classes) - 0.5, interpolation="nearest",
+                  extent=(xs[0] - dx, xs[-1] + dx, ys[0] - dy, ys[-1] + dy))
+        fx, fy = p["fixed_point"]
+        ax.plot([fx], [fy], marker="*", ms=12, mfc="white", mec="black", ls="none")
+        ax.set_xlabel(p["axes"][0])
+        ax.set_ylabel(p["axes"][1])
+        ax.set_title(p["title"], fontsize=9)
+        paper_style(ax)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=CLASS_COLOURS[i]) for i in range(len(classes))]
+    fig.legend(handles, classes, loc="lower center", ncol=len(classes), fontsize=8,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    save_figure(fig, path)
+
+
+def plot_mfpt(series: Sequence[dict], path: str | Path, *, calibrated: float | None = None
+              ) -> None:
+    """MFPT [steps] against sigma, log scale: per controller ``{"label", "sigma", "mfpt",
+    "lo", "hi", "mc_sigma", "mc", "mc_lo", "mc_hi"}`` (chain line with its mesh interval,
+    Monte Carlo points with their confidence intervals)."""
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    for k, s in enumerate(series):
+        c = f"C{k}"
+        sig, m = np.asarray(s["sigma"], float), np.asarray(s["mfpt"], float)
+        ok = np.isfinite(m)
+        ax.plot(sig[ok], m[ok], "-o", color=c, ms=4, label=f"{s['label']} (Markov chain)")
+        lo, hi = np.asarray(s["lo"], float), np.asarray(s["hi"], float)
+        good = ok & np.isfinite(lo) & np.isfinite(hi)
+        ax.fill_between(sig[good], lo[good], hi[good], color=c, alpha=0.15, lw=0)
+        if len(s.get("mc_sigma", [])):
+            mc = np.asarray(s["mc"], float)
+            err = np.vstack([mc - np.asarray(s["mc_lo"], float),
+                             np.asarray(s["mc_hi"], float) - mc])
+            ax.errorbar(s["mc_sigma"], mc, yerr=err, fmt="s", color=c, mfc="white", ms=5,
+                        capsize=3, label=f"{s['label']} (Monte Carlo, 95% CI)")
+    if calibrated is not None:
+        ax.axvline(calibrated, color="k", ls=":", lw=0.8)
+        ax.text(calibrated, ax.get_ylim()[1], " calibrated sigma", va="top", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_xlabel(r"disturbance $\sigma_c = \sigma_h$ [N m]")
+    ax.set_ylabel("mean first-passage time [steps]")
+    ax.legend(fontsize=7)
+    paper_style(ax)
+    fig.tight_layout()
+    save_figure(fig, path)

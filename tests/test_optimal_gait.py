@@ -273,3 +273,27 @@ def test_small_frontier_study(cfg, tmp_path):
     for f in ("frontier.csv", "controllers.csv", "report.md", "fig_frontier.png"):
         assert f in files and (tmp_path / f).stat().st_size > 100
     assert "SR_min at the paper's walking speed" in (tmp_path / "report.md").read_text()
+
+
+def test_reference_for_the_reproduce_report(cfg, level, tmp_path):
+    """The section `rimless reproduce 2d` adds: SR_min at the paper speed and ratios to it."""
+    from rimless.experiments.optimal_report import (
+        OptimalReference,
+        optimal_reference,
+        reference_section,
+        write_reference,
+    )
+
+    sr_ozc = 0.0773
+    ref = optimal_reference(cfg, SPEED, [("OZC", sr_ozc, SPEED)])
+    assert ref.status == "ok"
+    assert ref.sr_min == pytest.approx(level.solution.specific_resistance, rel=1e-5)
+    (row,) = ref.rows
+    assert row["ratio"] == pytest.approx(sr_ozc / ref.sr_min)
+    assert row["sr_min_own_speed"] == pytest.approx(ref.sr_min, rel=1e-5)
+    write_reference(tmp_path, ref, inputs={"x": 1})
+    back = OptimalReference.from_dict(json.loads((tmp_path / "optimal_reference.json")
+                                                 .read_text()))
+    assert back.sr_min == ref.sr_min and back.rows[0]["ratio"] == row["ratio"]
+    text = "\n".join(reference_section(back))
+    assert f"**{ref.sr_min:.4f}**" in text and f"{row['ratio']:.2f}" in text

@@ -84,3 +84,59 @@ def test_below_the_threshold_slope_there_is_no_rolling_fixed_point():
     fp = find_fixed_point(drake_wheel(slope=0.002, omega0=0.3))
     assert fp.status == "not_found" and "stalled" in fp.message
     assert fp.to_json()["status"] == "not_found"
+
+
+def test_basin_classifies_the_fixed_point_as_converged_and_a_slow_start_as_stalled():
+    from rimless.gait.basin import CLASSES, basin_slice
+
+    cfg = make_config("paper-2d", {"controller": "ozc"})
+    fp = find_fixed_point(cfg)
+    res = basin_slice(cfg, fp, axes=("dtheta1", "theta2"),
+                      ranges=((0.05, fp.x[2]), (fp.x[1] - 0.1, fp.x[1])), n=(4, 3),
+                      max_steps=60)
+    assert res.cls.shape == (3, 4)
+    assert CLASSES[res.cls[-1, -1]] == "converged"  # the corner at the fixed point itself
+    assert res.steps[-1, -1] == 1  # early exit at the first touchdown
+    assert CLASSES[res.cls[0, 0]] == "stalled"  # far too slow to vault over the stance leg
+    assert set(res.cls.ravel()) <= set(range(len(CLASSES)))
+
+
+def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
+    """The retuned OZC at sigma = 10 N m fails within tens of steps: the chain's MFPT lies in
+    the Monte Carlo estimate's 95% interval (censored walks through the sweep engine)."""
+    from rimless.experiments.gait_study import mfpt_montecarlo
+    from rimless.gait.mfpt import mfpt_markov
+
+    cfg = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
+    fp = find_fixed_point(cfg)
+    mc = mfpt_montecarlo(cfg, fp, 10.0, walks=300, workers=1)
+    chain = mfpt_markov(cfg, fp, 10.0, radii=(0.5,), samples=40, workers=2)
+    assert mc.detail["failures"] > 100 and mc.method == "montecarlo"
+    lo, hi = mc.interval
+    assert lo <= chain.mfpt_steps <= hi, (chain.mfpt_steps, mc.interval)
+    assert chain.to_json()["method"] == "markov" and chain.detail["mesh_size"] > 100
+
+
+def test_gait_cli_contract_and_bad_options(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "rimless.cli", "gait", *args],
+                              capture_output=True, text=True)
+
+    r = cli("fixed-point", "--controller", "ozc", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for k in ("status", "state", "multipliers", "spectral_radius", "speed_mps",
+              "specific_resistance", "period_s", "method"):
+        assert k in out
+    assert out["status"] == "ok" and out["method"] == "ad" and len(out["state"]) == 4
+    for args, field in ((("basin", "--out", str(tmp_path), "--axes", "dtheta1,knee"), "axes"),
+                        (("basin", "--out", str(tmp_path), "--grid", "0"), "--grid"),
+                        (("fixed-point", "--method", "newton"), "--method"),
+                        (("mfpt", "--disturbance-std", "0"), "disturbance_std")):
+        r = cli(*args)
+        assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1

@@ -297,3 +297,31 @@ def test_reference_for_the_reproduce_report(cfg, level, tmp_path):
     assert back.sr_min == ref.sr_min and back.rows[0]["ratio"] == row["ratio"]
     text = "\n".join(reference_section(back))
     assert f"**{ref.sr_min:.4f}**" in text and f"{row['ratio']:.2f}" in text
+
+
+# ------------------------------------------------------------------------------ NMPC tracking
+def test_nmpc_track_with_a_constant_reference_is_the_papers_nmpc(model):
+    from rimless.control.nmpc_track import NMPCTrackController, constant_reference
+
+    c = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 3})
+    a = simulate(c)
+    b = simulate(c, controller=NMPCTrackController(model, c.nmpc,
+                                                   constant_reference(c.nmpc.theta2d)))
+    assert a.x.shape == b.x.shape
+    assert np.max(np.abs(a.x - b.x)) < 1e-9 and np.max(np.abs(a.u - b.u)) < 1e-9
+
+
+@pytest.mark.slow
+def test_tracking_study_is_paired_and_tracks_the_reference(cfg):
+    from rimless.optimal.tracking import tracking_study
+
+    st = tracking_study(cfg, sigma=1.0, seeds=(1, 2), reference_speed=SPEED,
+                        frontier_speeds=(0.55, 0.65, 0.75, 0.85))
+    assert st.fit_error < 0.02
+    assert st.n_ok == {"constant": 2, "tracking": 2, "paired": 2}
+    assert [r["seed"] for r in st.rows] == [1, 2]
+    # the reference's lower mean torso angle slows the walk (the measured effect)
+    assert st.paired["speed"].mean < 0 and st.paired["speed"].n == 2
+    for r in st.rows:
+        assert r["constant_sr"] > r["constant_sr_min"] > 0
+        assert r["tracking_sr"] > r["tracking_sr_min"] > 0

@@ -719,6 +719,55 @@ def optimal_frontier(
                    err=True)
 
 
+@optimal_app.command("track")
+def optimal_track(
+    out: Annotated[Path, typer.Option(help="output directory (created)")],
+    seeds: Annotated[int, typer.Option(help="disturbance seeds (paired)")] = 20,
+    sigma: Annotated[float, typer.Option(
+        help="disturbance sigma [N m] (default: the calibrated paper-2d value)")] = 2.733,
+    speed: Annotated[float, typer.Option(help="speed of the optimal gait tracked [m/s]")
+                     ] = 0.7324,
+    torque_limit: TorqueLimit = 10.0,
+    preset: Preset = "paper-2d",
+    set_: Sets = None,
+    config: ConfigFile = None,
+    json_: Json = False,
+) -> None:
+    """NMPC tracking the optimal torso trajectory theta2*(theta1) against the paper's
+    constant-angle NMPC, paired over disturbance seeds (tracking.md/.csv/.json into DIR)."""
+    import math
+
+    try:
+        if seeds < 2:
+            raise UsageError(f"--seeds: must be >= 2 for a paired comparison, got {seeds}")
+        if not (math.isfinite(sigma) and sigma >= 0):
+            raise UsageError(f"--sigma: must be a number >= 0, got {sigma}")
+        if not (math.isfinite(speed) and speed > 0):
+            raise UsageError(f"--speed: must be a number > 0, got {speed}")
+        if not (math.isfinite(torque_limit) and torque_limit >= 0):
+            raise UsageError(f"--torque-limit: must be a number >= 0, got {torque_limit}")
+        cfg = build_config(preset, config, set_, {})
+        from rimless.outputs import prepare_output_dir
+
+        prepare_output_dir(out)
+        from rimless.experiments.optimal_report import write_tracking
+        from rimless.optimal.tracking import tracking_study
+
+        st = tracking_study(cfg, sigma=sigma, seeds=range(1, seeds + 1), reference_speed=speed,
+                            torque_limit=torque_limit if torque_limit > 0 else None)
+        files = write_tracking(out, st)
+    except (ParameterError, UsageError, ValueError) as e:
+        fail(str(e))
+        return
+    summary = {"out": str(out), "files": files, **{k: v for k, v in st.as_dict().items()
+                                                   if k != "rows"}}
+    if json_:
+        sys.stdout.write(json.dumps(summary) + "\n")
+    else:
+        typer.echo(f"rimless optimal-gait track: wrote {out}; see {out / 'tracking.md'}",
+                   err=True)
+
+
 def main() -> None:
     """Entry point: usage errors become one line on stderr with exit status 2."""
     try:  # typer >= 0.20 vendors click

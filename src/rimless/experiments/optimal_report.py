@@ -269,6 +269,53 @@ def frontier_report(st: FrontierStudy, files: Sequence[str]) -> str:
     return "\n".join(L)
 
 
+# ------------------------------------------------------------------------------ tracking
+TRACK_COLUMNS = ["seed", "constant_status", "constant_sr", "constant_speed", "constant_sr_min",
+                 "constant_ratio", "tracking_status", "tracking_sr", "tracking_speed",
+                 "tracking_sr_min", "tracking_ratio"]
+
+
+def write_tracking(out: Path, st: Any) -> list[str]:
+    """tracking.csv (per seed), tracking.json and tracking.md of a
+    :class:`rimless.optimal.tracking.TrackingStudy`."""
+    write_csv(out / "tracking.csv", TRACK_COLUMNS, [[r[c] for c in TRACK_COLUMNS]
+                                                    for r in st.rows])
+    write_json(out / "tracking.json", _finite(st.as_dict()))
+    atomic_write_text(out / "tracking.md", tracking_report(st))
+    return ["tracking.csv", "tracking.json", "tracking.md"]
+
+
+def tracking_report(st: Any) -> str:
+    n0, n1 = st.nominal["constant"], st.nominal["tracking"]
+    L = ["# NMPC tracking the energy-optimal torso trajectory\n",
+         f"Reference: the optimal gait at {st.reference_speed:.4f} m/s, theta2*(s) fitted by a "
+         f"degree-{len(st.coefficients) - 1} polynomial in s = theta1 / (alpha / 2) (largest "
+         f"fit error {st.fit_error:.4f} rad).  Paired against the paper's constant-angle NMPC "
+         f"(same weights) on {len(st.seeds)} disturbance seeds at sigma = {st.sigma:g} N m, "
+         "20-step walks.  SR_min at each walk's own speed interpolated on the frontier.\n",
+         "| | constant theta2d | tracking | difference (tracking - constant) [95% CI] | "
+         "seeds lower |", "|---|---|---|---|---|"]
+    L.append(f"| SR, no disturbance | {fmt(n0['sr'], '.4f')} | {fmt(n1['sr'], '.4f')} | "
+             f"{fmt(n1['sr'] - n0['sr'], '+.4f')} | |")
+    L.append(f"| speed [m/s], no disturbance | {fmt(n0['speed'], '.3f')} | "
+             f"{fmt(n1['speed'], '.3f')} | {fmt(n1['speed'] - n0['speed'], '+.3f')} | |")
+    L.append(f"| SR / SR_min(own speed), no disturbance | {fmt(n0['ratio'], '.3f')} | "
+             f"{fmt(n1['ratio'], '.3f')} | {fmt(n1['ratio'] - n0['ratio'], '+.3f')} | |")
+    names = {"sr": ("SR, disturbed", ".4f"), "speed": ("speed [m/s], disturbed", ".3f"),
+             "ratio": ("SR / SR_min(own speed), disturbed", ".3f")}
+    for q, (name, f) in names.items():
+        p = st.paired[q]
+        a = np.nanmean([r[f"constant_{q}"] for r in st.rows])
+        b = np.nanmean([r[f"tracking_{q}"] for r in st.rows])
+        L.append(f"| {name} | {fmt(float(a), f)} | {fmt(float(b), f)} | "
+                 f"{fmt(p.mean, '+' + f)} [{fmt(p.lo, '+' + f)}, {fmt(p.hi, '+' + f)}], "
+                 f"p = {p.p_value:.2g} | {p.n_lower}/{p.n} |")
+    L += ["", f"Walks that finished: constant {st.n_ok['constant']}/{len(st.seeds)}, tracking "
+              f"{st.n_ok['tracking']}/{len(st.seeds)}.  Files: `tracking.csv`, "
+              "`tracking.json`.\n"]
+    return "\n".join(L)
+
+
 # ------------------------------------------------------------------------------ reproduce
 @dataclass(frozen=True)
 class OptimalReference:
@@ -368,5 +415,5 @@ def reference_section(ref: OptimalReference | None) -> list[str]:
 
 __all__ = ["FRONTIER_SPEEDS", "NMPC_R", "OZC_THETA2D", "PAPER_SIGMA", "TORQUE_LIMITS",
            "FrontierStudy", "OptimalReference", "frontier_report", "frontier_study",
-           "optimal_reference", "reference_section", "write_frontier", "write_gait",
-           "write_reference"]
+           "optimal_reference", "reference_section", "tracking_report", "write_frontier",
+           "write_gait", "write_reference", "write_tracking"]

@@ -1,0 +1,145 @@
+"""NMPC that tracks a torso trajectory given as a function of the stance angle theta1.
+
+The paper's NMPC (:mod:`rimless.control.nmpc`) regulates the torso to a constant angle
+theta2d.  This variant replaces the constant by a polynomial reference in the stance phase
+s = theta1 / (alpha / 2) (s in [-1, 1] over a level-ground step),
+
+    theta2_ref(s) = sum_i c_i s^i,   dtheta2_ref = theta2_ref'(s) dtheta1 / (alpha / 2),
+
+in the same stage and terminal costs (eqs 22-23: the weights of theta2 and dtheta2 now act on
+the errors to theta2_ref and dtheta2_ref).  The coefficients are run-time parameters of the
+compiled code (as theta2d and the weights are for ``nmpc``), so one program serves every
+reference of the same degree.  A reference with c = [theta2d, 0, ...] is the paper's NMPC.
+Everything else -- C/GMRES, the fused sample, the u1 integrator, the native spec -- is
+:mod:`rimless.control.nmpc`'s.  ``rimless.optimal.tracking`` fits the reference to an
+energy-optimal gait.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from rimless.codegen import CompiledFunction
+from rimless.control.base import ControlAction, NativeSpec, register_controller
+from rimless.control.cgmres import CGMRESSolver
+from rimless.control.nmpc import horizon, sample_function, solver_settings
+from rimless.control.ocp import OptimalControlProblem
+from rimless.params import Config, NMPCParams, section_code_key
+
+#: polynomial degree of the reference (code-shaping: the number of run-time coefficients)
+DEGREE = 6
+
+
+def tracking_ocp(model: Any, degree: int = DEGREE, rate: bool = True) -> OptimalControlProblem:
+    """Eqs 19-23 with theta2d replaced by theta2_ref(theta1); parameters
+    ``p = [c_0..c_degree, R, Q (5), Sf (5)]``.  ``rate``: the dtheta2 error is to
+    dtheta2_ref (else to 0, as in the paper's cost)."""
+    if not getattr(model, "has_torso", False) or model.n_q != 2 or model.n_u != 1:
+        raise ValueError("controller 'nmpc-track': needs the walker with a torso (model "
+                         "'rimless-torso')")
+    K = degree + 1
+    xa = ca.SX.sym("xa", 5)
+    du1 = ca.SX.sym("du1")
+    p = ca.SX.sym("p", K + 11)
+    c, R, Q, Sf = p[:K], p[K], p[K + 1:K + 6], p[K + 6:K + 11]
+    half = 0.5 * model.alpha
+    s = xa[0] / half
+    ref = sum(c[i] * s ** i for i in range(K))
+    dref = sum(i * c[i] * s ** (i - 1) for i in range(1, K)) * xa[2] / half if rate else 0
+    q, dq, u1 = xa[0:2], xa[2:4], xa[4]
+    ddq = model.ddq(q, dq, u1, ca.DM.zeros(model.n_w))
+    f = ca.vertcat(dq, ddq, du1)
+    e = xa - ca.vertcat(0, ref, 0, dref, 0)
+    L = 0.5 * ca.dot(Q, e * e) + 0.5 * R * du1 ** 2
+    phi = 0.5 * ca.dot(Sf, e * e)
+    return OptimalControlProblem(x=xa, u=du1, p=p, f=f, L=L, phi=phi, name="walker_track")
+
+
+def constant_reference(theta2d: float, degree: int = DEGREE) -> np.ndarray:
+    """The coefficients of the constant reference theta2d (the paper's NMPC)."""
+    c = np.zeros(degree + 1)
+    c[0] = theta2d
+    return c
+
+
+_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
+
+
+def _prototype(model: Any, params: NMPCParams, degree: int, rate: bool, compile: bool
+               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
+    key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
+           section_code_key(params), degree, rate, compile)
+    hit = _PROTOTYPES.get(key)
+    if hit is None:
+        solver = CGMRESSolver(tracking_ocp(model, degree, rate), N=params.N,
+                              horizon=horizon(params), settings=solver_settings(params),
+                              compile=compile)
+        fn = sample_function(solver, params, "current")
+        hit = (solver, fn, CompiledFunction(fn, compile=compile))
+        if len(_PROTOTYPES) >= 8:
+            _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
+        _PROTOTYPES[key] = hit
+    return hit[0].clone(), hit[1], hit[2]
+
+
+class NMPCTrackController:
+    """C/GMRES NMPC tracking theta2_ref(theta1) (controller ``"nmpc-track"``).
+
+    ``coefficients``: c_0..c_degree of the reference in s = theta1 / (alpha / 2) (default: the
+    constant ``params.theta2d``, i.e. the paper's NMPC); ``rate``: also track dtheta2_ref."""
+
+    name = "nmpc-track"
+
+    def __init__(self, model: Any, params: NMPCParams,
+                 coefficients: Sequence[float] | None = None, *, rate: bool = True,
+                 compile: bool = True) -> None:
+        c = (constant_reference(params.theta2d) if coefficients is None
+             else np.asarray(coefficients, float).ravel())
+        if c.size < 1 or not np.all(np.isfinite(c)):
+            raise ValueError("nmpc-track: the reference needs finite coefficients")
+        self.degree = c.size - 1
+        self.coefficients = c
+        self.params = params
+        self.period = params.dt
+        self.n_u = 1
+        self.divergence_residual = params.divergence_residual
+        self.rate = rate
+        self.solver, self._sample_sx, self._sample = _prototype(model, params, self.degree,
+                                                                rate, compile)
+        self.p = np.concatenate([c, [params.R], params.Q, params.Sf]).astype(float)
+        self._t0 = 0.0
+        self._mem = np.zeros(2 * self.solver.dim + 1)
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        x0 = np.asarray(x0, dtype=float)
+        self.solver.init(t0, np.append(x0, 0.0), self.p)
+        self._t0 = float(t0)
+        self._mem = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        start = time.perf_counter()
+        out = self._sample.call_into((np.array([t - self._t0]), np.ascontiguousarray(x, float),
+                                      np.array([float(impact)]), self._mem, self.p))
+        u, du, mem, res = (np.array(o, float).ravel() for o in out)
+        self._mem = mem
+        return ControlAction(u=u, du=du, residual=float(res[0]),
+                             update_s=time.perf_counter() - start)
+
+    def native_spec(self) -> NativeSpec:
+        return NativeSpec(sample=self._sample_sx, memory=self._mem.copy(), params=self.p.copy(),
+                          t0=self._t0)
+
+
+@register_controller("nmpc-track")
+def _make_nmpc_track(config: Config, model: Any) -> NMPCTrackController:
+    # the registry's variant tracks the constant theta2d (no reference in the config); a fitted
+    # reference is passed as `simulate(config, controller=NMPCTrackController(...))`
+    return NMPCTrackController(model, config.nmpc)
+
+
+__all__ = ["DEGREE", "NMPCTrackController", "constant_reference", "tracking_ocp"]

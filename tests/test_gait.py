@@ -110,11 +110,12 @@ def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
     cfg = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
     fp = find_fixed_point(cfg)
     mc = mfpt_montecarlo(cfg, fp, 10.0, walks=300, workers=1)
-    chain = mfpt_markov(cfg, fp, 10.0, radii=(0.5,), samples=40, workers=2)
+    chain = mfpt_markov(cfg, fp, 10.0, radii=(1.0,), samples=40, workers=2)  # Gaussian kernel
     assert mc.detail["failures"] > 100 and mc.method == "montecarlo"
     lo, hi = mc.interval
     assert lo <= chain.mfpt_steps <= hi, (chain.mfpt_steps, mc.interval)
     assert chain.to_json()["method"] == "markov" and chain.detail["mesh_size"] > 100
+    assert chain.detail["kernel"] == "gaussian"
 
 
 def test_gait_cli_contract_and_bad_options(tmp_path):

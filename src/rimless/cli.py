@@ -479,8 +479,10 @@ def gait_mfpt(
     preset: Preset = "paper-2d", model: Model = None, controller: Controller = None,
     slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
     method: Annotated[str, typer.Option(help="markov or montecarlo")] = "markov",
-    radii: Annotated[str, typer.Option(help="mesh radii [std], coarse to fine")] = "1.0,0.7,0.5",
+    radii: Annotated[str, typer.Option(help="mesh radii [std], coarse to fine")] = "1.0,0.7",
     samples: Annotated[int, typer.Option(help="one-step walks per mesh state")] = 40,
+    kernel: Annotated[str, typer.Option(help="chain transitions: gaussian or empirical")
+                      ] = "gaussian",
     walks: Annotated[int, typer.Option(help="Monte Carlo walks")] = 200,
     max_steps: Annotated[int, typer.Option(help="Monte Carlo step limit per walk")] = 2000,
     workers: Workers = 2, set_: Sets = None, config: ConfigFile = None, json_: Json = False,
@@ -497,11 +499,13 @@ def gait_mfpt(
             raise UsageError(f"--radii: every radius must be > 0, got {radii!r}")
         if samples < 1 or walks < 1 or max_steps < 1:
             raise UsageError("--samples, --walks, --max-steps: must be >= 1")
+        if kernel not in ("gaussian", "empirical"):
+            raise UsageError(f"--kernel: {kernel!r} is not one of 'gaussian', 'empirical'")
         cfg = _gait_config(preset, model, controller, slope, config, set_)
         from rimless.experiments.gait_study import mfpt
 
         res = mfpt(cfg, disturbance_std, method=method, workers=workers, radii=rs,
-                   samples=samples, walks=walks, max_steps=max_steps)
+                   samples=samples, walks=walks, max_steps=max_steps, kernel=kernel)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

@@ -127,7 +127,7 @@ def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int 
 
 def mfpt(config: Config, sigma: float, *, method: str = "markov", fp: FixedPoint | None = None,
          workers: int = 2, radii: tuple[float, ...] = (1.0, 0.7, 0.5), samples: int = 40,
-         walks: int = 200, max_steps: int = 2000) -> MFPTResult:
+         walks: int = 200, max_steps: int = 2000, kernel: str = "gaussian") -> MFPTResult:
     """MFPT of ``config``'s gait at ``sigma`` by ``method`` ("markov" or "montecarlo")."""
     if method not in ("markov", "montecarlo"):
         raise ParameterError(f"method: {method!r} is not one of 'markov', 'montecarlo'")
@@ -137,7 +137,8 @@ def mfpt(config: Config, sigma: float, *, method: str = "markov", fp: FixedPoint
     if fp.status != "ok":
         raise ParameterError(f"fixed point: none found ({fp.message})")
     if method == "markov":
-        return mfpt_markov(config, fp, sigma, radii=radii, samples=samples, workers=workers)
+        return mfpt_markov(config, fp, sigma, radii=radii, samples=samples, workers=workers,
+                           kernel=kernel)
     return mfpt_montecarlo(config, fp, sigma, walks=walks, max_steps=max_steps,
                            workers=workers)
 
@@ -252,7 +253,8 @@ def _report_md(summary: dict[str, Any], radii: tuple[float, ...], samples: int,
                  f"{b['counts']['stalled']} | {b['counts']['fell']} |")
     L += ["", "## Mean first-passage time", "",
           f"Markov chain on a mesh of reachable post-impact states, radii {list(radii)} "
-          f"standard deviations, {samples} one-step walks per state (paper notes 30); the "
+          f"standard deviations, {samples} one-step walks per state, Gaussian transition "
+          f"kernel fitted to them (paper notes 30); the "
           "interval is the range over the finest two meshes. Monte Carlo: censored walks "
           "(at most 2000 steps) from the fixed point through the sweep engine, 95% Poisson "
           "interval. 'inf': no path to failure was resolved (beyond the chain's reach). "

@@ -3,19 +3,22 @@
 **Markov chain** (Byl and Tedrake's metastable walking, paper notes 30).  With the clocks
 restarted at every touchdown (paper notes 28) the post-impact state is Markov from step to step.
 The plant coordinates that vary on the section (theta1 just after the impact is fixed by the
-guard) are meshed by a regular grid over a box about the fixed point: per coordinate
-``box_scale`` standard deviations of the post-impact states of a disturbed walk.  From every
-grid vertex ``samples`` one-step native walks with fresh disturbance draws give the stochastic
-return map; a step that ends in any non-ok status goes to the absorbing failure state, and a
-post-impact state is spread over the vertices of its grid cell by multilinear weights (clipped
-to the box), which keeps the chain's mean step exact to first order and its numerical diffusion
-small.  The controller's memory at every vertex is the fixed point's.  The transient block Q of
-the chain has the Perron eigenvalue lambda, and
+guard), scaled by the standard deviations of a disturbed walk's post-impact states, are meshed
+by the states the chain reaches: the mesh starts at the fixed point, ``samples`` one-step native
+walks with fresh disturbance draws expand every mesh state, and a post-impact state farther than
+``radius`` from every mesh state becomes a new one.  A step that ends in any non-ok status goes
+to the absorbing failure state.  The rest of the step's probability goes to the mesh states
+either by the samples themselves (``kernel="empirical"``: each to its nearest mesh state) or by
+a Gaussian fitted to them (``kernel="gaussian"``, the default: in proportion to its density at
+the mesh states; the mesh also grows along the Gaussian's principal axes so that it reaches the
+tails that the samples alone do not).  The controller's memory at every mesh state is the fixed
+point's.  The transient block Q of the chain has the Perron eigenvalue lambda, and
 
     MFPT = 1 / (1 - lambda)  steps,      1 - lambda = sum_i pi_i f_i / sum_i pi_i,
 
-with pi the left Perron vector and f_i the failure probability of vertex i (the second form
-keeps digits when lambda is within 1e-12 of 1).  Refining the grid gives the convergence
+with pi the left Perron vector (power iteration: Q is non-negative, so even tiny entries of pi
+keep their relative accuracy) and f_i the failure probability of mesh state i (the second form
+keeps digits when lambda is within 1e-12 of 1).  Refining the radius gives the convergence
 evidence; the spread over the finest two meshes is the reported interval.
 
 **Monte Carlo** (:func:`mfpt_from_walks`): walks censored at a step limit; with failures at a
@@ -158,9 +161,20 @@ def _perron(Q: sp.csr_matrix, fail: np.ndarray, iters: int = 20000, tol: float =
 
 def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float = 0.5,
                  samples: int = 40, max_states: int = 20000, workers: int = 1, seed: int = 0,
-                 scale: tuple[tuple[int, ...], np.ndarray] | None = None) -> MarkovChain:
+                 scale: tuple[tuple[int, ...], np.ndarray] | None = None,
+                 kernel: str = "empirical") -> MarkovChain:
     """The chain on a mesh of reachable states at one resolution ``radius`` (in standard
-    deviations of the disturbed post-impact states; see the module docstring)."""
+    deviations of the disturbed post-impact states; see the module docstring).
+
+    ``kernel="empirical"``: each sampled post-impact state goes to its nearest mesh state.
+    ``kernel="gaussian"``: the samples of a mesh state fit a Gaussian (mean, covariance) and
+    the step goes to the mesh states in proportion to its density there (the mesh is an
+    r-net, so every mesh state stands for about the same volume); the mesh also grows by the
+    points 2.5 and 5 standard deviations out along the Gaussian's principal axes, so that the
+    chain reaches the tails that 40 samples do not.  The failure probability is the observed
+    fraction in both."""
+    if kernel not in ("empirical", "gaussian"):
+        raise ParameterError(f"kernel: {kernel!r} is not one of 'empirical', 'gaussian'")
     if fp.status != "ok":
         raise ParameterError("fixed point: none found, so there is no gait to disturb")
     if not radius > 0:
@@ -189,7 +203,26 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     rows: list[int] = []
     cols_t: list[int] = []
     fail_count: list[float] = [0.0]
+    fits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     done = 0
+
+    def nearest(key: np.ndarray) -> tuple[float, int]:
+        d, j = tree.query(key)
+        if tree_n < len(keys):  # the states added since the tree was built
+            dd = np.sum((np.array(keys[tree_n:]) - key) ** 2, axis=1)
+            m = int(np.argmin(dd))
+            if math.sqrt(dd[m]) < d:
+                d, j = math.sqrt(dd[m]), tree_n + m
+        return float(d), int(j)
+
+    def add(y: np.ndarray, key: np.ndarray) -> int:
+        d, j = nearest(key)
+        if d > radius and len(states) < max_states:
+            states.append(y.copy())
+            keys.append(key)
+            fail_count.append(0.0)
+            j = len(states) - 1
+        return j
     try:
         while done < len(states):
             batch = np.array(states[done:done + 64 * workers])
@@ -204,34 +237,56 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             done += len(batch)
             for k in range(len(batch)):
                 i = first + k
-                for y in dest[k]:
-                    if not np.isfinite(y[0]):
-                        fail_count[i] += 1
-                        continue
-                    key = y[cols] / std
-                    d, j = tree.query(key)
-                    if tree_n < len(keys):  # the states added since the tree was built
-                        extra = np.array(keys[tree_n:])
-                        dd = np.sum((extra - key) ** 2, axis=1)
-                        m = int(np.argmin(dd))
-                        if math.sqrt(dd[m]) < d:
-                            d, j = math.sqrt(dd[m]), tree_n + m
-                    if d > radius and len(states) < max_states:
-                        states.append(y.copy())
-                        keys.append(key)
-                        fail_count.append(0.0)
-                        j = len(states) - 1
-                    rows.append(i)
-                    cols_t.append(int(j))
+                ok = np.isfinite(dest[k][:, 0])
+                fail_count[i] = float(np.sum(~ok))
+                for y in dest[k][ok]:
+                    j = add(y, y[cols] / std)
+                    if kernel == "empirical":
+                        rows.append(i)
+                        cols_t.append(j)
+                if kernel == "gaussian" and ok.sum() > len(cols) + 1:
+                    Y = dest[k][ok][:, cols] / std
+                    mu = Y.mean(axis=0)
+                    C = np.cov(Y.T).reshape(len(cols), len(cols)) + 0.05 ** 2 * np.eye(len(cols))
+                    fits[i] = (mu, C)
+                    lam, vec = np.linalg.eigh(C)
+                    for a in range(len(cols)):
+                        for c in (-5.0, -2.5, 2.5, 5.0):
+                            key = mu + c * math.sqrt(lam[a]) * vec[:, a]
+                            y = np.array(fp.x, float)
+                            y[cols] = key * std
+                            add(y, key)
                 if len(keys) - tree_n > 256:
                     tree, tree_n = cKDTree(np.array(keys)), len(keys)
     finally:
         if pool is not None:
             pool.shutdown()
     n = len(states)
-    Q = sp.coo_matrix((np.full(len(rows), 1.0 / samples), (rows, cols_t)),
-                      shape=(n, n)).tocsr()
     fail = np.array(fail_count) / samples
+    if kernel == "empirical":
+        vals = np.full(len(rows), 1.0 / samples)
+    else:
+        tree = cKDTree(np.array(keys))
+        vals_l: list[np.ndarray] = []
+        for i, (mu, C) in fits.items():
+            reach = 6.0 * math.sqrt(float(np.max(np.linalg.eigvalsh(C))))
+            idx = np.array(tree.query_ball_point(mu, reach), int)
+            if idx.size == 0:
+                idx = np.array([tree.query(mu)[1]], int)
+            diff = tree.data[idx] - mu
+            w = np.exp(-0.5 * np.sum(diff * np.linalg.solve(C, diff.T).T, axis=1))
+            if not w.sum() > 0:
+                w = np.ones(len(idx))
+            rows.extend([i] * len(idx))
+            cols_t.extend(int(j) for j in idx)
+            vals_l.append((1.0 - fail[i]) * w / w.sum())
+        vals = np.concatenate(vals_l) if vals_l else np.zeros(0)
+        # a mesh state whose samples all failed (or too few survived to fit) keeps its
+        # survivors' share nowhere: it is counted as failing
+        for i in range(n):
+            if i not in fits:
+                fail[i] = 1.0
+    Q = sp.coo_matrix((vals, (rows, cols_t)), shape=(n, n)).tocsr()
     one_minus, _ = _perron(Q, fail)
     mfpt = 1.0 / one_minus if one_minus > 0 else math.inf
     m_fp = math.inf
@@ -246,7 +301,8 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
 
 def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
                 radii: tuple[float, ...] = (1.0, 0.7, 0.5), samples: int = 40,
-                max_states: int = 20000, workers: int = 1, seed: int = 0) -> MFPTResult:
+                max_states: int = 20000, workers: int = 1, seed: int = 0,
+                kernel: str = "gaussian") -> MFPTResult:
     """MFPT by the Markov chain on successively finer meshes (one scale for all); the
     estimate is the finest mesh's, the interval the range of the finest two."""
     start = time.perf_counter()
@@ -254,7 +310,7 @@ def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
     scale = None
     for r in radii:
         ch = markov_chain(config, fp, sigma, radius=r, samples=samples, max_states=max_states,
-                          workers=workers, seed=seed, scale=scale)
+                          workers=workers, seed=seed, scale=scale, kernel=kernel)
         scale = (ch.coords, ch.scale)
         chains.append(ch)
     vals = [c.mfpt_steps for c in chains]
@@ -271,7 +327,7 @@ def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
              "wall_s": c.wall_s} for c in chains]
     rel = (abs(vals[-1] - vals[-2]) / vals[-1]
            if len(vals) > 1 and math.isfinite(vals[-1]) and vals[-1] > 0 else math.nan)
-    detail = {"mesh_size": chains[-1].n_states,
+    detail = {"mesh_size": chains[-1].n_states, "kernel": kernel,
               "coordinates": [fp.state_names[i] for i in chains[-1].coords],
               "relative_change_last_refinement": num(rel)}
     return MFPTResult(mfpt_steps=est, interval=interval, method="markov", sigma=sigma, mesh=mesh,

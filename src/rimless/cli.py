@@ -386,6 +386,15 @@ def _gait_config(preset: str, model: str | None, controller: str | None, slope: 
                                                "ground.slope": slope})
 
 
+def _print_json(out: dict[str, Any], as_json: bool, drop: tuple[str, ...] = ()) -> None:
+    """One JSON object on stdout (``--json``), else indented on stderr without ``drop``."""
+    if as_json:
+        sys.stdout.write(json.dumps(out) + "\n")
+    else:
+        typer.echo(json.dumps({k: v for k, v in out.items() if k not in drop}, indent=2),
+                   err=True)
+
+
 def _pair(text: str | None, what: str, conv: Any = float) -> tuple | None:
     if text is None:
         return None
@@ -417,11 +426,7 @@ def gait_fixed_point(
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return
-    out = fp.to_json()
-    if json_:
-        sys.stdout.write(json.dumps(out) + "\n")
-        return
-    typer.echo(json.dumps({k: v for k, v in out.items() if k != "memory"}, indent=2), err=True)
+    _print_json(fp.to_json(), json_, drop=("memory",))
 
 
 @gait_app.command("basin")
@@ -509,11 +514,7 @@ def gait_mfpt(
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return
-    out = res.to_json()
-    if json_:
-        sys.stdout.write(json.dumps(out) + "\n")
-    else:
-        typer.echo(json.dumps(out, indent=2), err=True)
+    _print_json(res.to_json(), json_)
 
 
 @gait_app.command("report")

@@ -24,10 +24,12 @@ controller's sample (``clock_gettime``), so it is the cost of the update inside 
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import os
 import platform
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from importlib import resources
@@ -39,6 +41,7 @@ import numpy as np
 from rimless.codegen import compile_library, find_compiler
 from rimless.control import make_controller
 from rimless.hybrid import WalkerHybridSystem
+from rimless.metrics import specific_resistance
 from rimless.model import build_model
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
@@ -56,8 +59,8 @@ from rimless.status import (
 )
 from rimless.status import c_defines as status_defines
 
-__all__ = ["NativeProgram", "NativeUnsupportedError", "native_enabled", "native_flags",
-           "native_supported", "program", "simulate_native", "unsupported_reason"]
+__all__ = ["NativeBatch", "NativeProgram", "NativeUnsupportedError", "native_enabled",
+           "native_flags", "native_supported", "program", "simulate_native", "unsupported_reason"]
 
 #: Why a native walk failed (negative return codes of driver.c).
 _ERRORS = {-1: "row buffer full", -2: "impact buffer full", -3: "sample buffer full",
@@ -253,9 +256,9 @@ class NativeProgram:
             ctrl = self._controllers[key] = make_controller(config, self.model)
         return ctrl
 
-    def _disturbance(self, sim: Any, n: int) -> np.ndarray:
-        d = disturbance_sequence(sim.seed, n, sim.disturbance_std_contact,
-                                 sim.disturbance_std_hip)
+    def _disturbance(self, sim: Any, n: int, seed: int | None = None) -> np.ndarray:
+        d = disturbance_sequence(sim.seed if seed is None else seed, n,
+                                 sim.disturbance_std_contact, sim.disturbance_std_hip)
         return np.ascontiguousarray(d[:, :self.layout.n_w])
 
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
@@ -278,21 +281,86 @@ class NativeProgram:
         if (_key or _program_key(config)) != self.key:
             raise ValueError("config: differs from the program's in settings that change the "
                              "generated code; build its own program")
+        plan = self._plan(config, memory=memory, converge=converge, x0=x0)
+        if disturbance is not None:
+            dist = np.ascontiguousarray(np.asarray(disturbance, float)[:, :self.layout.n_w])
+            plan.cfg_i[2] = plan.n_dist = len(dist)
+        else:
+            # The first rows of a seeded sequence do not depend on its length: draw what a walk
+            # usually needs and all n_dist rows only if the run asks for more.
+            dist = self._disturbance(config.sim, min(plan.n_dist, _FIRST_DRAW))
+        rc, bufs = self._walk(plan, dist, config.sim.seed)
+        return self._trajectory(plan, rc, bufs, config.to_dict())
+
+    def run_batch(self, config: Config, seeds: Any, *, trajectories: bool = False,
+                  _key: tuple | None = None) -> NativeBatch:
+        """Many walks of ``config`` that differ only in their seed (a Monte Carlo), without a
+        Config per walk: the controller is reset once (every walk starts from the same x0),
+        buffers are allocated once, and each walk's summary metrics are computed from the
+        native buffers (the values :meth:`Trajectory.summary` gives, to the last bit).
+
+        Returns a :class:`NativeBatch`: per walk its metric columns
+        (:data:`rimless.rows.METRIC_COLUMNS` but ``wall_s``; ``error`` holds the walk's detail),
+        the wall time of its native call, an exception where the walk raised (its metrics
+        None), and with ``trajectories`` its :class:`~rimless.sim.Trajectory` (equal to
+        :meth:`run` of the config with that seed).
+        """
+        if (_key or _program_key(config)) != self.key:
+            raise ValueError("config: differs from the program's in settings that change the "
+                             "generated code; build its own program")
+        seeds = [int(s) for s in seeds]
+        plan = self._plan(config)
+        params = config.to_dict() if trajectories else None
+        ctx = _metric_context(config, self.name)
+        n_first = min(plan.n_dist, _FIRST_DRAW)
+        dt_d = float(config.sim.disturbance_dt)
+        resync = config.sim.sample_clock == "impact"
+        drawn_enough = False  # a walk that needs more rows is repeated with all of them
+        out = NativeBatch(seeds=seeds, metrics=[], walk_s=np.full(len(seeds), np.nan),
+                          run_s=np.zeros(len(seeds)), errors=[None] * len(seeds),
+                          trajectories=[] if trajectories else None)
+        bufs = None
+        clock = time.perf_counter
+        for i, seed in enumerate(seeds):
+            start = clock()
+            try:
+                dist = self._disturbance(config.sim, n_first, seed)
+                t0 = clock()
+                rc, bufs = self._walk(plan, dist, seed, bufs)
+                out.walk_s[i] = clock() - t0
+                out.metrics.append(_walk_metrics(plan, rc, bufs, ctx))
+                if not drawn_enough:
+                    # the rows the walks read: one per redraw, one more per step with resync;
+                    # later walks draw what the first one read and a margin
+                    n_read = int(bufs.rows["t"][bufs.counts[0] - 1] / dt_d) + 3
+                    n_read += int(bufs.counts[1]) if resync else 0
+                    n_first = min(plan.n_dist, max(64, int(1.5 * n_read) + 64))
+                    drawn_enough = True
+                if trajectories:
+                    p = {**params, "sim": {**params["sim"], "seed": seed}}
+                    out.trajectories.append(self._trajectory(plan, rc, bufs, p))
+            except Exception as e:  # one walk's failure is its own, not the batch's
+                out.errors[i] = e
+                out.metrics.append(None)
+                if trajectories:
+                    out.trajectories.append(None)
+            out.run_s[i] = clock() - start
+        return out
+
+    # -- the parts of a walk -------------------------------------------------------------
+    def _plan(self, config: Config, *, memory: np.ndarray | None = None,
+              converge: tuple[np.ndarray, float] | None = None,
+              x0: np.ndarray | None = None) -> _Plan:
+        """Everything a walk of ``config`` passes to the C but the disturbance rows (the
+        controller reset as the Python path resets it)."""
         sim = config.sim
         lay = self.layout
-        n_x, n_u, n_w = lay.n_x, lay.n_u, lay.n_w
+        n_x = lay.n_x
         x0 = config.initial_state() if x0 is None else np.array(x0, float).reshape(n_x)
         t0 = 0.0
         dt_c, dt_d = self.period, float(sim.disturbance_dt)
         t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
         n_dist = disturbance_rows(t_stop - t0, dt_d, sim.sample_clock == "impact")
-        if disturbance is not None:
-            dist = np.ascontiguousarray(np.asarray(disturbance, float)[:, :n_w])
-            n_dist = len(dist)
-        else:
-            # The first rows of a seeded sequence do not depend on its length: draw what a walk
-            # usually needs and all n_dist rows only if the run asks for more.
-            dist = self._disturbance(sim, min(n_dist, _FIRST_DRAW))
         steps_limit = sim.steps if (sim.steps is not None and sim.duration is None) else -1
         resync = 2 if sim.sample_clock == "impact" else 1  # a sample and a redraw per step more
         n_samples = resync * (int(math.floor((t_stop - t0) / dt_c)) + 3)
@@ -318,68 +386,218 @@ class NativeProgram:
                           t0 if memory is not None else spec.t0, limit, float(tol),
                           *np.asarray(target, float).reshape(n_x)])
         cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
-                          _BRENT_MAXITER, len(dist), int(resync == 2)],
+                          _BRENT_MAXITER, 0, int(resync == 2)],
                          np.int64)
-        p_buf = p if p.size else np.zeros(1)
+        return _Plan(sim=sim, x0=x0, cfg_d=cfg_d, cfg_i=cfg_i, n_dist=n_dist,
+                     n_samples=n_samples, n_redraws=n_redraws, imp_cap=imp_cap, lib=lib,
+                     mem0=mem0, p_buf=p if p.size else np.zeros(1), limit=limit)
+
+    def _walk(self, plan: _Plan, dist: np.ndarray, seed: int,
+              bufs: _Buffers | None = None) -> tuple[int, _Buffers]:
+        """One native call (repeated with more room or all disturbance rows if the walk
+        needs them); ``bufs`` are reused when they are large enough."""
+        lay = self.layout
         while True:
-            cap = n_samples + n_redraws + 2 * imp_cap + 8
-            bufs = {"t": np.empty(cap), "x": np.empty((cap, n_x)), "u": np.empty((cap, n_u)),
-                    "w": np.empty((cap, n_w)), "e": np.empty(cap), "foot": np.empty((cap, 2)),
-                    "hub": np.empty((cap, 2))}
-            imp = np.empty((imp_cap, 2 * n_x + 5))
-            imp_index = np.empty(imp_cap, np.int64)
-            samp = np.empty((n_samples + 2, 3))
-            counts = np.zeros(5, np.int64)
-            err_x = np.zeros(1)
-            mem = np.concatenate([mem0, [0.0]])  # one spare entry: never a zero-size buffer
-            rc = lib.rl_native_walk(
-                _ptr(cfg_d), _ptr(cfg_i), _ptr(x0), _ptr(dist), _ptr(mem), _ptr(p_buf),
-                *(_ptr(bufs[k]) for k in ("t", "x", "u", "w", "e", "foot", "hub")),
-                ctypes.c_longlong(cap), _ptr(imp), _ptr(imp_index), ctypes.c_longlong(imp_cap),
-                _ptr(samp), ctypes.c_longlong(len(samp)), _ptr(counts), _ptr(err_x))
+            cap = plan.n_samples + plan.n_redraws + 2 * plan.imp_cap + 8
+            if bufs is None or bufs.cap != cap or bufs.imp_cap != plan.imp_cap:
+                bufs = _Buffers(lay, cap, plan.imp_cap, plan.n_samples + 2)
+            plan.cfg_i[4] = len(dist)
+            bufs.mem[:lay.n_mem] = plan.mem0  # one spare entry: never a zero-size buffer
+            bufs.mem[lay.n_mem:] = 0.0
+            rc = plan.lib.rl_native_walk(
+                _ptr(plan.cfg_d), _ptr(plan.cfg_i), _ptr(plan.x0), _ptr(dist), bufs.p_mem,
+                _ptr(plan.p_buf), *bufs.p_rows, ctypes.c_longlong(cap), bufs.p_imp,
+                bufs.p_imp_index, ctypes.c_longlong(plan.imp_cap), bufs.p_samp,
+                ctypes.c_longlong(len(bufs.samp)), bufs.p_counts, bufs.p_err_x)
             if rc in (-1, -2):  # more impacts than foreseen: room for twice as many
-                imp_cap *= 2
+                plan.imp_cap *= 2
                 continue
             if rc == -9:  # a longer run than foreseen: all the rows of the sequence
-                dist = self._disturbance(sim, n_dist)
-                cfg_i[4] = len(dist)
+                dist = self._disturbance(plan.sim, plan.n_dist, seed)
                 continue
             break
         if rc == -4:
-            raise ValueError(f"The function value at x={float(err_x[0])} is NaN; solver cannot "
-                             f"continue.")
+            raise ValueError(f"The function value at x={float(bufs.err_x[0])} is NaN; solver "
+                             f"cannot continue.")
         if rc < 0:
             raise RuntimeError(f"native walk: {_ERRORS.get(rc, f'error {rc}')}")
-        n, k, ns, kind, index = (int(c) for c in counts)
-        status = Status.from_code(rc)
-        reason, detail = "", ""
-        if kind == 1:
-            reason = WALKER_RULES[index].reason
-        elif kind == 2:
-            reason = DIVERGENCE_REASONS[index]
-            if reason == DIVERGED_RESIDUAL:
-                detail = diverged_detail(float(samp[ns - 1, 2]), limit)
-        elif kind == 3:
-            reason = CONVERGED.reason
-        elif status == Status.TIME_LIMIT:
-            reason = OUT_OF_TIME.reason
+        return rc, bufs
+
+    def _trajectory(self, plan: _Plan, rc: int, bufs: _Buffers,
+                    params: dict[str, Any]) -> Trajectory:
+        """The Trajectory of a finished native call (copies of the buffers)."""
+        lay = self.layout
+        n_x = lay.n_x
+        n, k, ns = (int(c) for c in bufs.counts[:3])
+        status, reason, detail = _outcome(rc, bufs, plan.limit)
+        imp, samp = bufs.imp, bufs.samp
         impacts = [Impact(t=float(row[0]), index=int(i), x_minus=row[1:1 + n_x].copy(),
                           x_plus=row[1 + n_x:1 + 2 * n_x].copy(),
                           impulse=row[1 + 2 * n_x:3 + 2 * n_x].copy(),
                           foot=row[3 + 2 * n_x:5 + 2 * n_x].copy())
-                   for row, i in zip(imp[:k], imp_index[:k], strict=True)]
+                   for row, i in zip(imp[:k], bufs.imp_index[:k], strict=True)]
+        rows = bufs.rows
         traj = Trajectory(
-            t=bufs["t"][:n].copy(), x=bufs["x"][:n].copy(), u=bufs["u"][:n].copy(),
-            w=bufs["w"][:n].copy(), work=bufs["e"][:n].copy(), hub=bufs["hub"][:n].copy(),
-            foot=bufs["foot"][:n].copy(), impacts=impacts, status=status, reason=reason,
+            t=rows["t"][:n].copy(), x=rows["x"][:n].copy(), u=rows["u"][:n].copy(),
+            w=rows["w"][:n].copy(), work=rows["e"][:n].copy(), hub=rows["hub"][:n].copy(),
+            foot=rows["foot"][:n].copy(), impacts=impacts, status=status, reason=reason,
             state_names=tuple(self.system.state_names), sample_t=samp[:ns, 0].copy(),
             update_s=samp[:ns, 1].copy(), residual=samp[:ns, 2].copy())
         if detail:
             traj.metadata["detail"] = detail
-        traj.metadata.update({"controller": self.name, "model": config.model,
-                              "params": config.to_dict(), "simulator": "native",
-                              "memory": mem[:lay.n_mem].tolist()})
+        traj.metadata.update({"controller": self.name, "model": params["model"],
+                              "params": params, "simulator": "native",
+                              "memory": bufs.mem[:lay.n_mem].tolist()})
         return traj
+
+
+@dataclass
+class _Plan:
+    """The inputs of the native call of one configuration (see :meth:`NativeProgram._plan`)."""
+
+    sim: Any
+    x0: np.ndarray
+    cfg_d: np.ndarray
+    cfg_i: np.ndarray
+    n_dist: int
+    n_samples: int
+    n_redraws: int
+    imp_cap: int
+    lib: Any
+    mem0: np.ndarray
+    p_buf: np.ndarray
+    limit: float
+
+
+class _Buffers:
+    """The output buffers of one native call (and their ctypes pointers, made once)."""
+
+    _ROWS = ("t", "x", "u", "w", "e", "foot", "hub")
+
+    def __init__(self, lay: _Layout, cap: int, imp_cap: int, samp_cap: int) -> None:
+        n_x, n_u, n_w = lay.n_x, lay.n_u, lay.n_w
+        self.cap, self.imp_cap = cap, imp_cap
+        self.rows = {"t": np.empty(cap), "x": np.empty((cap, n_x)), "u": np.empty((cap, n_u)),
+                     "w": np.empty((cap, n_w)), "e": np.empty(cap), "foot": np.empty((cap, 2)),
+                     "hub": np.empty((cap, 2))}
+        self.imp = np.empty((imp_cap, 2 * n_x + 5))
+        self.imp_index = np.empty(imp_cap, np.int64)
+        self.samp = np.empty((samp_cap, 3))
+        self.counts = np.zeros(5, np.int64)
+        self.err_x = np.zeros(1)
+        self.mem = np.zeros(lay.n_mem + 1)
+        self.p_rows = tuple(_ptr(self.rows[k]) for k in self._ROWS)
+        self.p_imp, self.p_imp_index = _ptr(self.imp), _ptr(self.imp_index)
+        self.p_samp, self.p_counts = _ptr(self.samp), _ptr(self.counts)
+        self.p_err_x, self.p_mem = _ptr(self.err_x), _ptr(self.mem)
+
+
+@dataclass
+class NativeBatch:
+    """The result of :meth:`NativeProgram.run_batch`, one entry per seed (in order)."""
+
+    seeds: list[int]
+    metrics: list[dict[str, Any] | None]
+    walk_s: np.ndarray  # the native call's wall time [s]
+    run_s: np.ndarray  # the walk's whole time here: disturbance, native call, metrics [s]
+    errors: list[Exception | None]
+    trajectories: list[Trajectory | None] | None = None
+
+
+def _outcome(rc: int, bufs: _Buffers, limit: float) -> tuple[Status, str, str]:
+    """Status, reason and detail of a finished native call."""
+    ns, kind, index = (int(c) for c in bufs.counts[2:5])
+    status = Status.from_code(rc)
+    reason, detail = "", ""
+    if kind == 1:
+        reason = WALKER_RULES[index].reason
+    elif kind == 2:
+        reason = DIVERGENCE_REASONS[index]
+        if reason == DIVERGED_RESIDUAL:
+            detail = diverged_detail(float(bufs.samp[ns - 1, 2]), limit)
+    elif kind == 3:
+        reason = CONVERGED.reason
+    elif status == Status.TIME_LIMIT:
+        reason = OUT_OF_TIME.reason
+    return status, reason, detail
+
+
+def _metric_context(config: Config, controller_name: str) -> tuple[float, float, Any]:
+    """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
+    trajectory's metadata."""
+    robot = dataclasses.asdict(config.robot)
+    total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
+    g = float(robot.get("g", 9.8))
+    section = "nmpc" if str(controller_name).startswith("nmpc") else "ozc"
+    theta2d = dataclasses.asdict(getattr(config, section)).get("theta2d")
+    return total_mass, g, theta2d
+
+
+def _num(v: Any) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _median_sorted(s: np.ndarray) -> np.floating:
+    """``np.median`` of a sorted, finite, non-empty array (the same arithmetic: the middle
+    value, or the mean of the middle two), without its partition and checks."""
+    m = len(s) // 2
+    return s[m] if len(s) % 2 else (s[m - 1] + s[m]) / 2
+
+
+def _percentile_sorted(s: np.ndarray, q: float) -> np.floating:
+    """``np.percentile(s, q)`` (its default "linear" method and its interpolation formula) of a
+    sorted, finite, non-empty array."""
+    virtual = (len(s) - 1) * np.true_divide(q, 100)
+    below = int(np.floor(virtual))
+    above = min(below + 1, len(s) - 1)
+    gamma = virtual - below
+    a, b = s[below], s[above]
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
+def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers, ctx: tuple[float, float, Any]
+                  ) -> dict[str, Any]:
+    """The metric columns of a row (:func:`rimless.rows.summary_to_metrics` of
+    :meth:`Trajectory.summary`) from the buffers of a finished native call, by the same
+    operations on the same numbers as :func:`rimless.metrics.gait_metrics`."""
+    total_mass, g, theta2d = ctx
+    n, k, ns = (int(c) for c in bufs.counts[:3])
+    status, reason, detail = _outcome(rc, bufs, plan.limit)
+    rows = bufs.rows
+    t = rows["t"][:n]
+    T = float(t[-1] - t[0]) if n else 0.0
+    hub, work = rows["hub"][:n], rows["e"][:n]
+    speed = float((hub[-1, 0] - hub[0, 0]) / T) if T > 0 else float("nan")
+    power = float((work[-1] - work[0]) / T) if T > 0 else float("nan")
+    n_x = rows["x"].shape[1]
+    times = bufs.imp[:k, 0].copy()
+    feet = bufs.imp[:k, 3 + 2 * n_x].copy()
+    period = float(np.mean(np.diff(times))) if k > 1 else float("nan")
+    length = float(np.mean(np.diff(feet))) if k > 1 else float("nan")
+    rms = float("nan")
+    if theta2d is not None and n_x >= 4 and T > 0:
+        e2 = (rows["x"][:n, 1] - theta2d) ** 2
+        rms = float(np.sqrt(np.trapezoid(e2, t) / T))
+    out = {"status": status.value, "reason": reason, "steps": k, "duration_s": _num(T),
+           "speed_mps": _num(speed),
+           "specific_resistance": _num(specific_resistance(power, total_mass, g, speed)),
+           "mean_power_w": _num(power), "step_period_s": _num(period),
+           "step_length_m": _num(length), "torso_rms_error_rad": _num(rms),
+           "controller_update_us_median": None, "controller_update_us_p99": None,
+           "residual_median": None, "residual_max": None}
+    samp = bufs.samp[:ns]
+    upd = np.sort(samp[:, 1][np.isfinite(samp[:, 1])])
+    if len(upd):
+        out["controller_update_us_median"] = _num(_median_sorted(upd) * 1e6)
+        out["controller_update_us_p99"] = _num(_percentile_sorted(upd, 99) * 1e6)
+    res = np.sort(samp[:, 2][np.isfinite(samp[:, 2])])
+    if len(res):
+        out["residual_median"] = _num(_median_sorted(res))
+        out["residual_max"] = _num(res[-1])
+    out["error"] = detail or None
+    return out
 
 
 def _controller_key(config: Config) -> tuple:

@@ -1,0 +1,107 @@
+"""Throughput paths give what the one-run paths give: the batched native Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import rimless.native.batch as batch2d
+from rimless.experiments.spec import runs_from_overrides
+from rimless.native import native_supported, program, simulate_native
+from rimless.params import from_flat, make_config
+from rimless.rows import TIMING_COLUMNS
+from rimless.sim import Trajectory
+
+pytestmark = pytest.mark.skipif(not native_supported(make_config("paper-2d", {})),
+                                reason="no C compiler")
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+def _same(a, b):
+    """Rows equal to the last bit (NaN-free: missing values are None)."""
+    assert a.keys() == b.keys()
+    for k in a:
+        va, vb = a[k], b[k]
+        if isinstance(va, float) and isinstance(vb, float):
+            assert va == vb or (math.isnan(va) and math.isnan(vb)), (k, va, vb)
+        else:
+            assert va == vb, (k, va, vb)
+
+
+# Groups that end in different ways: ok, stalled under a large disturbance, the passive wheel,
+# output-zeroing control, a two-group batch in interleaved order.
+CASES = [
+    ([{"controller": "nmpc", "sim.steps": 4, "disturbance_std": 1.0}], [0, 1, 2, 3]),
+    ([{"controller": "nmpc", "sim.steps": 6, "disturbance_std": 12.0}], [5, 6, 7]),
+    ([{"controller": "ozc", "sim.steps": 3, "disturbance_std": 2.0},
+      {"controller": "ozc", "sim.steps": 3, "disturbance_std": 2.0, "kp": 100.0, "kd": 15.0}],
+     [1, 2]),
+    ([{"model": "rimless", "controller": "none", "sim.steps": 3, "slope": 0.1,
+       "m2": 0.0, "x0": [-0.29, 1.9]}], [0, 1]),
+]
+
+
+@pytest.mark.parametrize(("overrides", "seeds"), CASES)
+def test_batched_rows_equal_the_per_run_rows(overrides, seeds, monkeypatch):
+    runs = runs_from_overrides(overrides, seeds)
+    if len(overrides) > 1:  # interleave the groups: rows come back in the batch's order
+        runs = runs[::2] + runs[1::2]
+    batch = [(r.id, r.settings) for r in runs]
+    fast = batch2d.run_batch2d(batch)
+    slow = [batch2d.run_walk2d_row(s, run_id=rid) for rid, s in batch]
+    assert [r["id"] for r in fast] == [rid for rid, _ in batch]
+    for a, b in zip(_strip(fast), _strip(slow), strict=True):
+        _same(a, b)
+    assert all(r["wall_s"] > 0 for r in fast)
+
+
+def test_batched_walks_end_in_different_ways():
+    runs = runs_from_overrides([{"controller": "nmpc", "sim.steps": 6,
+                                 "disturbance_std": 12.0}], [5, 6, 7, 8])
+    rows = batch2d.run_batch2d([(r.id, r.settings) for r in runs])
+    assert len({r["status"] for r in rows}) > 1  # ok and not ok in one group
+    assert len({r["specific_resistance"] for r in rows}) > 1  # the seeds did differ
+
+
+def test_run_batch_trajectories_equal_single_native_walks():
+    cfg = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 3,
+                                   "disturbance_std_contact": 1.5, "disturbance_std_hip": 1.5})
+    res = program(cfg).run_batch(cfg, [3, 4], trajectories=True)
+    for seed, tr in zip([3, 4], res.trajectories, strict=True):
+        ref = simulate_native(cfg.replace(seed=seed))
+        assert isinstance(tr, Trajectory)
+        for name in ("t", "x", "u", "w", "work", "hub", "foot", "residual"):
+            np.testing.assert_array_equal(getattr(tr, name), getattr(ref, name))
+        assert tr.metadata["params"] == ref.metadata["params"]
+        assert tr.summary()["specific_resistance"] == ref.summary()["specific_resistance"]
+    assert np.all(res.walk_s > 0) and np.all(res.run_s >= res.walk_s)
+
+
+def test_saved_trajectories_and_a_bad_group_in_a_batch(tmp_path):
+    good = runs_from_overrides([{"controller": "ozc", "sim.steps": 2}], [1, 2])
+    bad = runs_from_overrides([{"controller": "ozc", "sim.steps": 2, "model": "rimless"}], [1])
+    batch = [(r.id, r.settings) for r in good + bad]
+    rows = batch2d.run_batch2d(batch, str(tmp_path))
+    assert [r["status"] for r in rows[:2]] == ["ok", "ok"]
+    assert rows[2]["status"] == "error" and "torso" in rows[2]["error"]
+    for r in good:
+        tr = Trajectory.load(tmp_path / f"{r.id}.npz")
+        ref = simulate_native(from_flat(r.settings))
+        np.testing.assert_array_equal(tr.x, ref.x)
+
+
+def test_sorted_median_and_percentile_are_numpys():
+    from rimless.native.walk import _median_sorted, _percentile_sorted
+
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 30), 1646, 1647]:
+        x = rng.standard_normal(n) * rng.uniform(1e-8, 1e3)
+        s = np.sort(x)
+        assert _median_sorted(s) == np.median(x)
+        for q in (99, 50, 1, 75.5):
+            assert _percentile_sorted(s, q) == np.percentile(x, q)

@@ -141,3 +141,22 @@ def test_gait_cli_contract_and_bad_options(tmp_path):
         r = cli(*args)
         assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_gait_report_writes_its_tables_figures_and_report(tmp_path):
+    import json
+
+    from rimless.experiments.gait_study import gait_report
+
+    gait_report(tmp_path, sigmas=(10.0,), mc_sigmas=(10.0,), basin_grid=4, radii=(1.0,),
+                samples=10, mc_walks=20, workers=1,
+                controllers={"OZC retuned": {"controller": "ozc", "ozc.kp": 100.0,
+                                             "ozc.kd": 15.0}})
+    for name in ("report.md", "gait_report.json", "mfpt.csv", "basins.csv", "fig_basins.png",
+                 "fig_mfpt.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    summary = json.loads((tmp_path / "gait_report.json").read_text())
+    methods = {r["method"] for r in summary["mfpt"]}
+    assert methods == {"markov", "montecarlo"}
+    text = (tmp_path / "report.md").read_text()
+    assert "OZC retuned" in text and "horizon at full length" in text

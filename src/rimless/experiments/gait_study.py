@@ -188,7 +188,8 @@ def gait_report(out: Path, *, sigmas: tuple[float, ...] = (0.5, 1.0, 2.0, CALIBR
                    "states": r.detail["mesh_size"], "wall_s": r.wall_s}
             mfpt_rows.append(row)
             if sigma in mc_sigmas:
-                mc = mfpt_montecarlo(cfg, fp, sigma, walks=mc_walks, workers=workers)
+                # serial: a few hundred short walks take seconds, less than a cluster's start
+                mc = mfpt_montecarlo(cfg, fp, sigma, walks=mc_walks, workers=1)
                 s["mc_sigma"].append(sigma)
                 s["mc"].append(mc.mfpt_steps)
                 s["mc_lo"].append(mc.interval[0])
@@ -200,6 +201,10 @@ def gait_report(out: Path, *, sigmas: tuple[float, ...] = (0.5, 1.0, 2.0, CALIBR
         series.append(s)
         results[label] = entry
     plot_basins(panels, out / "fig_basins.png", CLASSES)
+    write_dict_csv(out / "basins.csv", [
+        {"controller": p["title"], p["axes"][0]: float(x), p["axes"][1]: float(y),
+         "class": CLASSES[int(p["cls"][j, i])]}
+        for p in panels for j, y in enumerate(p["ys"]) for i, x in enumerate(p["xs"])])
     plot_mfpt(series, out / "fig_mfpt.png", calibrated=CALIBRATED_SIGMA)
     write_dict_csv(out / "mfpt.csv", mfpt_rows)
     summary = {"controllers": results, "mfpt": mfpt_rows, "sigmas": list(sigmas),

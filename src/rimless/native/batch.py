@@ -13,8 +13,9 @@ rebuilt once, and :meth:`rimless.native.NativeProgram.run_batch` walks the group
 the controller reset once and the buffers allocated once, computing each row's metrics from
 the native buffers (the values of :meth:`Trajectory.summary`, to the last bit).  The rows are
 those of :func:`run_walk2d_row`; only ``wall_s`` is measured differently (a run's own native
-call and metrics, plus its share of its group's set-up).  A patched :func:`simulate_2d` (tests,
-instrumentation) or ``RIMLESS_NATIVE=0`` turns the grouping off.
+call and metrics, plus its share of its group's set-up).  A patched :func:`simulate_2d` or
+``rimless.native.simulate_native`` (tests, instrumentation) or ``RIMLESS_NATIVE=0`` turns the
+grouping off.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ def simulate_2d(settings: dict[str, Any]) -> Trajectory:
 
 
 _SIMULATE_2D = simulate_2d
+_SIMULATE_NATIVE = native.simulate_native
 
 #: Walks run by :func:`run_batch2d` in this process and the wall time of their native calls
 #: [s] (benchmarks compare a sweep's wall time with it: the overhead outside the walks).
@@ -69,7 +71,8 @@ def _group_key(settings: dict[str, Any]) -> str:
 def run_batch2d(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | None = None
                 ) -> list[dict[str, Any]]:
     """A batch of ``(id, settings)`` in order (one Dask task): the ``"2d"`` batch function."""
-    if simulate_2d is not _SIMULATE_2D or not native.native_enabled():
+    if (simulate_2d is not _SIMULATE_2D or native.simulate_native is not _SIMULATE_NATIVE
+            or not native.native_enabled()):  # patched (tests, instrumentation) or turned off
         return [run_walk2d_row(s, run_id=rid, traj_dir=traj_dir) for rid, s in batch]
     groups: dict[str, list[int]] = {}
     for i, (_, s) in enumerate(batch):

@@ -1,0 +1,441 @@
+"""``rimless/Walk2D-v0``: the exact 2D hybrid model as a Gymnasium environment.
+
+One environment step is one control period (``control_period``, default the config's
+controller period: 5 ms for ``paper-2d``).  Within it the loop of
+:func:`rimless.sim.simulator.run` runs unchanged: the period is cut at the disturbance
+redraws, each cut is one call of the simulator's compiled RK4 interval
+(:func:`rimless.sim.integrator.build_stepper`), a guard crossing is located by scipy's
+``brentq`` on the same interval with the simulator's tolerances and the
+:class:`~rimless.hybrid.WalkerHybridSystem` reset (impact map, leg relabelling, foot advance)
+is applied there, and the time rules are :class:`rimless.sim.loop.SampleClock`'s.  The
+action is the control sample: driven by OZC or NMPC (:mod:`rimless.envs.policies`) the
+environment gives the walk of ``rimless walk`` to the last bit.
+
+Spaces (float64, so that a classical controller sees the simulator's numbers exactly):
+
+* **observation** ``[theta1 [rad], theta2 [rad], dtheta1 [rad/s], dtheta2 [rad/s]]`` at the
+  sample: theta1 the stance leg from the ground normal, theta2 the torso from the vertical, both
+  positive forward; optionally followed by the impact flag (1.0 when a touchdown happened
+  during the last step, else 0.0; ``observe_impact``) and the time since the last touchdown or
+  the reset [s] (``observe_time_since_impact``).  Angles are bounded by +-pi, rates and the
+  time unbounded.
+* **action**, ``action_mode="hold"``: ``[u1]``, the hip torque [N m] held over the period
+  (zero-order hold), in +-``torque_limit``.  ``action_mode="ramp"``: ``[u1, du1]``, the torque
+  at the sample [N m] and its rate [N m/s] until the next sample, u(t) = u1 + du1 (t - t_k)
+  (the ramp of the NMPC's u1 integrator, paper notes 10); u1 in +-``torque_limit`` and du1 in
+  +-2 ``torque_limit`` / period, clipped further so that the ramp stays within the limit.
+  Actions outside the space are clipped; ``torque_limit=None`` leaves them unbounded.
+
+Reward (per step, ``reward="progress_energy"``, the default)::
+
+    r = (dx_hub - energy_weight * dW / (M g)) / reward_scale
+
+with dx_hub the hub's forward displacement [m] and dW the actuator work |u1 (dtheta2 -
+dtheta1)| integrated over the step [J] (the integral of eq 33, carried by the integrator), M the
+total mass, g gravity, ``reward_scale`` by default the nominal step length 2 l1 sin(alpha / 2)
+(0.306 m for ``paper-2d``).  An episode's return is (X / step length) (1 - SR) for a walk of
+hub displacement X and specific resistance SR: about the number of steps walked times
+(1 - SR).  ``reward="progress"`` drops the energy term.  ``fall_penalty`` is subtracted at a
+fall or stall.
+
+Episode end: **terminated** when a terminal rule of the walker holds (:mod:`rimless.status`:
+state not finite, torso at or below horizontal, hub on the ground: "fell"; rolled back onto the
+spoke behind: "stalled"); **truncated** at ``sim.steps`` touchdowns (the 20-step walk of the
+paper; the episode ends at the touchdown, inside the period, as ``rimless walk`` does), at
+``sim.duration`` or ``sim.max_duration``, or after ``max_episode_steps`` steps.  The final
+``info["walk"]`` holds the walk's summary (status, steps, duration, speed, SR, mean power),
+computed as :meth:`rimless.sim.Trajectory.summary` computes it.
+
+``reset(seed=s)`` draws the disturbance sequence :func:`rimless.sim.disturbance_sequence`
+of seed ``s`` (the sequence of ``rimless walk --seed s``); a reset without a seed draws the next
+disturbance seed from the environment's generator, so a seeded first reset makes the whole run
+reproducible.  ``options``: ``{"x0": state}``, ``{"disturbance_seed": k}``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from scipy.optimize import brentq
+
+from rimless.envs._plant import control_period as _control_period
+from rimless.envs._plant import plant
+from rimless.metrics import specific_resistance
+from rimless.params import Config, ParameterError, make_config
+from rimless.sim.disturbance import disturbance_sequence
+from rimless.sim.loop import SampleClock
+from rimless.sim.simulator import GUARD_TOL, disturbance_rows
+from rimless.status import COMPLETED, NOT_FINITE, OUT_OF_TIME, WALKER_RULES, Status, Stop
+
+__all__ = ["REWARDS", "Walk2DEnv", "env_config"]
+
+REWARDS = ("progress_energy", "progress")
+ACTION_MODES = ("hold", "ramp")
+_BRENT_RTOL = 4 * np.finfo(float).eps
+#: Disturbance rows drawn at a reset (20 s at 5 ms); a longer walk draws the whole sequence.
+_FIRST_DRAW = 4096
+
+
+def env_config(preset: str = "paper-2d", config: Config | None = None,
+               overrides: dict[str, Any] | None = None, sigma: float | None = None) -> Config:
+    """The environment's Config: ``config`` or ``make_config(preset, overrides)``, with both
+    disturbance standard deviations set to ``sigma`` [N m] when given."""
+    cfg = make_config(preset, overrides) if config is None else config.replace(**(overrides or {}))
+    if sigma is not None:
+        cfg = cfg.replace(**{"sim.disturbance_std_contact": float(sigma),
+                             "sim.disturbance_std_hip": float(sigma)})
+    return cfg
+
+
+def _box(low: list[float], high: list[float]) -> spaces.Box:
+    return spaces.Box(np.array(low, float), np.array(high, float), dtype=np.float64)
+
+
+class Walk2DEnv(gym.Env):
+    """The planar rimless wheel with a torso, one control period per step (module docstring).
+
+    Parameters
+    ----------
+    preset, config, overrides
+        The configuration: ``config``, or ``make_config(preset, overrides)`` (``--set`` names:
+        ``{"steps": 20, "x0": [...], "substep": 1e-4, ...}``).
+    sigma : float, optional
+        Standard deviation of both disturbance torques [N m] (paper notes 13; calibrated:
+        2.733, paper notes 27).  Default: the config's (0 for ``paper-2d``).
+    torque_limit : float or None
+        Bound on the hip torque [N m] (default 10, the 3D robot's actuator); None: unbounded.
+    action_mode : {"hold", "ramp"}
+        ``[u1]`` held, or ``[u1, du1]`` ramped (NMPC).
+    observe_impact, observe_time_since_impact : bool
+        Append the impact flag / the time since the last touchdown to the observation.
+    reward : {"progress_energy", "progress"}
+    energy_weight : float
+        Weight of the work term in units of SR (1: the specific resistance itself).
+    reward_scale : float, optional
+        Divides the reward [m] (default the nominal step length).
+    fall_penalty : float
+        Subtracted from the reward of a step that ends in a fall or stall.
+    max_episode_steps : int, optional
+        Truncate after this many steps (control periods).
+    control_period : float, optional
+        One step [s]; default the config's controller period.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, *, preset: str = "paper-2d", config: Config | None = None,
+                 overrides: dict[str, Any] | None = None, sigma: float | None = None,
+                 torque_limit: float | None = 10.0, action_mode: str = "hold",
+                 observe_impact: bool = False, observe_time_since_impact: bool = False,
+                 reward: str = "progress_energy", energy_weight: float = 1.0,
+                 reward_scale: float | None = None, fall_penalty: float = 0.0,
+                 max_episode_steps: int | None = None, control_period: float | None = None,
+                 render_mode: str | None = None) -> None:
+        super().__init__()
+        if render_mode is not None:
+            raise ParameterError(f"render_mode: Walk2D renders nothing, got {render_mode!r}")
+        if action_mode not in ACTION_MODES:
+            raise ParameterError(f"action_mode: {action_mode!r} is not one of "
+                                 f"{', '.join(map(repr, ACTION_MODES))}")
+        if reward not in REWARDS:
+            raise ParameterError(f"reward: {reward!r} is not one of "
+                                 f"{', '.join(map(repr, REWARDS))}")
+        if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
+            raise ParameterError(f"torque_limit: must be a positive number [N m] or None, got "
+                                 f"{torque_limit}")
+        cfg = env_config(preset, config, overrides, sigma)
+        self.config = cfg
+        self.period = _period = _control_period(cfg, control_period)
+        self.plant = plant(cfg, _period)
+        p = self.plant
+        self.system = p.system
+        #: the model a classical controller of this environment is built for
+        self.controller_model = p.model
+        self.torque_limit = None if torque_limit is None else float(torque_limit)
+        self.action_mode = action_mode
+        self.observe_impact = bool(observe_impact)
+        self.observe_time = bool(observe_time_since_impact)
+        self.reward_kind = reward
+        self.energy_weight = float(energy_weight) if reward == "progress_energy" else 0.0
+        self.reward_scale = float(p.step_length if reward_scale is None else reward_scale)
+        if not self.reward_scale > 0:
+            raise ParameterError(f"reward_scale: must be > 0, got {reward_scale}")
+        self.fall_penalty = float(fall_penalty)
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = None
+        sim = cfg.sim
+        self._sigma = (float(sim.disturbance_std_contact), float(sim.disturbance_std_hip))
+        self._dt_d = float(sim.disturbance_dt)
+        self._span = sim.duration if sim.duration is not None else sim.max_duration
+        self._has_duration = sim.duration is not None
+        self._steps_limit = sim.steps if (sim.steps is not None and not self._has_duration) \
+            else None
+        self._resync = sim.sample_clock == "impact"
+        self._exact = sim.impact_detection == "exact"
+        self._n_dist = disturbance_rows(self._span, self._dt_d, self._resync)
+        self._mg = p.total_mass * p.g
+
+        inf, pi = math.inf, math.pi
+        low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
+        if self.observe_impact:
+            low, high = [*low, 0.0], [*high, 1.0]
+        if self.observe_time:
+            low, high = [*low, 0.0], [*high, inf]
+        self.observation_space = _box(low, high)
+        L = inf if self.torque_limit is None else self.torque_limit
+        if action_mode == "hold":
+            self.action_space = _box([-L], [L])
+        else:
+            self.action_space = _box([-L, -2 * L / _period], [L, 2 * L / _period])
+
+        # buffers of the compiled RK4 interval: one binding for the cuts, one for brentq
+        n_x, n_u = self.system.n_x, self.system.n_u
+        self._n_x = n_x
+        self._xs = np.zeros(n_x + n_u + 1)
+        self._du = np.zeros(n_u)
+        self._w = np.zeros(self.system.n_w)
+        self._h = np.zeros(1)
+        self._xs_next = np.zeros_like(self._xs)
+        self._g = np.zeros(1)
+        self._hb = np.zeros(1)
+        self._xs_b = np.zeros_like(self._xs)
+        self._g_b = np.zeros(1)
+        stepper = p.stepper.clone()  # own work arrays: environments may share the plant
+        self._stepper = stepper
+        self._run = stepper.bind([self._xs, self._du, self._w, self._h], [self._xs_next, self._g])
+        self._run_b = stepper.bind([self._xs, self._du, self._w, self._hb],
+                                   [self._xs_b, self._g_b])
+        checks = p.checks.clone()
+        self._checks = checks
+        self._cx = np.zeros(n_x)
+        self._rule = np.zeros(1)
+        self._hub = np.zeros(2)
+        self._run_checks = checks.bind([self._cx], [self._rule, self._hub])
+        self._ready = False
+
+    # ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "disturbance_seed" in options:
+            dseed = int(options.pop("disturbance_seed"))
+        elif seed is not None:
+            dseed = int(seed)
+        else:
+            dseed = int(self.np_random.integers(0, 2**31 - 1))
+        x0 = options.pop("x0", None)
+        if options:
+            raise ParameterError(f"options: unknown key {next(iter(options))!r} (x0, "
+                                 f"disturbance_seed)")
+        x0 = self.config.initial_state() if x0 is None else np.array(x0, float).reshape(-1)
+        if x0.shape != (self._n_x,):
+            raise ParameterError(f"options.x0: expected {self._n_x} values, got {x0.shape}")
+        self.disturbance_seed = dseed
+        self._dist = self._draw(min(self._n_dist, _FIRST_DRAW))
+        self._full = self._n_dist <= _FIRST_DRAW
+        self._xs[:] = 0.0
+        self._xs[:self._n_x] = x0
+        self._du[:] = 0.0
+        self._w[:] = 0.0
+        self.t0 = self.t = 0.0
+        self._t_stop = self.t0 + self._span
+        self._ctrl = SampleClock(self.t0, self.period)
+        self._redraw = SampleClock(self.t0, self._dt_d)
+        self._row = 0
+        self._foot = np.zeros(2)
+        self.steps = 0  # touchdowns
+        self.n_steps = 0  # environment steps
+        self._impact_flag = False
+        self._t_impact = self.t0
+        self._g_now = float(self.system.guard(self._xs[:self._n_x]))
+        self._stop: Stop | None = None
+        self._hub_x = self._arrive()
+        self.hub0 = self._hub_x
+        self._ready = True
+        return self._obs(), {"t": self.t, "impact": False, "disturbance_seed": dseed}
+
+    def _draw(self, n: int) -> np.ndarray:
+        d = disturbance_sequence(self.disturbance_seed, n, *self._sigma)
+        return np.ascontiguousarray(d[:, :self.system.n_w])
+
+    def _obs(self) -> np.ndarray:
+        x = self._xs[:self._n_x]
+        if not (self.observe_impact or self.observe_time):
+            return x.copy()
+        extra = []
+        if self.observe_impact:
+            extra.append(1.0 if self._impact_flag else 0.0)
+        if self.observe_time:
+            extra.append(self.t - self._t_impact)
+        return np.concatenate([x, extra])
+
+    def _arrive(self) -> float:
+        """The top of the simulator's loop at a new time: the disturbance redraw, then the
+        terminal rules and the time rule (which do not depend on the input a sample sets).
+        Returns the hub's x [m]; sets ``_stop`` when the walk ends here."""
+        t = self.t
+        if self._redraw.due(t):
+            k = min(self._row, self._n_dist - 1)
+            if k >= len(self._dist):  # a walk longer than the first draw
+                self._dist = self._draw(self._n_dist)
+            self._w[:] = self._dist[k]
+            self._row += 1
+            self._redraw.advance()
+        x = self._xs[:self._n_x]
+        hub_x = self._checks_at(x)
+        if not np.all(np.isfinite(x)):
+            self._stop = Stop.of(NOT_FINITE)
+        elif self._rule[0] >= 0:
+            self._stop = Stop.of(WALKER_RULES[int(self._rule[0])])
+        elif t >= self._t_stop - 1e-12:
+            self._stop = Stop.of(COMPLETED if self._has_duration else OUT_OF_TIME)
+        return hub_x
+
+    def _checks_at(self, x: np.ndarray) -> float:
+        self._cx[:] = x
+        self._run_checks()
+        return float(self._foot[0] + self._hub[0])
+
+    def _action(self, action: Any) -> tuple[float, float]:
+        a = np.asarray(action, dtype=float).reshape(-1)
+        n = 1 if self.action_mode == "hold" else 2
+        if a.size != n:
+            raise ValueError(f"action: expected {n} values ({self.action_mode} mode), got "
+                             f"{a.size}")
+        u = float(a[0])
+        du = float(a[1]) if n == 2 else 0.0
+        if not (math.isfinite(u) and math.isfinite(du)):
+            raise ValueError(f"action: must be finite, got {a.tolist()}")
+        L = self.torque_limit
+        if L is not None:
+            u = L if u > L else -L if u < -L else u
+            if n == 2:
+                lo, hi = (-L - u) / self.period, (L - u) / self.period
+                du = hi if du > hi else lo if du < lo else du
+        return u, du
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise RuntimeError("Walk2DEnv.step: call reset() first (or after the episode end)")
+        u, du = self._action(action)
+        n_x = self._n_x
+        xs = self._xs
+        hub_before, work_before = self._hub_x, float(xs[-1])
+        impacts = 0
+        if self._stop is None:
+            # the control sample (ControlSampler.sample): u from the sample on, ramping by du
+            xs[n_x] = u
+            self._du[0] = du
+            self._ctrl.advance()
+            self._impact_flag = False
+            impacts = self._advance()
+        self.n_steps += 1
+        hub_x = self._hub_x
+        dx, dw = hub_x - hub_before, float(xs[-1]) - work_before
+        reward = (dx - self.energy_weight * dw / self._mg) / self.reward_scale
+        stop = self._stop
+        terminated = stop is not None and stop.status in (Status.FELL, Status.STALLED)
+        truncated = stop is not None and not terminated
+        if terminated:
+            reward -= self.fall_penalty
+        if not (terminated or truncated) and self.max_episode_steps is not None \
+                and self.n_steps >= self.max_episode_steps:
+            truncated = True
+        info: dict[str, Any] = {"t": self.t, "impact": impacts > 0, "steps": self.steps}
+        if terminated or truncated:
+            self._ready = False
+            info["walk"] = self.summary()
+        return self._obs(), reward, terminated, truncated, info
+
+    def _advance(self) -> int:
+        """Integrate from the sample to the next sample (or the end of the walk), as
+        :func:`rimless.sim.simulator.run` does.  Returns the number of touchdowns."""
+        system, n_x = self.system, self._n_x
+        xs, xs_next, h_buf = self._xs, self._xs_next, self._h
+        impacts = 0
+        while True:
+            t = self.t
+            t_next = min(self._ctrl.next_time, self._redraw.next_time, self._t_stop)
+            h = t_next - t
+            h_buf[0] = h
+            self._run()
+            g_next = float(self._g[0])
+            g_now = self._g_now
+            fired = False
+            if g_now > 0.0 and g_next <= 0.0 and self._exact:
+                s_ev = brentq(self._guard_at, 0.0, h, xtol=1e-15, rtol=_BRENT_RTOL,
+                               maxiter=200)
+                self._hb[0] = s_ev
+                self._run_b()
+                if abs(self._g_b[0]) > GUARD_TOL:  # the bracket end is the better root
+                    s_ev = h
+                    xs[:] = xs_next
+                else:
+                    xs[:] = self._xs_b
+                self.t = t + s_ev
+                fired = True
+            elif g_next <= 0.0 and g_now > 0.0 and not self._exact:
+                xs[:] = xs_next
+                self.t = t_next
+                fired = True
+            else:
+                xs[:] = xs_next
+                self.t = t_next
+                self._g_now = g_next
+            if fired:
+                rs = system.reset(xs[:n_x].copy(), self._foot)
+                self._foot = rs.foot
+                xs[:n_x] = rs.x
+                self._g_now = float(system.guard(xs[:n_x]))
+                impacts += 1
+                self.steps += 1
+                self._impact_flag = True
+                self._t_impact = self.t
+                if self._resync:
+                    self._ctrl = SampleClock(self.t, self.period)
+                    self._redraw = SampleClock(self.t, self._dt_d)
+                if self._steps_limit is not None and self.steps >= self._steps_limit:
+                    self._hub_x = self._checks_at(xs[:n_x])
+                    self._stop = Stop(Status.OK)
+                    return impacts
+            self._hub_x = self._arrive()
+            if self._stop is not None or self._ctrl.due(self.t):
+                return impacts
+
+    def _guard_at(self, s: float) -> float:
+        """The guard after ``s`` seconds of the current interval (brentq's function)."""
+        self._hb[0] = s
+        self._run_b()
+        return float(self._g_b[0])
+
+    # ------------------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        """The walk so far as ``rimless walk --json`` reports it: status, reason, steps,
+        duration [s], speed [m/s], specific resistance, mean power [W] (the operations of
+        :func:`rimless.metrics.gait_metrics` on the same numbers)."""
+        T = float(self.t - self.t0)
+        speed = float((self._hub_x - self.hub0) / T) if T > 0 else float("nan")
+        power = float((float(self._xs[-1]) - 0.0) / T) if T > 0 else float("nan")
+        stop = self._stop
+        return {"status": "running" if stop is None else stop.status.value,
+                "reason": "" if stop is None else stop.reason, "steps": self.steps,
+                "duration_s": T, "speed_mps": speed,
+                "specific_resistance": specific_resistance(power, self.plant.total_mass,
+                                                           self.plant.g, speed),
+                "mean_power_w": power, "work_j": float(self._xs[-1]),
+                "env_steps": self.n_steps}
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state x = [theta1, theta2, dtheta1, dtheta2] now (a copy)."""
+        return self._xs[:self._n_x].copy()
+
+    @property
+    def sample_time(self) -> float:
+        """The time of the current sample [s] (the next action's)."""
+        return self.t

@@ -105,3 +105,26 @@ def test_sorted_median_and_percentile_are_numpys():
         assert _median_sorted(s) == np.median(x)
         for q in (99, 50, 1, 75.5):
             assert _percentile_sorted(s, q) == np.percentile(x, q)
+
+
+def test_sampler_fast_path_gives_the_walk_of_update():
+    """ControlSampler's sample_into path and the ControlAction path walk to the same bits."""
+    from rimless.control.nmpc import NMPCController
+    from rimless.model import build_model
+    from rimless.sim import simulate
+    from rimless.sim.loop import ControlSampler
+
+    class Plain(NMPCController):  # update overridden: the sampler must call it
+        def update(self, t, x, *, impact=False):
+            return super().update(t, x, impact=impact)
+
+    cfg = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 3,
+                                   "disturbance_std_contact": 1.0, "disturbance_std_hip": 1.0})
+    model = build_model(cfg.model, cfg.robot, cfg.ground)
+    fast, plain = NMPCController(model, cfg.nmpc), Plain(model, cfg.nmpc)
+    assert ControlSampler(fast, t0=0.0, n_u=1)._fast is not None
+    assert ControlSampler(plain, t0=0.0, n_u=1)._fast is None
+    a, b = simulate(cfg, controller=fast), simulate(cfg, controller=plain)
+    for name in ("t", "x", "u", "residual", "sample_t"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.x, simulate_native(cfg).x)

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import os
+import platform
 import re
 import shlex
 import shutil
@@ -49,12 +51,45 @@ __all__ = [
     "cache_dir",
     "compile_functions",
     "compile_library",
+    "cpu_flags",
     "find_compiler",
 ]
 
 #: Flags for every compilation.  No ``-march=native`` (a cache directory may be shared between
 #: machines) and no ``-ffast-math`` (the compiled results must match the VM to 1e-12).
 COMPILE_FLAGS: tuple[str, ...] = ("-O3", "-fPIC", "-shared")
+
+def cpu_flags() -> tuple[str, ...]:
+    """Extra compiler flags for code that must run fast and stay bit-identical to the portable
+    build (the native walk and the NMPC sample the Python path calls).
+
+    On an x86-64 CPU with AVX2 and FMA the code is compiled for them (VEX encoding avoids the
+    SSE/AVX transition stalls around glibc's FMA variants of sin/cos: about 25% off a C/GMRES
+    update) with ``-ffp-contract=off``, so that no multiply-add is fused and the results stay
+    bit-identical to the portable build.  The flags are part of a library's cache key, so a
+    machine without AVX2 never loads such a library.  ``-fno-semantic-interposition`` lets the
+    compiler inline CasADi's small helpers (``casadi_sq``...) that ``-fPIC`` would otherwise
+    call through the PLT.
+    """
+    flags = ["-fno-semantic-interposition"]
+    if _cpu_has("avx2", "fma"):
+        flags += ["-mavx2", "-mfma", "-ffp-contract=off"]
+    return tuple(flags)
+
+
+def _cpu_has(*features: str) -> bool:
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    return all(f in have for f in features)
+    except OSError:
+        pass
+    return False
+
 
 #: Counters for tests and diagnostics: libraries compiled and libraries found in the cache by this
 #: process.
@@ -123,12 +158,18 @@ def _build_library(wrappers: Sequence[ca.Function], compiler: list[str],
     gen = ca.CodeGenerator("rimless_lib", _CODEGEN_OPTIONS)
     for w in wrappers:
         gen.add(w)
-    source = gen.dump() + extra_source
+    return _compile_source(gen.dump() + extra_source, wrappers[0].name(), compiler,
+                           extra_flags)
+
+
+def _compile_source(source: str, name: str, compiler: list[str],
+                    extra_flags: Sequence[str] = ()) -> ctypes.CDLL:
+    """Compile C ``source`` into a shared library cached by its hash (or reuse it); load it."""
     flags = [*COMPILE_FLAGS, *extra_flags]
     key = hashlib.sha256("\0".join([source, *compiler, *flags]).encode()).hexdigest()
     directory = cache_dir()
     directory.mkdir(parents=True, exist_ok=True)
-    target = directory / f"{wrappers[0].name()[:40]}_{key[:24]}.so"
+    target = directory / f"{name[:40]}_{key[:24]}.so"
     if target.exists():
         CACHE_STATS["cache_hits"] += 1
     else:
@@ -148,6 +189,40 @@ def _build_library(wrappers: Sequence[ca.Function], compiler: list[str],
     return ctypes.CDLL(str(target))
 
 
+# One call through a zero-argument-like trampoline: ctypes converts one pointer instead of five
+# arguments (about 0.15 us less per call, a tenth of a C/GMRES update).
+_TRAMPOLINE = """
+typedef int (*rl_fn)(const double **, double **, long long int *, double *, int);
+typedef struct { rl_fn f; const double **arg; double **res; long long int *iw; double *w;
+                 long long int mem; } rl_binding;
+int rl_call(const rl_binding *b) { return b->f(b->arg, b->res, b->iw, b->w, (int)b->mem); }
+"""
+
+
+class _Binding(ctypes.Structure):
+    _fields_ = [("f", ctypes.c_void_p), ("arg", ctypes.c_void_p), ("res", ctypes.c_void_p),
+                ("iw", ctypes.c_void_p), ("w", ctypes.c_void_p), ("mem", ctypes.c_longlong)]
+
+
+_TRAMPOLINE_LIB: list[Any] = []
+
+
+def _trampoline() -> Any:
+    """``rl_call`` of the trampoline library (compiled once, cached), or None."""
+    if not _TRAMPOLINE_LIB:
+        fn = None
+        compiler, _ = find_compiler()
+        if compiler is not None:
+            try:
+                fn = _compile_source(_TRAMPOLINE, "rimless_trampoline", compiler).rl_call
+                fn.restype = ctypes.c_int
+                fn.argtypes = None
+            except (OSError, RuntimeError):
+                fn = None
+        _TRAMPOLINE_LIB.append(fn)
+    return _TRAMPOLINE_LIB[0]
+
+
 class CompiledFunction:
     """A CasADi Function evaluated by compiled C code (or by the CasADi VM as a fallback).
 
@@ -157,6 +232,9 @@ class CompiledFunction:
         The function; any sparsity, any number of inputs and outputs.
     compile : bool, default True
         Compile when a compiler exists.  ``False`` always uses the VM, without a warning.
+    extra_flags : sequence of str
+        Compiler flags after :data:`COMPILE_FLAGS` (e.g. :func:`cpu_flags`; part of the
+        cache key).
 
     Attributes
     ----------
@@ -177,6 +255,7 @@ class CompiledFunction:
     """
 
     def __init__(self, fn: ca.Function, *, compile: bool = True,
+                 extra_flags: Sequence[str] = (),
                  _library: ctypes.CDLL | None = None, _symbol: str | None = None,
                  _try_compile: bool = True) -> None:
         if not isinstance(fn, ca.Function):
@@ -184,6 +263,7 @@ class CompiledFunction:
         self.fn = fn
         self.name = fn.name()
         self._compile_requested = compile
+        self._extra_flags = tuple(extra_flags)
         self._c_name = _symbol or _c_name_default(fn)
         self.shape_in = [tuple(fn.size_in(i)) for i in range(fn.n_in())]
         self.shape_out = [tuple(fn.size_out(i)) for i in range(fn.n_out())]
@@ -199,7 +279,8 @@ class CompiledFunction:
                 _warn_fallback(reason)
             else:
                 try:
-                    self._bind(_build_library([self._dense], compiler))
+                    self._bind(_build_library([self._dense], compiler,
+                                              extra_flags=self._extra_flags))
                 except (OSError, RuntimeError) as e:
                     _warn_fallback(str(e))
 
@@ -236,6 +317,7 @@ class CompiledFunction:
         new = object.__new__(CompiledFunction)
         new.fn, new.name, new._dense = self.fn, self.name, self._dense
         new._compile_requested, new._c_name = self._compile_requested, self._c_name
+        new._extra_flags = self._extra_flags
         new.shape_in, new.shape_out = self.shape_in, self.shape_out
         new.inputs = [np.zeros_like(b) for b in self.inputs]
         new.outputs = [np.zeros_like(b) for b in self.outputs]
@@ -245,7 +327,7 @@ class CompiledFunction:
         return new
 
     def __reduce__(self) -> tuple[Any, ...]:
-        return (_rebuild, (self.fn.serialize(), self._compile_requested))
+        return (_rebuild, (self.fn.serialize(), self._compile_requested, self._extra_flags))
 
     def __del__(self) -> None:
         release = getattr(self, "_release", None)
@@ -301,6 +383,15 @@ class CompiledFunction:
         arg = (ctypes.c_void_p * len(self._arg))(*(b.ctypes.data for b in inputs))
         res = (ctypes.c_void_p * len(self._res))(*(b.ctypes.data for b in outputs))
         cfun, iw, w, mem = self._cfun, self._iw, self._w, self._mem
+        call = _trampoline()
+        if call is not None:
+            binding = _Binding(ctypes.cast(cfun, ctypes.c_void_p).value, ctypes.addressof(arg),
+                               ctypes.addressof(res), ctypes.addressof(iw),
+                               ctypes.addressof(w), mem)
+            run_fast = functools.partial(call, ctypes.byref(binding))
+            # the buffers, pointer arrays, work arrays and this library stay alive with it
+            run_fast.keepalive = (bufs, arg, res, iw, w, binding, self._lib)  # type: ignore
+            return run_fast
 
         def run(keepalive: list[np.ndarray] = bufs) -> Any:  # noqa: B006 - holds the buffers
             return cfun(arg, res, iw, w, mem)
@@ -337,8 +428,10 @@ def _c_name_default(fn: ca.Function) -> str:
     return _c_name(f"rl_{fn.name()}")
 
 
-def _rebuild(serialized: str, compile: bool) -> CompiledFunction:
-    return CompiledFunction(ca.Function.deserialize(serialized), compile=compile)
+def _rebuild(serialized: str, compile: bool, extra_flags: Sequence[str] = ()
+             ) -> CompiledFunction:
+    return CompiledFunction(ca.Function.deserialize(serialized), compile=compile,
+                            extra_flags=extra_flags)
 
 
 def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "",

@@ -81,7 +81,9 @@ class Controller(Protocol):
 
     # Optional: ``native_spec(self) -> NativeSpec``, after reset().  Controllers that have it
     # run in the native walk; ``divergence_residual`` (float) makes a sample whose residual
-    # exceeds it end the walk as "solver_diverged".
+    # exceeds it end the walk as "solver_diverged".  ``sample_into(self) -> (fn, u, du) | None``:
+    # a fast path for the sampled loop, ``fn(t, x, impact) -> (residual, update_s)`` doing what
+    # update() does but writing the input and its rate into the arrays ``u`` and ``du``.
 
 
 def native_sample_function(name: str, x: ca.SX, u: ca.SX) -> ca.Function:

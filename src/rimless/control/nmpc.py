@@ -40,7 +40,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from rimless.codegen import CompiledFunction
+from rimless.codegen import CompiledFunction, cpu_flags
 from rimless.control.base import (
     SAMPLE_INPUTS,
     SAMPLE_OUTPUTS,
@@ -135,6 +135,8 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
 # run-time parameters).  A controller gets a clone of the solver (its own state on the shared
 # compiled code) and the shared compiled sample function, so a sweep builds the code once per
 # process.
+_clock = time.perf_counter
+
 _PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
 _MAX_PROTOTYPES = 32
 
@@ -148,7 +150,8 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
         solver = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
                               settings=solver_settings(params), compile=compile)
         fn = sample_function(solver, params, apply)
-        hit = (solver, fn, CompiledFunction(fn, compile=compile))
+        # compiled as the native walk compiles it (cpu_flags: same numbers, faster code)
+        hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=cpu_flags()))
         if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
             _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
         _PROTOTYPES[key] = hit
@@ -257,16 +260,37 @@ class NMPCController:
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         """One control sample at ``t`` (:func:`sample_function`); ``impact`` needs no special
         handling (the continuation simply continues from the post-impact state)."""
-        start = time.perf_counter()
+        start = _clock()
         self._t[0] = t - self._t0
         self._x[:] = x
-        self._impact[0] = float(impact)
+        self._impact[0] = impact
         if self._runs[self._k]():
             raise RuntimeError("NMPCController.update: the compiled sample failed")
         self._k ^= 1
-        elapsed = time.perf_counter() - start
+        elapsed = _clock() - start
         return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=float(self._res[0]),
                              update_s=elapsed)
+
+    def _update_into(self, t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
+        start = _clock()
+        self._t[0] = t - self._t0
+        self._x[:] = x
+        self._impact[0] = impact
+        if self._runs[self._k]():
+            raise RuntimeError("NMPCController.update: the compiled sample failed")
+        self._k ^= 1
+        elapsed = _clock() - start
+        return self._res.item(), elapsed
+
+    def sample_into(self) -> tuple[Any, np.ndarray, np.ndarray] | None:
+        """The sampled loop's fast path (:class:`rimless.sim.loop.ControlSampler`):
+        ``(fn, u, du)``, where ``fn(t, x, impact) -> (residual, update_s)`` is :meth:`update`
+        without its :class:`ControlAction`, writing the plant input and its rate into ``u`` and
+        ``du`` (this controller's buffers, overwritten by the next sample).  None when
+        :meth:`update` is overridden (a subclass, or a wrapper set on the instance)."""
+        if type(self).update is not NMPCController.update or "update" in vars(self):
+            return None
+        return self._update_into, self._u, self._du
 
     def native_spec(self) -> NativeSpec:
         """The generated sample and the memory after :meth:`reset`, for the native walk."""

@@ -27,7 +27,6 @@ import ctypes
 import dataclasses
 import math
 import os
-import platform
 import threading
 import time
 from collections import OrderedDict
@@ -38,7 +37,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from rimless.codegen import compile_library, find_compiler
+from rimless.codegen import compile_library, cpu_flags, find_compiler
 from rimless.control import make_controller
 from rimless.hybrid import WalkerHybridSystem
 from rimless.metrics import specific_resistance
@@ -76,34 +75,9 @@ _FIRST_DRAW = 4096
 
 
 def native_flags() -> tuple[str, ...]:
-    """Extra compiler flags of the native library.
-
-    On an x86-64 CPU with AVX2 and FMA the code is compiled for them (VEX encoding avoids the
-    SSE/AVX transition stalls around glibc's FMA variants of sin/cos: about 25% off a C/GMRES
-    update) with ``-ffp-contract=off``, so that no multiply-add is fused and the results stay
-    bit-identical to the portable build the Python path uses.  The flags are part of the cache
-    key, so a machine without AVX2 never loads such a library.  ``-fno-semantic-interposition``
-    lets the compiler inline CasADi's small helpers (``casadi_sq``...) that ``-fPIC`` would
-    otherwise call through the PLT.
-    """
-    flags = ["-fno-semantic-interposition"]
-    if _cpu_has("avx2", "fma"):
-        flags += ["-mavx2", "-mfma", "-ffp-contract=off"]
-    return tuple(flags)
-
-
-def _cpu_has(*features: str) -> bool:
-    if platform.machine().lower() not in ("x86_64", "amd64"):
-        return False
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("flags"):
-                    have = set(line.split(":", 1)[1].split())
-                    return all(f in have for f in features)
-    except OSError:
-        pass
-    return False
+    """Extra compiler flags of the native library (:func:`rimless.codegen.cpu_flags`: AVX2 and
+    FMA encoding without contraction where the CPU has them, bit-identical results)."""
+    return cpu_flags()
 
 
 class NativeUnsupportedError(ValueError):

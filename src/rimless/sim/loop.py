@@ -88,6 +88,10 @@ class ControlSampler:
         self.times: list[float] = []
         self.update_s: list[float] = []
         self.residual: list[float] = []
+        # the controller's fast path (optional ``sample_into()``): the same sample without a
+        # ControlAction, its input written into the controller's buffers
+        fast = getattr(controller, "sample_into", None)
+        self._fast = fast() if callable(fast) else None
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
         self.controller.reset(t0, np.array(x0, float))
@@ -106,6 +110,8 @@ class ControlSampler:
 
     def sample(self, t: float, x: np.ndarray) -> Stop | None:
         """Ask the controller at the sample ``t``; a :class:`Stop` when the walk must end."""
+        if self._fast is not None:
+            return self._sample_fast(t, x)
         try:
             act = self.controller.update(t, x, impact=self.impact_pending)
         except Exception as e:  # a controller that cannot produce an input
@@ -123,6 +129,29 @@ class ControlSampler:
                         diverged_detail(res, self.limit))
         self.u, self.du = u, du
         self.clock.advance()
+        return None
+
+    def _sample_fast(self, t: float, x: np.ndarray) -> Stop | None:
+        """:meth:`sample` through the controller's ``sample_into`` (same rules, same order)."""
+        fn, u_buf, du_buf = self._fast
+        try:
+            res, upd = fn(t, x, self.impact_pending)
+        except Exception as e:  # a controller that cannot produce an input
+            self._log(t, math.nan, math.nan)
+            return Stop(Status.SOLVER_DIVERGED, DIVERGED_RAISED, f"{type(e).__name__}: {e}")
+        self.impact_pending = False
+        self.times.append(t)
+        self.update_s.append(upd)
+        self.residual.append(res)
+        isfinite = math.isfinite
+        for v in (*u_buf.tolist(), *du_buf.tolist()):
+            if not isfinite(v):
+                return Stop(Status.SOLVER_DIVERGED, DIVERGED_NON_FINITE)
+        if res > self.limit:
+            return Stop(Status.SOLVER_DIVERGED, DIVERGED_RESIDUAL,
+                        diverged_detail(res, self.limit))
+        self.u, self.du = u_buf.copy(), du_buf.copy()
+        self.clock.k += 1
         return None
 
     def _log(self, t: float, update_s: float, residual: float) -> None:

@@ -60,8 +60,8 @@ def check_axes(model: str, axes: tuple[str, str]) -> tuple[int, int]:
 
 
 def default_range(name: str, centre: float) -> tuple[float, float]:
-    """+-0.4 rad about the fixed point for an angle, +-max(1.5, 0.9 |v*|) rad/s for a rate."""
-    span = max(1.5, 0.9 * abs(centre)) if name.startswith("d") else 0.4
+    """+-0.8 rad about the fixed point for an angle, +-max(1.5, 0.9 |v*|) rad/s for a rate."""
+    span = max(1.5, 0.9 * abs(centre)) if name.startswith("d") else 0.8
     return centre - span, centre + span
 
 

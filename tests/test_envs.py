@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import rimless.envs  # noqa: F401  (registers the environments)
-from rimless.envs.policies import controller_policy
+from rimless.envs.policies import OZCBatchPolicy, controller_policy
 from rimless.envs.walk2d import Walk2DEnv
 from rimless.params import ParameterError, make_config
 from rimless.sim import disturbance_sequence, simulate
@@ -137,3 +137,77 @@ def test_a_fall_terminates_and_a_step_limit_truncates():
     assert ends == [(False, False)] * 6 + [(False, True)]
     summary = env.summary()
     assert summary["env_steps"] == 7 and summary["duration_s"] == pytest.approx(0.035)
+
+
+# ------------------------------------------------------------------------- vector environment
+def test_vector_walks_equal_the_single_environment(monkeypatch):
+    """Walk i of the vector env is the single env's walk of seed s + i, to the last bit, also
+    after the disturbance rows drawn first run out (a small first draw here)."""
+    import rimless.envs.vec2d as vec2d
+
+    monkeypatch.setattr(vec2d, "_FIRST_DRAW", 16)
+    n, seed = 3, 40
+    venv = vec2d.Walk2DVectorEnv(n, sigma=SIGMA, observe_impact=True,
+                                 observe_time_since_impact=True)
+    env = Walk2DEnv(sigma=SIGMA, observe_impact=True, observe_time_since_impact=True)
+    ozc = OZCBatchPolicy(venv, n)
+    rng = np.random.default_rng(0)
+    obs, _ = venv.reset(seed=seed)
+    log, ended = [obs], np.zeros(n, bool)
+    actions = []
+    while not ended.all():
+        a = ozc(obs) + rng.uniform(-1.0, 1.0, (n, 1))
+        actions.append(a)
+        obs, r, term, trunc, info = venv.step(a)
+        log.append((obs, r, term, trunc, info))
+        ended |= term | trunc
+        assert len(actions) < 4000
+    for i in range(n):
+        o, _ = env.reset(seed=seed + i)
+        assert np.array_equal(o, log[0][i])
+        for k, a in enumerate(actions):
+            o, r, term, trunc, inf = env.step(a[i])
+            vo, vr, vt, vtr, vinfo = log[k + 1]
+            assert np.array_equal(o, vo[i]) and r == vr[i]
+            assert (term, trunc) == (vt[i], vtr[i])
+            if term or trunc:
+                assert vinfo["_walk"][i]
+                for key in ("specific_resistance", "speed_mps", "duration_s", "steps"):
+                    assert inf["walk"][key] == vinfo["walk"][key][i]
+                break
+
+
+def test_vector_nmpc_walks_as_rimless_walk_and_autoresets():
+    n, seed = 2, 8
+    venv = gym.make_vec("rimless/Walk2D-v0", num_envs=n, vectorization_mode="vector_entry_point",
+                        overrides={"controller": "nmpc"}, sigma=SIGMA, action_mode="ramp",
+                        torque_limit=None)
+    pols = [controller_policy(venv, "nmpc") for _ in range(n)]
+    obs, info = venv.reset(seed=seed)
+    for i, p in enumerate(pols):
+        p.reset(obs[i], {"t": 0.0})
+    done = np.zeros(n, bool)
+    walks = {}
+    while not done.all():
+        a = np.array([p(o, {"t": t, "impact": False}) for p, o, t in zip(pols, obs, info["t"],
+                                                                          strict=True)])
+        obs, r, term, trunc, info = venv.step(a)
+        for i in np.flatnonzero((term | trunc) & ~done):
+            walks[i] = info["walk"]["specific_resistance"][i]
+        done |= term | trunc
+        if not done.all():
+            continue
+        # the next step resets the walks that ended in this one: reward 0, a fresh start
+        last = term | trunc
+        obs2, r2, t2, tr2, info2 = venv.step(a)
+        assert np.all(r2[last] == 0.0) and not (t2 | tr2)[last].any()
+        assert np.all(info2["t"][last] == 0.0) and np.all(info2["steps"][last] == 0)
+    for i in range(n):
+        cfg = make_config("paper-2d", {"controller": "nmpc", "seed": seed + i,
+                                       "disturbance_std_contact": SIGMA,
+                                       "disturbance_std_hip": SIGMA})
+        assert walks[i] == simulate(cfg).summary()["specific_resistance"]
+    # the seeds of later episodes come from each walk's generator, as in Walk2DEnv.reset()
+    env = Walk2DEnv(sigma=SIGMA)
+    env.reset(seed=seed + 1)
+    assert env.reset()[1]["disturbance_seed"] == venv.unwrapped.disturbance_seeds[1]

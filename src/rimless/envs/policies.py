@@ -26,12 +26,14 @@ import json
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from rimless.control import make_controller
 from rimless.params import ParameterError
 
-__all__ = ["ControllerPolicy", "LinearPolicy", "MLPPolicy", "controller_policy", "load_policy"]
+__all__ = ["ControllerPolicy", "LinearPolicy", "MLPPolicy", "OZCBatchPolicy", "controller_policy",
+           "load_policy"]
 
 
 class ControllerPolicy:
@@ -200,3 +202,35 @@ def load_policy(path: str | Path) -> LinearPolicy:
         return MLPPolicy(d["params"], n_obs=d["n_obs"], hidden=d["hidden"],
                          torque_limit=d["torque_limit"])
     raise ParameterError(f"{path}: unknown policy kind {kind!r} (linear, mlp)")
+
+
+class OZCBatchPolicy:
+    """Output-zeroing control (the controller's own law, eqs 27-32) for a batch of
+    observations in one compiled call: the policy of ``n`` walks of the vector environment.
+    Row ``i`` of its action is the action :class:`ControllerPolicy` gives for observation ``i``
+    (the same generated law)."""
+
+    def __init__(self, env: Any, n: int, overrides: dict[str, Any] | None = None) -> None:
+        from rimless.codegen import CompiledFunction
+        from rimless.control.ozc import ozc_law
+
+        env = getattr(env, "unwrapped", env)
+        cfg = env.config.replace(**(overrides or {}))
+        if abs(cfg.ozc.dt - env.period) > 1e-15:
+            raise ParameterError(f"controller 'ozc': its period {cfg.ozc.dt:g} s is not the "
+                                 f"environment's step {env.period:g} s")
+        law = ozc_law(env.controller_model, cfg.ozc)
+        x = ca.SX.sym("x", 4, n)
+        self._fn = CompiledFunction(ca.Function("ozc_batch", [x], [law.map(n)(x)]))
+        self.n = n
+        self.ramp = env.action_mode == "ramp"
+
+    def reset(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> None:
+        pass
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
+        x = np.ascontiguousarray(np.asarray(obs, float)[:, :4])
+        u = self._fn.call_into((x.reshape(-1),))[0]  # column-major (4, n): row i is walk i
+        out = np.zeros((self.n, 2 if self.ramp else 1))
+        out[:, 0] = u
+        return out

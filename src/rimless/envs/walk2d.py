@@ -71,7 +71,7 @@ from rimless.sim.loop import SampleClock
 from rimless.sim.simulator import GUARD_TOL, disturbance_rows
 from rimless.status import COMPLETED, NOT_FINITE, OUT_OF_TIME, WALKER_RULES, Status, Stop
 
-__all__ = ["REWARDS", "Walk2DEnv", "env_config"]
+__all__ = ["REWARDS", "Walk2DEnv", "env_config", "walk_summary"]
 
 REWARDS = ("progress_energy", "progress")
 ACTION_MODES = ("hold", "ramp")
@@ -89,6 +89,22 @@ def env_config(preset: str = "paper-2d", config: Config | None = None,
         cfg = cfg.replace(**{"sim.disturbance_std_contact": float(sigma),
                              "sim.disturbance_std_hip": float(sigma)})
     return cfg
+
+
+def walk_summary(*, t: float, t0: float, hub_x: float, hub0: float, work: float, steps: int,
+                 status: Status | None, reason: str, env_steps: int, total_mass: float,
+                 g: float) -> dict[str, Any]:
+    """A walk's summary as ``rimless walk --json`` reports it: status ("running" before the
+    end), reason, steps, duration [s], speed [m/s], specific resistance, mean power [W], work
+    [J] and environment steps, by the operations of :func:`rimless.metrics.gait_metrics` on
+    the same numbers."""
+    T = float(t - t0)
+    speed = float((hub_x - hub0) / T) if T > 0 else float("nan")
+    power = float((work - 0.0) / T) if T > 0 else float("nan")
+    return {"status": "running" if status is None else Status(status).value, "reason": reason,
+            "steps": int(steps), "duration_s": T, "speed_mps": speed,
+            "specific_resistance": specific_resistance(power, total_mass, g, speed),
+            "mean_power_w": power, "work_j": float(work), "env_steps": int(env_steps)}
 
 
 def _box(low: list[float], high: list[float]) -> spaces.Box:
@@ -237,7 +253,6 @@ class Walk2DEnv(gym.Env):
             raise ParameterError(f"options.x0: expected {self._n_x} values, got {x0.shape}")
         self.disturbance_seed = dseed
         self._dist = self._draw(min(self._n_dist, _FIRST_DRAW))
-        self._full = self._n_dist <= _FIRST_DRAW
         self._xs[:] = 0.0
         self._xs[:self._n_x] = x0
         self._du[:] = 0.0
@@ -415,20 +430,13 @@ class Walk2DEnv(gym.Env):
 
     # ------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
-        """The walk so far as ``rimless walk --json`` reports it: status, reason, steps,
-        duration [s], speed [m/s], specific resistance, mean power [W] (the operations of
-        :func:`rimless.metrics.gait_metrics` on the same numbers)."""
-        T = float(self.t - self.t0)
-        speed = float((self._hub_x - self.hub0) / T) if T > 0 else float("nan")
-        power = float((float(self._xs[-1]) - 0.0) / T) if T > 0 else float("nan")
+        """The walk so far as ``rimless walk --json`` reports it (:func:`walk_summary`)."""
         stop = self._stop
-        return {"status": "running" if stop is None else stop.status.value,
-                "reason": "" if stop is None else stop.reason, "steps": self.steps,
-                "duration_s": T, "speed_mps": speed,
-                "specific_resistance": specific_resistance(power, self.plant.total_mass,
-                                                           self.plant.g, speed),
-                "mean_power_w": power, "work_j": float(self._xs[-1]),
-                "env_steps": self.n_steps}
+        return walk_summary(t=self.t, t0=self.t0, hub_x=self._hub_x, hub0=self.hub0,
+                            work=float(self._xs[-1]), steps=self.steps,
+                            status=None if stop is None else stop.status,
+                            reason="" if stop is None else stop.reason, env_steps=self.n_steps,
+                            total_mass=self.plant.total_mass, g=self.plant.g)
 
     @property
     def state(self) -> np.ndarray:

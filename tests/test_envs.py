@@ -211,3 +211,34 @@ def test_vector_nmpc_walks_as_rimless_walk_and_autoresets():
     env = Walk2DEnv(sigma=SIGMA)
     env.reset(seed=seed + 1)
     assert env.reset()[1]["disturbance_seed"] == venv.unwrapped.disturbance_seeds[1]
+
+
+# ------------------------------------------------------------------------- learned baseline
+def test_cmaes_training_is_reproducible_and_improves_the_start():
+    from rimless.envs.baseline import evaluate, train_cmaes, walk_cost
+    from rimless.envs.policies import LinearPolicy
+
+    kw = dict(seeds=[5000, 5001], generations=3, popsize=6, sigma0=0.5, seed=3)
+    a, b = train_cmaes(**kw), train_cmaes(**kw)
+    assert np.array_equal(a.policy.params, b.policy.params) and a.best_cost == b.best_cost
+    start = LinearPolicy(np.array([0.0, 0.0, -1.0, 0.0, -1.0]))
+    cost0 = np.mean([walk_cost(w["specific_resistance"], w["speed_mps"], w["duration_s"],
+                               w["status"] == "ok") for w in evaluate(start, [5000, 5001])])
+    assert a.best_cost < cost0
+    # the vector environment's training walks are the single environment's
+    walks = evaluate(a.policy, [5000, 5001])
+    cost = np.mean([walk_cost(w["specific_resistance"], w["speed_mps"], w["duration_s"],
+                              w["status"] == "ok") for w in walks])
+    assert cost == pytest.approx(a.best_cost, abs=1e-12)
+
+
+def test_saved_policy_round_trips(tmp_path):
+    from rimless.envs.policies import MLPPolicy, load_policy
+
+    rng = np.random.default_rng(1)
+    p = MLPPolicy(rng.normal(size=MLPPolicy.n_params(4, 3)), hidden=3)
+    p.save(tmp_path / "p.json", note="test")
+    q = load_policy(tmp_path / "p.json")
+    obs = rng.normal(size=(5, 4))
+    assert np.array_equal(p.action_batch(obs), q.action_batch(obs))
+    assert np.all(np.abs(q.action_batch(obs * 100)) <= 10.0)

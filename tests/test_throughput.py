@@ -128,3 +128,42 @@ def test_sampler_fast_path_gives_the_walk_of_update():
     for name in ("t", "x", "u", "residual", "sample_t"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     np.testing.assert_array_equal(a.x, simulate_native(cfg).x)
+
+
+# ------------------------------------------------------------------------------ protocol
+def test_fast_json_path_reads_and_writes_floats_exactly():
+    from rimless.server.protocol import _fast_loads, encode, parse_json
+
+    rng = np.random.default_rng(1)
+    bits = rng.integers(0, 2**63, 4000, dtype=np.uint64) | (rng.integers(0, 2, 4000,
+                                                                         dtype=np.uint64) << 63)
+    xs = [float(v) for v in bits.view(np.float64) if math.isfinite(v)]
+    xs += [0.0, -0.0, 5e-324, 1.7976931348623157e308, 1e-5, 1e20, 0.1]
+    for chunk in range(0, len(xs), 7):
+        state = xs[chunk:chunk + 7]
+        line = encode({"ok": True, "op": "step", "u": state, "residual": state[0]})[:-1]
+        fast = _fast_loads(line)
+        assert fast is not None and fast["u"] == state
+        assert all(math.copysign(1, a) == math.copysign(1, b)
+                   for a, b in zip(fast["u"], state, strict=True))
+        assert parse_json(line) == fast
+
+
+@pytest.mark.parametrize("line", [
+    b'{"op":"step","t":0,"t":1,"state":[0,0,0,0]}',            # duplicate key
+    b'{"op":"step","\\u006fp":"step","t":0,"state":[0,0,0,0]}',  # duplicate by an escape
+    b'{"op":"step","t":1e999,"state":[0,0,0,0]}',              # overflows a float64
+    b'{"op":"step","t":0,"state":[NaN,0,0,0]}',
+    b'{"op":"step","t":9223372036854775808,"state":[0,0,0,0]}',  # beyond 64 bits
+    b'{"op":"step","t":-123456789012345678901234567890,"state":[0,0,0,0]}',
+    b'{"op":"step","t":0,"state":[0,0,0,0],"id":"a\\"b"}',
+    b'{"op":"st\xffep","t":0}',                                  # not UTF-8
+])
+def test_fast_json_path_leaves_every_strict_rule_to_the_strict_parser(line):
+    from rimless.server.protocol import ProtocolError, _fast_loads, decode_line
+
+    assert _fast_loads(line) is None
+    try:
+        decode_line(line)
+    except ProtocolError as e:
+        assert e.code == "bad_json" or "a\"b" in str(line)

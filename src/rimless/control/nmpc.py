@@ -218,6 +218,9 @@ class NMPCController:
         self.n_u = 1
         self.divergence_residual = params.divergence_residual
         self.solver, self._sample_sx, sample = _prototype(model, params, apply, compile)
+        # its own buffers and work arrays on the shared library: controllers may update
+        # concurrently (one per connection of the controller service)
+        sample = self._compiled = sample.clone()
         self.ocp = self.solver.ocp
         self.p = ocp_parameters(params)
         dim = self.solver.dim

@@ -6,7 +6,8 @@ of ``hello``, ``reset``, ``step``, ``close``; every reply carries ``ok`` (true o
 line that names the bad field and what is allowed) and, when one field is at fault, ``field``.
 ``docs/protocol.md`` is the reference with a transcript.
 
-Input is data only: JSON is parsed with the standard library, numbers must be finite (``NaN``,
+Input is data only: JSON is parsed with the standard library (flat messages such as ``step`` by
+orjson under the same rules, :func:`parse_json`), numbers must be finite (``NaN``,
 ``Infinity`` and overflowing literals such as ``1e999`` are refused, integers must fit in 64
 bits), duplicate keys are refused, and every op accepts only the fields it documents.  Floats
 are written with ``repr`` (shortest round-trip form), so float64 values cross the wire exactly.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -94,6 +96,58 @@ _DECODER = json.JSONDecoder(parse_constant=_reject_constant, parse_float=_parse_
 _ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 
 
+try:  # a compiled codec for the messages of every control period (optional: same results)
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - orjson is a dependency; stdlib json suffices
+    _orjson = None
+
+#: An integer literal of 19 digits or more (not a fraction's digits, not a float's integer part):
+#: maybe beyond 64 bits, which orjson would read as a float
+_LONG_DIGITS = re.compile(rb"(?<![0-9.])[0-9]{19,}(?![0-9.eE])")
+
+
+def _fast_loads(line: bytes) -> dict[str, Any] | None:
+    """A flat message (an object of numbers, booleans, nulls, plain strings and lists of
+    numbers: every step request and reply) decoded by orjson, or None when this path cannot
+    vouch for the strict rules and :func:`parse_json` must decide.
+
+    orjson itself refuses invalid UTF-8, NaN, Infinity and numbers that overflow a float64;
+    what it does not check is checked here: integers beyond 64 bits (an integer literal of 19
+    digits or more sends the line to the strict parser), and duplicate keys (every quote of the
+    line must be a delimiter of a key or of a string value of the decoded object: a duplicate
+    key, an escaped quote or a string in a list leaves more quotes than that).
+    """
+    if _orjson is None or _LONG_DIGITS.search(line) is not None:
+        return None
+    try:
+        msg = _orjson.loads(line)
+    except _orjson.JSONDecodeError:
+        return None
+    if type(msg) is not dict:
+        return None
+    quotes = 0
+    for v in msg.values():
+        quotes += 2
+        tv = type(v)
+        if tv is float or tv is bool or v is None:
+            continue
+        if tv is int:
+            if -_INT64 <= v <= _INT64:
+                continue
+            return None
+        if tv is str:
+            quotes += 2
+            continue
+        if tv is list:
+            for item in v:
+                ti = type(item)
+                if not (ti is float or (ti is int and -_INT64 <= item <= _INT64)):
+                    return None
+            continue
+        return None
+    return msg if line.count(b'"') == quotes else None
+
+
 def parse_json(line: bytes) -> Any:
     """One line (without its newline) as a JSON value: UTF-8, finite numbers, integers within
     64 bits, unique keys.
@@ -103,6 +157,9 @@ def parse_json(line: bytes) -> Any:
     ProtocolError
         ``bad_json``.
     """
+    msg = _fast_loads(line)
+    if msg is not None:
+        return msg
     try:
         return _DECODER.decode(line.decode("utf-8"))
     except UnicodeDecodeError as e:
@@ -141,8 +198,37 @@ def decode_reply(line: bytes) -> dict[str, Any]:
 
 
 def encode(msg: dict[str, Any]) -> bytes:
-    """One message as a JSON line; non-finite floats are a bug and raise ``ValueError``."""
+    """One message as a JSON line; non-finite floats are a bug and raise ``ValueError``.
+
+    A flat message (numbers, booleans, nulls, strings, lists of those) of finite floats is
+    written by orjson, any other by the standard library; both write a float in its shortest
+    form that reads back to the same float64."""
+    if _orjson is not None and _flat_finite(msg):
+        try:
+            return _orjson.dumps(msg) + b"\n"
+        except (TypeError, _orjson.JSONEncodeError):  # an integer beyond 64 bits...
+            pass
     return _ENCODER.encode(msg).encode() + b"\n"
+
+
+def _flat_finite(msg: dict[str, Any]) -> bool:
+    isfinite = math.isfinite
+    for v in msg.values():
+        tv = type(v)
+        if tv is float:
+            if not isfinite(v):
+                return False
+        elif tv is list:
+            for item in v:
+                ti = type(item)
+                if ti is float:
+                    if not isfinite(item):
+                        return False
+                elif not (ti is int or ti is str or ti is bool or item is None):
+                    return False
+        elif not (tv is str or tv is int or tv is bool or v is None):
+            return False
+    return True
 
 
 def error_reply(err: ProtocolError, op: str | None = None,

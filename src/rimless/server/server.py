@@ -5,12 +5,14 @@ control period (Fig. 12).  This server plays MATLAB's part for any simulator or 
 write a line of JSON to a socket (protocol: :mod:`rimless.server.protocol`, ``docs/protocol.md``).
 
 Each connection owns one controller, built from ``make_config(preset, set)`` exactly as an
-in-process walk builds it, so a walk through the server equals the in-process walk.  Building (and
-for NMPC the first C compilation, cached on disk) runs on one worker thread, so the event loop keeps
-serving the other connections; CasADi model construction is serialised on that thread.  A ``step``
-runs inline on the event loop, which keeps the round trip short for controllers that update in
-microseconds; when the running mean of a connection's update time exceeds :data:`SLOW_UPDATE_S`
-its updates move to a worker pool, so a slow controller (``nmpc-ipopt``) cannot stall the others.
+in-process walk builds it, so a walk through the server equals the in-process walk.  Each
+connection is served by a thread of its own, blocked in ``recv`` until its next request: the
+request wakes that thread directly (no event loop between the socket and the controller, no hop
+to another thread), the controller runs inline and the reply goes out with ``sendall`` on a
+TCP_NODELAY socket.  A slow controller (``nmpc-ipopt``) or a build (for NMPC the first C
+compilation, cached on disk) delays only its own connection; CasADi construction is serialised
+by a lock.  The compiled controllers release the GIL while they compute.  Requests of the step
+op are parsed by a fast path (:func:`rimless.server.protocol.decode_line`) with the same rules.
 
 Safe by default: binds 127.0.0.1; any other address needs a shared token (checked in ``hello``
 with a constant-time comparison, required before ``reset`` and ``step``); lines are limited in
@@ -29,9 +31,10 @@ import logging
 import math
 import signal
 import socket
+import struct
 import sys
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -61,9 +64,6 @@ from rimless.server.protocol import (
 
 log = logging.getLogger("rimless.server")
 
-#: When the running mean of a connection's update time exceeds this [s], its updates move off the
-#: event loop (and come back below half of it).
-SLOW_UPDATE_S = 0.002
 MIN_TOKEN_CHARS = 16
 _SEND_TIMEOUT_S = 10.0
 
@@ -186,11 +186,10 @@ class Session:
         self.model: Any = None
         self.controller: Any = None
         self.started = False
-        self.slow = False
-        self.update_mean = 0.0  # running mean of the update's wall time [s]
         self.messages = 0
+        self._n_u = 0
 
-    async def handle_line(self, line: bytes) -> tuple[dict[str, Any], bool]:
+    def handle_line(self, line: bytes) -> tuple[dict[str, Any], bool]:
         """Reply to one line; the flag says whether to close the connection after it."""
         self.messages += 1
         op = mid = None
@@ -198,7 +197,7 @@ class Session:
             msg = decode_line(line)
             op, mid = msg["op"], message_id(msg)
             req = parse_request(msg)
-            reply, close = await self._dispatch(req)
+            reply, close = self._dispatch(req)
         except ProtocolError as e:
             log.info("%s: %s: %s", self.peer, e.code, e.message)
             return error_reply(e, op if isinstance(op, str) else None, mid), \
@@ -207,19 +206,19 @@ class Session:
             reply["id"] = mid
         return reply, close
 
-    async def _dispatch(self, req: Request) -> tuple[dict[str, Any], bool]:
+    def _dispatch(self, req: Request) -> tuple[dict[str, Any], bool]:
+        if isinstance(req, Step):
+            if not self.authenticated:
+                raise _unauthorized()
+            return self._step(req), False
         if isinstance(req, Hello):
             return self._hello(req), False
         if isinstance(req, Close):
             return {"ok": True, "op": "close"}, True
         if not self.authenticated:
-            raise ProtocolError("unauthorized", "this server needs a token: send "
-                                                "{\"op\": \"hello\", \"token\": ...} first",
-                                "token")
-        if isinstance(req, Reset):
-            return await self._reset(req), False
-        assert isinstance(req, Step)
-        return await self._step(req), False
+            raise _unauthorized()
+        assert isinstance(req, Reset)
+        return self._reset(req), False
 
     def _hello(self, req: Hello) -> dict[str, Any]:
         expected = self.server.settings.token
@@ -233,19 +232,17 @@ class Session:
                 "presets": sorted(PRESETS), "auth": "token" if expected else "none",
                 "max_message_bytes": self.server.settings.max_message_bytes}
 
-    async def _reset(self, req: Reset) -> dict[str, Any]:
-        loop = asyncio.get_running_loop()
+    def _reset(self, req: Reset) -> dict[str, Any]:
         try:
             config = make_config(req.preset, {**req.set, "controller": req.controller})
         except ParameterError as e:
             raise ProtocolError("bad_parameter", str(e), _field_of(str(e))) from None
         if config != self.config or self.controller is None:
             self.config = self.model = self.controller = None
-            self.started = self.slow = False
-            self.update_mean = 0.0
+            self.started = False
             try:
-                model, controller = await loop.run_in_executor(self.server.build_pool, _build,
-                                                               config)
+                with self.server.build_lock:  # CasADi construction, one at a time
+                    model, controller = _build(config)
             except (ParameterError, ValueError) as e:
                 raise ProtocolError("bad_parameter", " ".join(str(e).split()),
                                     _field_of(str(e))) from None
@@ -256,12 +253,13 @@ class Session:
                                                     f"{config.controller!r} failed: "
                                                     f"{type(e).__name__}: {e}") from None
             self.config, self.model, self.controller = config, model, controller
+            self._n_u = int(controller.n_u)
         model, controller = self.model, self.controller
         self.started = False
         if req.state is not None:
             x0 = self._state(req.state)
             try:
-                await loop.run_in_executor(self.server.build_pool, controller.reset, req.t0, x0)
+                controller.reset(req.t0, x0)
             except Exception as e:
                 raise ProtocolError("controller_failed", f"reset: {type(e).__name__}: "
                                                          f"{' '.join(str(e).split())}") from None
@@ -279,29 +277,23 @@ class Session:
                                              f"{len(state)}", "state")
         return np.array(state, float)
 
-    async def _step(self, req: Step) -> dict[str, Any]:
+    def _step(self, req: Step) -> dict[str, Any]:
         if not self.started:
             raise ProtocolError("not_ready", "step: send a 'reset' with a 'state' first")
         x = self._state(req.state)
         controller = self.controller
         try:
-            t_start = time.perf_counter()
-            if self.slow:
-                act = await asyncio.get_running_loop().run_in_executor(
-                    self.server.update_pool, _update, controller, req.t, x, req.impact)
-            else:
-                act = controller.update(req.t, x, impact=req.impact)
-            wall = time.perf_counter() - t_start
-            # A running mean, so that one late update (load, a page fault) does not move a
-            # fast controller off the event loop; hysteresis so that it does not flap.
-            self.update_mean += 0.1 * (wall - self.update_mean)
-            if self.update_mean > SLOW_UPDATE_S:
-                self.slow = True
-            elif self.update_mean < 0.5 * SLOW_UPDATE_S:
-                self.slow = False
-            n_u = controller.n_u
-            u = np.asarray(act.u, float).reshape(n_u).tolist()
-            du = np.asarray(act.du, float).reshape(n_u).tolist()
+            t_start = _clock()
+            act = controller.update(req.t, x, impact=req.impact)
+            wall = _clock() - t_start
+            u, du = act.u, act.du
+            n_u = self._n_u
+            if not (type(u) is np.ndarray and u.shape == (n_u,)):
+                u = np.asarray(u, float).reshape(n_u)
+            if not (type(du) is np.ndarray and du.shape == (n_u,)):
+                du = np.asarray(du, float).reshape(n_u)
+            u = u.astype(float, copy=False).tolist()
+            du = du.astype(float, copy=False).tolist()
         except Exception as e:
             raise ProtocolError("controller_failed", f"update at t={req.t!r}: "
                                                      f"{type(e).__name__}: "
@@ -317,21 +309,78 @@ class Session:
                 "residual": residual, "update_us": float(update_s) * 1e6}
 
 
-def _update(controller: Any, t: float, x: np.ndarray, impact: bool) -> Any:
-    return controller.update(t, x, impact=impact)
+def _unauthorized() -> ProtocolError:
+    return ProtocolError("unauthorized", "this server needs a token: send "
+                                         "{\"op\": \"hello\", \"token\": ...} first", "token")
+
+
+_clock = time.perf_counter
 
 
 # ---------------------------------------------------------------------------------------------
+class _Connection:
+    """A connected socket and the lock that keeps its replies whole."""
+
+    def __init__(self, sock: socket.socket, peer: str) -> None:
+        self.sock = sock
+        self.peer = peer
+        self.lock = threading.Lock()
+        self.closed = False  # set by the server's stop(): nothing more is sent
+
+    def send(self, reply: dict[str, Any]) -> None:
+        data = _encode_reply(reply)
+        with self.lock:
+            if not self.closed:
+                self.sock.sendall(data)
+
+    def close_with(self, reply: dict[str, Any]) -> None:
+        """Send ``reply`` (best effort), then shut the socket down (wakes its thread)."""
+        with self.lock:
+            if self.closed:
+                return
+            self.closed = True
+            with contextlib.suppress(OSError):
+                self.sock.sendall(_encode_reply(reply))
+            with contextlib.suppress(OSError):
+                self.sock.shutdown(socket.SHUT_RDWR)
+
+
+def _encode_reply(reply: dict[str, Any]) -> bytes:
+    try:
+        return encode(reply)
+    except (TypeError, ValueError) as e:  # a reply that is not plain JSON is a bug
+        log.warning("reply to %s not encodable: %s", reply.get("op"), e)
+        return encode(error_reply(ProtocolError(
+            "server_error", f"the reply could not be encoded: {type(e).__name__}: {e}"),
+            reply.get("op")))
+
+
+def _set_timeout(sock: socket.socket, option: int, seconds: float) -> None:
+    """A kernel-side receive or send timeout (the socket stays blocking: one system call per
+    receive, no poll before it)."""
+    sec = int(seconds)
+    usec = max(int(round((seconds - sec) * 1e6)), 1 if sec == 0 else 0)
+    sock.setsockopt(socket.SOL_SOCKET, option, struct.pack("ll", sec, usec))
+
+
 class ControllerServer:
-    """The asyncio server.  ``await start()``, then ``await stop()`` (or :func:`serve`)."""
+    """The server.  ``await start()``, then ``await stop()`` (or :func:`serve`).
+
+    An accept thread takes connections; each connection is served by a thread of its own that
+    blocks in ``recv`` (the request wakes it directly: no event loop, no thread hop), runs the
+    controller inline and replies with ``sendall`` (TCP_NODELAY).  A slow controller only
+    delays its own connection.
+    """
 
     def __init__(self, settings: ServerSettings) -> None:
         self.settings = settings
         self.controllers = available_controllers()
-        self.build_pool = ThreadPoolExecutor(1, thread_name_prefix="rimless-build")
-        self.update_pool = ThreadPoolExecutor(2, thread_name_prefix="rimless-update")
-        self._server: asyncio.Server | None = None
-        self._tasks: set[asyncio.Task] = set()
+        self.build_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._connections: dict[int, _Connection] = {}
+        self._threads: set[threading.Thread] = set()
+        self._listener: socket.socket | None = None
+        self._accept_thread: threading.Thread | None = None
         self._closing = False
         self.address: tuple[str, int] | None = None
 
@@ -341,129 +390,183 @@ class ControllerServer:
         host, port = self.address
         return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
 
+    @property
+    def n_connections(self) -> int:
+        return len(self._connections)
+
     async def start(self) -> None:
         s = self.settings
         try:
-            self._server = await asyncio.start_server(self._connection, s.host, s.port,
-                                                      limit=s.max_message_bytes)
+            infos = socket.getaddrinfo(s.host or None, s.port, type=socket.SOCK_STREAM,
+                                       flags=socket.AI_PASSIVE)
+            family, _, _, _, addr = infos[0]
+            lsock = socket.socket(family, socket.SOCK_STREAM)
+            try:
+                lsock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                lsock.bind(addr)
+                lsock.listen(max(128, s.max_connections))
+            except OSError:
+                lsock.close()
+                raise
         except OSError as e:
             raise ServerConfigError(f"port {s.port}: cannot listen on {s.host!r} "
                                     f"({e.strerror or e})") from None
-        sockname = self._server.sockets[0].getsockname()
+        lsock.settimeout(0.2)  # the accept loop looks at the closing flag this often
+        self._listener = lsock
+        sockname = lsock.getsockname()
         self.address = (sockname[0], sockname[1])
+        self._accept_thread = threading.Thread(target=self._accept_loop, name="rimless-accept",
+                                               daemon=True)
+        self._accept_thread.start()
 
     async def stop(self) -> None:
-        """Stop listening, tell every connection ``shutting_down``, close it, free the pools."""
+        """Stop listening, tell every connection ``shutting_down``, close it, join threads."""
+        await asyncio.get_running_loop().run_in_executor(None, self.stop_sync)
+
+    def stop_sync(self, timeout: float = 5.0) -> None:
         self._closing = True
-        if self._server is not None:
-            self._server.close()
-        for task in list(self._tasks):
-            task.cancel()
-        if self._tasks:
-            await asyncio.wait(list(self._tasks), timeout=5.0)
-        if self._server is not None:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(self._server.wait_closed(), 5.0)
-        self.build_pool.shutdown(wait=False, cancel_futures=True)
-        self.update_pool.shutdown(wait=False, cancel_futures=True)
-
-    async def _send(self, writer: asyncio.StreamWriter, reply: dict[str, Any]) -> None:
-        try:
-            data = encode(reply)
-        except (TypeError, ValueError) as e:  # a reply that is not plain JSON is a bug
-            log.warning("reply to %s not encodable: %s", reply.get("op"), e)
-            data = encode(error_reply(ProtocolError(
-                "server_error", f"the reply could not be encoded: {type(e).__name__}: {e}"),
-                reply.get("op")))
-        writer.write(data)
-        async with asyncio.timeout(_SEND_TIMEOUT_S):
-            await writer.drain()
-
-    async def _connection(self, reader: asyncio.StreamReader,
-                          writer: asyncio.StreamWriter) -> None:
-        # Every exit path returns normally: a task that ends in an exception (even a
-        # cancellation) makes asyncio print a traceback.
-        task = asyncio.current_task()
-        peername = writer.get_extra_info("peername")
-        peer = f"{peername[0]}:{peername[1]}" if isinstance(peername, tuple) else str(peername)
-        sock = writer.get_extra_info("socket")
-        if sock is not None:
+        if self._accept_thread is not None:
+            self._accept_thread.join(timeout)
+        if self._listener is not None:
             with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        if self._closing or len(self._tasks) >= self.settings.max_connections:
+                self._listener.close()
+        with self._lock:
+            conns = list(self._connections.values())
+            threads = list(self._threads)
+        down = error_reply(ProtocolError("shutting_down", "the server is stopping"))
+        for conn in conns:
+            conn.close_with(down)
+        deadline = time.monotonic() + timeout
+        for th in threads:
+            th.join(max(0.0, deadline - time.monotonic()))
+
+    # -- connections ---------------------------------------------------------------------
+    def _accept_loop(self) -> None:
+        assert self._listener is not None
+        while not self._closing:
+            try:
+                sock, addr = self._listener.accept()
+            except TimeoutError:
+                continue
+            except OSError as e:
+                if self._closing:
+                    return
+                log.warning("accept: %s", e)
+                time.sleep(0.05)
+                continue
+            try:
+                self._admit(sock, addr)
+            except Exception as e:  # never the end of the accept loop
+                log.warning("accept: %s: %s", type(e).__name__, e)
+                with contextlib.suppress(OSError):
+                    sock.close()
+
+    def _admit(self, sock: socket.socket, addr: Any) -> None:
+        sock.settimeout(None)
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        peer = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
+        conn = _Connection(sock, peer)
+        with self._lock:
+            refused = self._closing or len(self._connections) >= self.settings.max_connections
+            if not refused:
+                self._connections[id(conn)] = conn
+                th = threading.Thread(target=self._serve, args=(conn,), daemon=True,
+                                      name=f"rimless-conn-{peer}")
+                self._threads.add(th)
+        if refused:
             code = "shutting_down" if self._closing else "busy"
             log.info("%s: refused (%s)", peer, code)
             err = ProtocolError(code, "the server is stopping" if self._closing else
                                 f"the server already has {self.settings.max_connections} "
                                 f"connections; try again later")
-            with contextlib.suppress(Exception):
-                await self._send(writer, error_reply(err))
-            await self._close(writer)
+            with contextlib.suppress(OSError):
+                _set_timeout(sock, socket.SO_SNDTIMEO, _SEND_TIMEOUT_S)
+                sock.sendall(encode(error_reply(err)))
+            _close_socket(sock)
             return
-        assert task is not None
-        self._tasks.add(task)
-        session = Session(self, peer)
+        th.start()
+
+    def _serve(self, conn: _Connection) -> None:
+        # Every exit path returns normally and logs one line.
+        session = Session(self, conn.peer)
         reason = "closed by client"
-        log.info("%s: connected", peer)
+        log.info("%s: connected", conn.peer)
         try:
-            reason = await self._serve_session(session, reader, writer)
-        except asyncio.CancelledError:
-            reason = "server shutting down"
-            with contextlib.suppress(Exception):
-                writer.write(encode(error_reply(ProtocolError("shutting_down",
-                                                              "the server is stopping"))))
+            reason = self._serve_session(session, conn)
         except (ConnectionError, TimeoutError, OSError) as e:
             reason = f"connection lost ({type(e).__name__})"
         except Exception as e:  # a bug: one line, and the other connections go on
             reason = f"server error ({type(e).__name__}: {e})"
-            log.warning("%s: %s", peer, reason)
+            log.warning("%s: %s", conn.peer, reason)
         finally:
-            self._tasks.discard(task)
-            await self._close(writer)
-        log.info("%s: disconnected after %d messages: %s", peer, session.messages, reason)
+            if conn.closed:
+                reason = "server shutting down"
+            with self._lock:
+                self._connections.pop(id(conn), None)
+                self._threads.discard(threading.current_thread())
+            _close_socket(conn.sock)
+        log.info("%s: disconnected after %d messages: %s", conn.peer, session.messages, reason)
 
-    async def _serve_session(self, session: Session, reader: asyncio.StreamReader,
-                             writer: asyncio.StreamWriter) -> str:
+    def _serve_session(self, session: Session, conn: _Connection) -> str:
         s = self.settings
+        sock = conn.sock
+        _set_timeout(sock, socket.SO_RCVTIMEO, s.idle_timeout)
+        _set_timeout(sock, socket.SO_SNDTIMEO, _SEND_TIMEOUT_S)
+        limit = s.max_message_bytes
+        buf = bytearray()
+        recv = sock.recv
         while True:
-            try:
-                async with asyncio.timeout(s.idle_timeout):
-                    line = await reader.readline()
-            except TimeoutError:
-                err = ProtocolError("timeout", f"nothing received for {s.idle_timeout:g} s; "
-                                               f"closing")
-                await self._send(writer, error_reply(err))
-                return "idle timeout"
-            except ValueError:  # the line exceeds the stream limit
-                err = ProtocolError("too_large", f"message longer than {s.max_message_bytes} "
-                                                 f"bytes; closing")
-                log.info("%s: too_large", session.peer)
-                await self._send(writer, error_reply(err))
-                return "message too large"
-            if not line:
-                return "closed by client"
-            if not line.endswith(b"\n"):
-                err = ProtocolError("truncated", "the connection ended inside a message "
-                                                 "(every message ends with a newline)")
-                with contextlib.suppress(Exception):
-                    await self._send(writer, error_reply(err))
-                return "truncated message"
-            body = line[:-1]
+            i = buf.find(b"\n")
+            if i < 0:
+                if len(buf) > limit:
+                    return self._too_large(session, conn)
+                try:
+                    chunk = recv(65536)
+                except BlockingIOError:  # SO_RCVTIMEO: nothing for the idle timeout
+                    if conn.closed:
+                        return "server shutting down"
+                    conn.send(error_reply(ProtocolError(
+                        "timeout", f"nothing received for {s.idle_timeout:g} s; closing")))
+                    return "idle timeout"
+                if not chunk:
+                    if conn.closed:
+                        return "server shutting down"
+                    if buf:
+                        with contextlib.suppress(OSError):
+                            conn.send(error_reply(ProtocolError(
+                                "truncated", "the connection ended inside a message (every "
+                                             "message ends with a newline)")))
+                        return "truncated message"
+                    return "closed by client"
+                buf += chunk
+                continue
+            if i > limit:
+                return self._too_large(session, conn)
+            body = bytes(buf[:i])
+            del buf[:i + 1]
             if body.endswith(b"\r"):
                 body = body[:-1]
             if not body.strip():
                 continue
-            reply, close = await session.handle_line(body)
-            await self._send(writer, reply)
+            reply, close = session.handle_line(body)
+            conn.send(reply)
             if close:
                 return "close" if reply.get("ok") else f"closed after {reply.get('code')}"
 
-    @staticmethod
-    async def _close(writer: asyncio.StreamWriter) -> None:
-        with contextlib.suppress(Exception):
-            writer.close()
-            async with asyncio.timeout(2.0):
-                await writer.wait_closed()
+    def _too_large(self, session: Session, conn: _Connection) -> str:
+        log.info("%s: too_large", session.peer)
+        conn.send(error_reply(ProtocolError(
+            "too_large", f"message longer than {self.settings.max_message_bytes} bytes; "
+                         f"closing")))
+        return "message too large"
+
+
+def _close_socket(sock: socket.socket) -> None:
+    with contextlib.suppress(OSError):
+        sock.shutdown(socket.SHUT_RDWR)
+    with contextlib.suppress(OSError):
+        sock.close()
 
 
 def _log_loop_exception(loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
@@ -488,7 +591,7 @@ async def _main(settings: ServerSettings) -> None:
     try:
         await stop.wait()
     finally:
-        log.info("stopping: closing %d connections", len(server._tasks))
+        log.info("stopping: closing %d connections", server.n_connections)
         await server.stop()
     log.info("stopped")
 

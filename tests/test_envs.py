@@ -242,3 +242,41 @@ def test_saved_policy_round_trips(tmp_path):
     obs = rng.normal(size=(5, 4))
     assert np.array_equal(p.action_batch(obs), q.action_batch(obs))
     assert np.all(np.abs(q.action_batch(obs * 100)) <= 10.0)
+
+
+# ------------------------------------------------------------------------------------- 3D
+def _cfg3d(controller, **over):
+    return make_config("paper-3d", {"controller": controller, "sim.duration": 1.5, **over})
+
+
+def test_walk3d_passes_the_environment_checker_and_renders():
+    env = gym.make("rimless/Walk3D-v0", render_mode="rgb_array", width=64, height=48,
+                   overrides={"sim.duration": 0.2})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        check_env(env.unwrapped)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    assert env.unwrapped.period == 0.005 and env.action_space.high[0] == 10.0
+    env.close()
+
+
+@pytest.mark.parametrize(("controller", "over", "mode", "period"),
+                         [("ozc", {"ozc.dt": 0.005}, "hold", 0.005),
+                          ("nmpc", {"horizon_alpha": 10.0}, "ramp", 0.01)])
+def test_controllers_as_policies_walk_as_rimless_walk3d(controller, over, mode, period):
+    from rimless.envs.walk3d import Walk3DEnv
+    from rimless.sim3d import run_walk3d
+
+    cfg = _cfg3d(controller, **over)
+    ref = run_walk3d(cfg).summary()
+    env = Walk3DEnv(config=cfg, control_period=period, action_mode=mode)
+    info, ret, n, term, trunc = _episode(env, controller_policy(env), 0)
+    walk = info["walk"]
+    assert walk["status"] == ref["status"] == "ok" and trunc
+    assert n == round(1.5 / period)
+    for key in ("specific_resistance", "speed_mps", "duration_s", "steps"):
+        assert walk[key] == ref[key], key
+    with pytest.raises(ParameterError, match="period"):
+        controller_policy(Walk3DEnv(config=cfg, control_period=2 * period, action_mode=mode))

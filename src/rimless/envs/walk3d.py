@@ -1,0 +1,305 @@
+"""``rimless/Walk3D-v0``: the MuJoCo robot of :mod:`rimless.sim3d` as a Gymnasium environment.
+
+One environment step is one control period (``control_period``, default 5 ms: the Walk2D
+step) of the loop of :func:`rimless.sim3d.run_walk3d`, unchanged: at every physics step
+(``mujoco.timestep``, 1 ms) ``mj_step1``, the state estimate
+(:class:`~rimless.sim3d.estimator.StateEstimator`, optionally delayed by
+``mujoco.sensing_delay``), the touchdown bookkeeping and the fall rules
+(:data:`rimless.sim3d.loop.RULES_3D`), then the torque tau = u + du (t + h/2 - t_k) clipped to
++-``mujoco.torque_limit``, ``mj_step2``, and the actuator work |tau * hip velocity| h.  Driven
+by OZC with the same period (:mod:`rimless.envs.policies`) it walks as ``rimless walk3d``.
+
+Spaces: the observation is the estimate the controller sees, ``[theta1, theta2, dtheta1,
+dtheta2]`` [rad, rad/s] (the 2D model's coordinates of the stance spoke), optionally with the
+impact flag and the time since the last touchdown [s]; the action is ``[u1]`` [N m] held, or
+``[u1 [N m], du1 [N m/s]]`` ramped (``action_mode``), bounded by the motor's torque limit
+(10 N m).  Reward as Walk2D's, the progress being the hub's displacement along x [m] and the
+scale the 3D robot's nominal step length.  Terminated when the robot falls (torso or hub on the
+ground, torso below horizontal, roll or yaw beyond their limits, off the terrain) or stalls;
+truncated at ``sim.steps`` touchdowns or after ``sim.duration`` (20 s for ``paper-3d``; each
+episode at most that long), or after ``max_episode_steps``.  ``render_mode="rgb_array"``
+renders the ``follow`` camera.  ``reset(seed=...)`` seeds the generator of the optional initial
+perturbation (``init_noise``); the terrain is the config's (``mujoco.terrain``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from rimless.metrics import specific_resistance
+from rimless.params import Config, ParameterError, make_config
+from rimless.sim.loop import SampleClock
+from rimless.sim3d.builder import build_robot
+from rimless.sim3d.estimator import StateEstimator
+from rimless.sim3d.loop import (
+    PLUS_WINDOW_S,
+    _check_fall,
+    controller_model,
+    initial_state,
+)
+from rimless.status import COMPLETED, ROLLED_BACK, Status, Stop, time_stop
+
+__all__ = ["Walk3DEnv"]
+
+
+def _box(low: list[float], high: list[float]) -> spaces.Box:
+    return spaces.Box(np.array(low, float), np.array(high, float), dtype=np.float64)
+
+
+class Walk3DEnv(gym.Env):
+    """The 3D rimless wheel with a torso in MuJoCo, one control period per step.
+
+    Parameters
+    ----------
+    preset, config, overrides
+        The configuration (default ``paper-3d``: Table V robot, flat ground, 20 s).
+    control_period : float
+        One step [s], a multiple of ``mujoco.timestep`` (default 0.005).
+    action_mode : {"hold", "ramp"}
+    observe_impact, observe_time_since_impact : bool
+    reward, energy_weight, reward_scale, fall_penalty, max_episode_steps
+        As :class:`~rimless.envs.walk2d.Walk2DEnv`.
+    init_noise : float
+        Standard deviation of a Gaussian perturbation of x0 at each reset (0: none).
+    render_mode : None or "rgb_array"
+    width, height : int
+        Size of the rendered image [px].
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, *, preset: str = "paper-3d", config: Config | None = None,
+                 overrides: dict[str, Any] | None = None, control_period: float = 0.005,
+                 action_mode: str = "hold", observe_impact: bool = False,
+                 observe_time_since_impact: bool = False, reward: str = "progress_energy",
+                 energy_weight: float = 1.0, reward_scale: float | None = None,
+                 fall_penalty: float = 0.0, max_episode_steps: int | None = None,
+                 init_noise: float = 0.0, render_mode: str | None = None, width: int = 480,
+                 height: int = 272) -> None:
+        super().__init__()
+        if render_mode not in (None, "rgb_array"):
+            raise ParameterError(f"render_mode: {render_mode!r} is not one of None, "
+                                 f"'rgb_array'")
+        if action_mode not in ("hold", "ramp"):
+            raise ParameterError(f"action_mode: {action_mode!r} is not one of 'hold', 'ramp'")
+        if reward not in ("progress_energy", "progress"):
+            raise ParameterError(f"reward: {reward!r} is not one of 'progress_energy', "
+                                 f"'progress'")
+        cfg = make_config(preset, overrides) if config is None else \
+            config.replace(**(overrides or {}))
+        if cfg.model != "rimless-torso":
+            raise ParameterError(f"model: the 3D robot is the wheel with a torso "
+                                 f"('rimless-torso'), got {cfg.model!r}")
+        if cfg.sim.sample_clock != "free":
+            raise ParameterError("sim.sample_clock: the 3D walk runs the free clock ('free')")
+        self.config = cfg
+        # mujoco after rimless.sim3d (imported above), which picks the offscreen GL backend
+        # before mujoco's first import
+        import mujoco
+
+        self._mj = mujoco
+        self.robot = build_robot(cfg)
+        self.model = self.robot.model
+        self.data = mujoco.MjData(self.model)
+        self.h = h = float(self.model.opt.timestep)
+        self.period = float(control_period)
+        n_sub = self.period / h
+        if not (self.period > 0 and abs(n_sub - round(n_sub)) < 1e-9 and round(n_sub) >= 1):
+            raise ParameterError(f"control_period: must be a positive multiple of "
+                                 f"mujoco.timestep = {h:g} s, got {control_period}")
+        #: the controllers' model: the nominal 2D model on level ground (run_walk3d's)
+        self.controller_model = controller_model(cfg)
+        r, mj = cfg.robot, cfg.mujoco
+        self.torque_limit = float(mj.torque_limit)
+        self.action_mode = action_mode
+        self.observe_impact = bool(observe_impact)
+        self.observe_time = bool(observe_time_since_impact)
+        self.energy_weight = float(energy_weight) if reward == "progress_energy" else 0.0
+        self.total_mass, self.g = float(r.m1) + float(r.m2), float(r.g)
+        self._mg = self.total_mass * self.g
+        step_length = 2.0 * r.l1 * math.sin(0.5 * r.inter_leg_angle)
+        self.reward_scale = float(step_length if reward_scale is None else reward_scale)
+        self.fall_penalty = float(fall_penalty)
+        self.max_episode_steps = max_episode_steps
+        self.init_noise = float(init_noise)
+        self.render_mode = render_mode
+        self._size = (int(height), int(width))
+        self._renderer: Any = None
+        sim = cfg.sim
+        self._t_stop = sim.duration if sim.duration is not None else sim.max_duration
+        self._has_duration = sim.duration is not None
+        self._n_phys = int(round(self._t_stop / h))
+        self._steps_target = sim.steps if sim.duration is None else None
+        self._delay = int(round(mj.sensing_delay / h))
+        self._check_terrain = not self.robot.terrain.is_flat
+        inf, pi = math.inf, math.pi
+        low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
+        if self.observe_impact:
+            low, high = [*low, 0.0], [*high, 1.0]
+        if self.observe_time:
+            low, high = [*low, 0.0], [*high, inf]
+        self.observation_space = _box(low, high)
+        L = self.torque_limit
+        self.action_space = _box([-L], [L]) if action_mode == "hold" else \
+            _box([-L, -2 * L / self.period], [L, 2 * L / self.period])
+        self._ready = False
+
+    # ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        x0 = options.pop("x0", None)
+        if options:
+            raise ParameterError(f"options: unknown key {next(iter(options))!r} (x0)")
+        x0 = self.config.initial_state() if x0 is None else np.array(x0, float).reshape(-1)
+        if self.init_noise > 0:
+            x0 = x0 + self.init_noise * self.np_random.standard_normal(x0.shape)
+        self.x0 = x0
+        initial_state(self.robot, self.data, x0)
+        self._est = StateEstimator(self.robot, stance=0)
+        self._buf: deque = deque(maxlen=self._delay + 1)
+        self._clock = SampleClock(0.0, self.period)
+        self._i = 0
+        self._u = self._du = self._t_k = 0.0
+        self._work = 0.0
+        self._open_t: float | None = None
+        self.steps = 0
+        self.n_steps = 0
+        self._impact_flag = False
+        self._t_impact = 0.0
+        self._stop: Stop | None = None
+        self._hub_x = 0.0
+        self._measure()
+        self.hub0 = self._hub_x
+        self._clock.advance()  # the sample at t = 0 is the first action's
+        self._ready = True
+        return self._obs(), {"t": 0.0, "impact": False}
+
+    def _measure(self) -> None:
+        """run_walk3d's loop body at physics step i up to the control sample: measurement,
+        touchdowns, fall and stop rules."""
+        i, h = self._i, self.h
+        t = i * h
+        if i:
+            self._mj.mj_step1(self.model, self.data)
+        e = self._est.measure(self.data)
+        x = e.x
+        hub_x, hub_y, _ = self.data.xpos[self.robot.wheel_body].tolist()
+        stop = None
+        if e.switched:
+            self.steps += 1  # a touchdown opens (and closes the previous one)
+            self._open_t = t
+            if e.switched > 0:
+                self._t_impact = t
+            else:
+                stop = Stop.of(ROLLED_BACK)
+        elif self._open_t is not None and (e.n_contact <= 1
+                                           or t - self._open_t >= PLUS_WINDOW_S):
+            self._open_t = None
+        if stop is None:
+            stop = _check_fall(e, hub_x, hub_y, self.robot.terrain if self._check_terrain
+                               else None, self.config.mujoco)
+        if stop is None and self._steps_target is not None and self.steps >= self._steps_target:
+            stop = Stop.of(COMPLETED)
+        if stop is None and i >= self._n_phys:
+            stop = time_stop(t, self._t_stop, self._has_duration) or Stop.of(COMPLETED)
+        self._buf.append(x)
+        self._x_seen = self._buf[0]
+        self._hub_x = hub_x
+        self._t = t
+        self._stop = stop
+
+    def _obs(self) -> np.ndarray:
+        x = list(self._x_seen)
+        if self.observe_impact:
+            x.append(1.0 if self._impact_flag else 0.0)
+        if self.observe_time:
+            x.append(self._t - self._t_impact)
+        return np.array(x, float)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise RuntimeError("Walk3DEnv.step: call reset() first (or after the episode end)")
+        a = np.asarray(action, dtype=float).reshape(-1)
+        n = 1 if self.action_mode == "hold" else 2
+        if a.size != n or not np.all(np.isfinite(a)):
+            raise ValueError(f"action: expected {n} finite values, got {a.tolist()}")
+        L = self.torque_limit
+        # the torque is clipped where it is applied (run_walk3d's rule), not the action
+        u = float(a[0])
+        du = float(a[1]) if n == 2 else 0.0
+        hub_before, work_before = self._hub_x, self._work
+        self._u, self._du, self._t_k = u, du, self._t
+        model, data, h = self.model, self.data, self.h
+        hip_v = self.robot.hip_joint_qvel
+        qvel, ctrl = data.qvel, data.ctrl
+        impacts_before = self.steps
+        while True:
+            # the torque over this physics step, as run_walk3d applies it
+            tau = min(L, max(-L, self._u + self._du * (self._t + 0.5 * h - self._t_k)))
+            ctrl[0] = tau
+            v0 = qvel[hip_v]
+            self._mj.mj_step2(model, data)
+            self._work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
+            self._i += 1
+            self._measure()
+            if self._stop is not None:
+                break
+            if self._clock.due(self._t):
+                while self._clock.due(self._t):
+                    self._clock.advance()
+                break
+        self._impact_flag = self.steps > impacts_before
+        self.n_steps += 1
+        dx, dw = self._hub_x - hub_before, self._work - work_before
+        reward = (dx - self.energy_weight * dw / self._mg) / self.reward_scale
+        stop = self._stop
+        terminated = stop is not None and stop.status in (Status.FELL, Status.STALLED)
+        truncated = stop is not None and not terminated
+        if terminated:
+            reward -= self.fall_penalty
+        if not (terminated or truncated) and self.max_episode_steps is not None \
+                and self.n_steps >= self.max_episode_steps:
+            truncated = True
+        info: dict[str, Any] = {"t": self._t, "impact": self._impact_flag, "steps": self.steps}
+        if terminated or truncated:
+            self._ready = False
+            info["walk"] = self.summary()
+        return self._obs(), reward, terminated, truncated, info
+
+    def summary(self) -> dict[str, Any]:
+        """The walk so far (status, steps, duration [s], speed along x [m/s], SR, mean power
+        [W]), as :meth:`rimless.sim.Trajectory.summary` computes them for ``run_walk3d``."""
+        T = float(self._t)
+        speed = float((self._hub_x - self.hub0) / T) if T > 0 else float("nan")
+        power = float(self._work / T) if T > 0 else float("nan")
+        stop = self._stop
+        return {"status": "running" if stop is None else stop.status.value,
+                "reason": "" if stop is None else stop.reason, "steps": self.steps,
+                "duration_s": T, "speed_mps": speed,
+                "specific_resistance": specific_resistance(power, self.total_mass, self.g,
+                                                           speed),
+                "mean_power_w": power, "work_j": self._work, "env_steps": self.n_steps}
+
+    # ------------------------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self.model.light_castshadow[:] = False  # shadows double the time per frame
+            self._renderer = self._mj.Renderer(self.model, height=self._size[0],
+                                             width=self._size[1])
+        self._renderer.update_scene(self.data, camera="follow")
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

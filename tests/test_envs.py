@@ -280,3 +280,20 @@ def test_controllers_as_policies_walk_as_rimless_walk3d(controller, over, mode, 
         assert walk[key] == ref[key], key
     with pytest.raises(ParameterError, match="period"):
         controller_policy(Walk3DEnv(config=cfg, control_period=2 * period, action_mode=mode))
+
+
+def test_cli_env_check_prints_both_environments():
+    import json
+
+    from typer.testing import CliRunner
+
+    from rimless.cli import app
+
+    r = CliRunner().invoke(app, ["env", "check", "--json"])
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert [e["id"] for e in out] == ["rimless/Walk2D-v0", "rimless/Walk3D-v0"]
+    assert all(e["checker"] == "passed" for e in out)
+    assert out[0]["action"][0]["high"] == 10.0 and "[N m]" in out[0]["action"][0]["name"]
+    r = CliRunner().invoke(app, ["env", "check"])
+    assert r.exit_code == 0 and "theta2 [rad]" in r.stdout

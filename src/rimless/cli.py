@@ -559,6 +559,31 @@ def gait_report_cmd(
     typer.echo(f"rimless gait report: wrote {out / 'report.md'}", err=True)
 
 
+# ---------------------------------------------------------------- env (rimless.envs)
+env_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                      pretty_exceptions_enable=False,
+                      help="The Gymnasium environments rimless/Walk2D-v0 and rimless/Walk3D-v0 "
+                           "(docs/environments.md).")
+app.add_typer(env_app, name="env")
+
+
+@env_app.command("check")
+def env_check(json_: Json = False) -> None:
+    """Run gymnasium's environment checker on both environments and print their spaces
+    (entries with units and bounds) and the checker's warnings."""
+    try:
+        from rimless.envs.check import check_environments, format_report
+
+        results = check_environments()
+    except (ParameterError, AssertionError, ValueError, RuntimeError) as e:
+        fail(f"env check: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
+        return
+    if json_:
+        sys.stdout.write(json.dumps(results) + "\n")
+    else:
+        typer.echo(format_report(results))
+
+
 # ---------------------------------------------------------------- optimal-gait (rimless.optimal)
 optimal_app = typer.Typer(add_completion=False, rich_markup_mode=None,
                           pretty_exceptions_enable=False)

@@ -38,7 +38,6 @@ from rimless.sim.loop import SampleClock
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.estimator import StateEstimator
 from rimless.sim3d.loop import (
-    PLUS_WINDOW_S,
     _check_fall,
     controller_model,
     initial_state,
@@ -137,7 +136,11 @@ class Walk3DEnv(gym.Env):
         self._n_phys = int(round(self._t_stop / h))
         self._steps_target = sim.steps if sim.duration is None else None
         self._delay = int(round(mj.sensing_delay / h))
-        self._check_terrain = not self.robot.terrain.is_flat
+        # what the per-physics-step code reads, looked up once
+        self._terrain = None if self.robot.terrain.is_flat else self.robot.terrain
+        self._mjp = mj
+        self._xpos = self.data.xpos
+        self._wheel = self.robot.wheel_body
         inf, pi = math.inf, math.pi
         low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
         if self.observe_impact:
@@ -169,7 +172,6 @@ class Walk3DEnv(gym.Env):
         self._i = 0
         self._u = self._du = self._t_k = 0.0
         self._work = 0.0
-        self._open_t: float | None = None
         self.steps = 0
         self.n_steps = 0
         self._impact_flag = False
@@ -184,34 +186,31 @@ class Walk3DEnv(gym.Env):
 
     def _measure(self) -> None:
         """run_walk3d's loop body at physics step i up to the control sample: measurement,
-        touchdowns, fall and stop rules."""
-        i, h = self._i, self.h
-        t = i * h
+        touchdowns (counted at the switch of the stance spoke, as run_walk3d counts them
+        towards ``sim.steps``), fall and stop rules."""
+        i = self._i
+        t = i * self.h
         if i:
             self._mj.mj_step1(self.model, self.data)
         e = self._est.measure(self.data)
-        x = e.x
-        hub_x, hub_y, _ = self.data.xpos[self.robot.wheel_body].tolist()
+        hub_x, hub_y, _ = self._xpos[self._wheel].tolist()
         stop = None
         if e.switched:
-            self.steps += 1  # a touchdown opens (and closes the previous one)
-            self._open_t = t
+            self.steps += 1
             if e.switched > 0:
                 self._t_impact = t
             else:
                 stop = Stop.of(ROLLED_BACK)
-        elif self._open_t is not None and (e.n_contact <= 1
-                                           or t - self._open_t >= PLUS_WINDOW_S):
-            self._open_t = None
         if stop is None:
-            stop = _check_fall(e, hub_x, hub_y, self.robot.terrain if self._check_terrain
-                               else None, self.config.mujoco)
-        if stop is None and self._steps_target is not None and self.steps >= self._steps_target:
-            stop = Stop.of(COMPLETED)
-        if stop is None and i >= self._n_phys:
-            stop = time_stop(t, self._t_stop, self._has_duration) or Stop.of(COMPLETED)
-        self._buf.append(x)
-        self._x_seen = self._buf[0]
+            stop = _check_fall(e, hub_x, hub_y, self._terrain, self._mjp)
+            if stop is None:
+                if self._steps_target is not None and self.steps >= self._steps_target:
+                    stop = Stop.of(COMPLETED)
+                elif i >= self._n_phys:
+                    stop = time_stop(t, self._t_stop, self._has_duration) or Stop.of(COMPLETED)
+        buf = self._buf
+        buf.append(e.x)
+        self._x_seen = buf[0]
         self._hub_x = hub_x
         self._t = t
         self._stop = stop
@@ -252,9 +251,10 @@ class Walk3DEnv(gym.Env):
             self._measure()
             if self._stop is not None:
                 break
-            if self._clock.due(self._t):
-                while self._clock.due(self._t):
-                    self._clock.advance()
+            clock = self._clock
+            if clock.due(self._t):
+                while clock.due(self._t):
+                    clock.advance()
                 break
         self._impact_flag = self.steps > impacts_before
         self.n_steps += 1

@@ -197,7 +197,8 @@ def gait_report(out: Path, *, sigmas: tuple[float, ...] = (0.5, 1.0, 2.0, CALIBR
                 mfpt_rows.append({"controller": label, "sigma": sigma, "method": "montecarlo",
                                   "mfpt_steps": mc.mfpt_steps, "lo": mc.interval[0],
                                   "hi": mc.interval[1], "states": None, "wall_s": mc.wall_s,
-                                  "failures": mc.detail["failures"]})
+                                  "failures": mc.detail["failures"],
+                                  "reasons": "; ".join(mc.detail["reasons"])})
         series.append(s)
         results[label] = entry
     plot_basins(panels, out / "fig_basins.png", CLASSES)

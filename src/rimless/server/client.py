@@ -169,6 +169,31 @@ class ControllerClient:
         self.close()
 
 
+def write_replay(path: str | os.PathLike[str], config: Config, recording: Any) -> int:
+    """Write a recorded walk for a client in another language (``examples/c_client``).
+
+    ``recording`` is a :class:`rimless.control.RecordingController` after a walk of ``config``
+    (its ``t0``, ``x0`` and ``samples``).  The file holds ``N_X n N_U m``, ``RESET`` and the
+    reset request (one JSON line, every field of ``config``), and per sample
+    ``S t x_1..x_n impact u_1..u_m du_1..du_m`` with the floats in C99 hex (exact).  Returns
+    the number of samples."""
+    samples = list(recording.samples)
+    if not samples:
+        raise ValueError("recording: no samples (run a walk with it first)")
+    n_x, n_u = len(samples[0][1]), len(samples[0][3])
+    reset = encode({"op": "reset", "controller": config.controller, "preset": "paper-2d",
+                    "set": _config_settings(config), "t0": float(recording.t0),
+                    "state": [float(v) for v in recording.x0]})
+    lines = [f"N_X {n_x} N_U {n_u}", "RESET " + reset.decode().rstrip("\n")]
+    for t, x, impact, u, du in samples:
+        nums = [float(t), *map(float, x)]
+        lines.append("S " + " ".join(v.hex() for v in nums) + f" {int(bool(impact))} "
+                     + " ".join(float(v).hex() for v in (*u, *du)))
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return len(samples)
+
+
 def _config_settings(config: Config) -> dict[str, Any]:
     """Every field of ``config`` as ``set`` overrides (the preset then does not matter)."""
     flat = config.flat()

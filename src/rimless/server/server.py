@@ -29,13 +29,15 @@ import hmac
 import ipaddress
 import logging
 import math
+import os
+import select
 import signal
 import socket
 import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -90,6 +92,13 @@ class ServerSettings:
         A connection that sends nothing for this long [s] is told ``timeout`` and closed.
     max_message_bytes : int
         Longest accepted line (without its newline) [bytes]; a longer one closes the connection.
+    anticipate_us : float
+        For a client that sends at a steady period (0.5 ms to 0.1 s), wake this long before
+        its next request is due, warm the request path and poll for it [us] (0, the default:
+        never; see :meth:`ControllerServer._anticipate`; the environment variable
+        ``RIMLESS_SERVE_ANTICIPATE_US`` sets the default).  Measured on a loaded 2-core
+        machine it halved the server's own share of a paced round trip but not the round trip
+        (``benchmarks/RESULTS.md``), so it is off by default.
     """
 
     host: str = "127.0.0.1"
@@ -98,6 +107,8 @@ class ServerSettings:
     max_connections: int = 64
     idle_timeout: float = 300.0
     max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
+    anticipate_us: float = field(default_factory=lambda: _env_float(
+        "RIMLESS_SERVE_ANTICIPATE_US", 0.0))
 
     def __post_init__(self) -> None:
         if not 0 <= self.port <= 65535:
@@ -110,6 +121,8 @@ class ServerSettings:
         if not 1024 <= self.max_message_bytes <= 64 * 2**20:
             raise ServerConfigError(f"max-message-bytes: {self.max_message_bytes} is outside "
                                     f"[1024, 67108864]")
+        if not (math.isfinite(self.anticipate_us) and 0 <= self.anticipate_us <= 2000):
+            raise ServerConfigError(f"anticipate-us: {self.anticipate_us} is outside [0, 2000]")
         if self.token is not None and len(self.token) < MIN_TOKEN_CHARS:
             raise ServerConfigError(f"token-file: the token must have at least "
                                     f"{MIN_TOKEN_CHARS} characters")
@@ -117,6 +130,14 @@ class ServerSettings:
             raise ServerConfigError(
                 f"host {self.host!r}: binding a non-loopback address needs a shared token "
                 f"(--token-file FILE); without one the server only binds 127.0.0.1")
+
+
+def _env_float(name: str, default: float) -> float:
+    """A number from the environment (``default`` when unset or not a number)."""
+    try:
+        return float(os.environ.get(name, default))
+    except ValueError:
+        return default
 
 
 def is_loopback(host: str) -> bool:
@@ -188,6 +209,33 @@ class Session:
         self.started = False
         self.messages = 0
         self._n_u = 0
+        # arrival times of the requests (a periodic client's next one is anticipated)
+        self.last_arrival: float | None = None
+        self.interval: float | None = None
+
+    def arrived(self, t: float) -> None:
+        """A request began to arrive at ``t``: update the estimate of the client's period
+        (None while the client is not periodic: back-to-back or irregular requests)."""
+        if self.last_arrival is not None:
+            dt = t - self.last_arrival
+            if _MIN_PERIOD_S <= dt <= _MAX_PERIOD_S:
+                if self.interval is None or abs(dt - self.interval) > 0.5 * self.interval:
+                    self.interval = dt
+                else:
+                    self.interval += 0.2 * (dt - self.interval)
+            else:
+                self.interval = None
+        self.last_arrival = t
+
+    def warm(self) -> None:
+        """Bring this connection's request path into the caches (nothing is sent, nothing
+        changes): the controller's ``warm()`` if it has one, and the protocol's parsing and
+        writing of a step on canned messages."""
+        warm = getattr(self.controller, "warm", None)
+        if self.started and callable(warm):
+            warm()
+        parse_request(decode_line(_WARM_LINE))
+        encode(_WARM_REPLY)
 
     def handle_line(self, line: bytes) -> tuple[dict[str, Any], bool]:
         """Reply to one line; the flag says whether to close the connection after it."""
@@ -315,6 +363,11 @@ def _unauthorized() -> ProtocolError:
 
 
 _clock = time.perf_counter
+#: A periodic client's requests are anticipated when they come every 0.5 ms to 0.1 s.
+_MIN_PERIOD_S, _MAX_PERIOD_S = 0.0005, 0.1
+_WARM_LINE = b'{"op":"step","t":0.5,"state":[-0.2,0.35,1.5,0.0],"impact":false}'
+_WARM_REPLY = {"ok": True, "op": "step", "u": [1.5], "du": [0.25], "residual": 1e-9,
+               "update_us": 1.0}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,6 +436,9 @@ class ControllerServer:
         self._accept_thread: threading.Thread | None = None
         self._closing = False
         self.address: tuple[str, int] | None = None
+        # connections that may poll for their next request at once (each polls for at most
+        # 2 anticipate_us per period): leave a CPU to everything else
+        self._spin_slots = threading.BoundedSemaphore(max(1, (os.cpu_count() or 1) - 1))
 
     @property
     def url(self) -> str:
@@ -514,6 +570,7 @@ class ControllerServer:
         _set_timeout(sock, socket.SO_RCVTIMEO, s.idle_timeout)
         _set_timeout(sock, socket.SO_SNDTIMEO, _SEND_TIMEOUT_S)
         limit = s.max_message_bytes
+        lead = s.anticipate_us * 1e-6
         buf = bytearray()
         recv = sock.recv
         while True:
@@ -521,6 +578,8 @@ class ControllerServer:
             if i < 0:
                 if len(buf) > limit:
                     return self._too_large(session, conn)
+                if lead > 0 and not buf and session.interval is not None:
+                    self._anticipate(session, sock, lead)
                 try:
                     chunk = recv(65536)
                 except BlockingIOError:  # SO_RCVTIMEO: nothing for the idle timeout
@@ -539,6 +598,8 @@ class ControllerServer:
                                              "message ends with a newline)")))
                         return "truncated message"
                     return "closed by client"
+                if not buf:
+                    session.arrived(_clock())
                 buf += chunk
                 continue
             if i > limit:
@@ -553,6 +614,35 @@ class ControllerServer:
             conn.send(reply)
             if close:
                 return "close" if reply.get("ok") else f"closed after {reply.get('code')}"
+
+    def _anticipate(self, session: Session, sock: socket.socket, lead: float) -> None:
+        """A periodic client's next request is due at ``last_arrival + interval``: sleep until
+        ``lead`` before it, warm the request path (:meth:`Session.warm`), and, if a spin slot
+        is free, poll the socket until the request arrives (at most ``2 lead``), so that it
+        finds this thread on a CPU with its code and data in the caches.  Any data arriving
+        earlier ends the wait at once."""
+        assert session.last_arrival is not None and session.interval is not None
+        due = session.last_arrival + session.interval
+        wait = due - lead - _clock()
+        if wait <= 0 or select.select([sock], [], [], wait)[0]:
+            return
+        with contextlib.suppress(Exception):  # warming is an optimisation, never an error
+            session.warm()
+        if not self._spin_slots.acquire(blocking=False):
+            return
+        try:
+            end = due + lead
+            peek = socket.MSG_PEEK | socket.MSG_DONTWAIT
+            while _clock() < end:
+                try:
+                    sock.recv(1, peek)
+                    return  # data (or the end of the stream): the caller's recv takes it
+                except BlockingIOError:
+                    continue
+        except OSError:
+            return
+        finally:
+            self._spin_slots.release()
 
     def _too_large(self, session: Session, conn: _Connection) -> str:
         log.info("%s: too_large", session.peer)

@@ -167,3 +167,26 @@ def test_fast_json_path_leaves_every_strict_rule_to_the_strict_parser(line):
         decode_line(line)
     except ProtocolError as e:
         assert e.code == "bad_json" or "a\"b" in str(line)
+
+
+# ------------------------------------------------------------------------------ bench
+def test_bench_reports_overhead_outside_the_walks_and_the_service():
+    from rimless.experiments.bench import BenchSettings, format_report, run_bench
+
+    res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
+                                  mc_runs=40, mc_workers=(1,), server_samples=60))
+    mc = res["monte_carlo"]["1"]
+    assert mc["status"] == {"ok": 40} and mc["native_walks"] == 40
+    assert 0 < mc["native_walk_s"] < mc["sweep_s"]  # the walks are inside the sweep's time
+    assert mc["overhead_outside_walks"] == pytest.approx(mc["sweep_s"] / mc["native_walk_s"] - 1)
+    srv = res["server"]
+    for mode in ("back_to_back", "paced"):
+        rt = srv[mode]["round_trip_us"]
+        assert rt["n"] == 60 and 0 < rt["median"] <= rt["p99"]
+    assert srv["paced_over_back_to_back"] == pytest.approx(
+        srv["paced"]["round_trip_us"]["median"] / srv["back_to_back"]["round_trip_us"]["median"])
+    upd = res["cgmres_update_us"]
+    assert res["cgmres_python_minus_native_us"] == pytest.approx(
+        upd["python_controller"]["median"] - upd["native_loop"]["median"])
+    text = format_report(res)
+    assert "outside the walks" in text and "paced" in text

@@ -211,21 +211,28 @@ static int replay(double pace_s) {
 
 /* ---------------------------------------------------------------------------- many clients */
 typedef struct {
-  double phase, pace, seconds, start;
+  double phase, pace, seconds;
   double *rtt;
   long n, cap, wrong, failed;
 } worker;
+
+/* every client connected and reset before any steps: the soak measures the steady state */
+static pthread_barrier_t ready;
+static double soak_start;
 
 static void *soak_client(void *arg) {
   worker *w = arg;
   conn *c = malloc(sizeof(conn));
   char *msg = malloc(MAX_LINE), *reply = malloc(MAX_LINE);
-  if (!c || !msg || !reply || connect_to(c) < 0 || request(c, reset_line, reply) != 0) {
+  int ok0 = c && msg && reply && connect_to(c) == 0 && request(c, reset_line, reply) == 0;
+  if (pthread_barrier_wait(&ready) == PTHREAD_BARRIER_SERIAL_THREAD) soak_start = now_s() + 0.2;
+  pthread_barrier_wait(&ready);  /* soak_start is set */
+  if (!ok0) {
     w->failed++;
     return NULL;
   }
-  sleep_until(w->start);
-  double due = w->start + w->phase, end = due + w->seconds;
+  sleep_until(soak_start);
+  double due = soak_start + w->phase, end = due + w->seconds;
   int k = 0;
   while (due < end) {
     double u[MAX_DIM], du[MAX_DIM];
@@ -263,12 +270,11 @@ static int cmp_double(const void *a, const void *b) {
 static int soak(int clients, double seconds, double pace_s) {
   pthread_t *th = calloc((size_t)clients, sizeof(pthread_t));
   worker *ws = calloc((size_t)clients, sizeof(worker));
-  double start = now_s() + 1.0 + 0.02 * clients;  /* every client connected first */
+  pthread_barrier_init(&ready, NULL, (unsigned)clients);
   for (int i = 0; i < clients; ++i) {
     ws[i].phase = pace_s * i / clients;
     ws[i].pace = pace_s;
     ws[i].seconds = seconds;
-    ws[i].start = start;
     pthread_create(&th[i], NULL, soak_client, &ws[i]);
   }
   long n = 0, wrong = 0, failed = 0;

@@ -84,8 +84,6 @@ class Controller(Protocol):
     # exceeds it end the walk as "solver_diverged".  ``sample_into(self) -> (fn, u, du) | None``:
     # a fast path for the sampled loop, ``fn(t, x, impact) -> (residual, update_s)`` doing what
     # update() does but writing the input and its rate into the arrays ``u`` and ``du``.
-    # ``warm(self)``: touch the update's code and buffers without changing the controller (the
-    # controller service calls it just before a periodic client's next sample).
 
 
 def native_sample_function(name: str, x: ca.SX, u: ca.SX) -> ca.Function:

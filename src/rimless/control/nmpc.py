@@ -285,13 +285,6 @@ class NMPCController:
         elapsed = _clock() - start
         return self._res.item(), elapsed
 
-    def warm(self) -> None:
-        """Evaluate the compiled sample once on the inputs of the last one without committing
-        its result (the memory pointer stays, the next update overwrites the outputs): brings
-        the code and its buffers into the caches ahead of a sample that is due soon (the
-        controller service calls it just before a periodic client's next request)."""
-        self._runs[self._k]()
-
     def sample_into(self) -> tuple[Any, np.ndarray, np.ndarray] | None:
         """The sampled loop's fast path (:class:`rimless.sim.loop.ControlSampler`):
         ``(fn, u, du)``, where ``fn(t, x, impact) -> (residual, update_s)`` is :meth:`update`

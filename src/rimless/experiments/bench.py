@@ -9,7 +9,12 @@ machine.
   IPOPT NMPC (``nmpc-ipopt``, Python path only), native and Python, median over repeats, the
   programs built and warmed up first.
 * Runs per second of a disturbed NMPC Monte Carlo (20 steps per walk, one seed per walk)
-  through the sweep engine with 1 and 2 workers (wall time including the workers' start-up).
+  through the sweep engine with 1 and 2 workers (wall time including the workers' start-up),
+  and the sweep's overhead outside the walks: its time against the summed wall time of the
+  walks' native calls (:func:`rimless.native.batch.native_walk_time`, read from every worker).
+* The controller service (``rimless serve`` in a child process, NMPC): a ``step``'s round trip
+  over loopback back to back and paced at the control period (5 ms), from a minimal blocking
+  client (TCP_NODELAY), every reply checked against the in-process input.
 
 Every figure comes with its ratio to the others measured in the same run (``ratios``), because
 the machine may be shared: absolute times move with the load, ratios much less.
@@ -17,23 +22,29 @@ the machine may be shared: absolute times move with the load, ratios much less.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import re
 import shutil
+import socket
 import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rimless.codegen import find_compiler
-from rimless.control import make_controller
+from rimless.control import RecordingController, make_controller
 from rimless.experiments.engine import dask_client, read_runs, run_sweep
 from rimless.experiments.spec import expand, parse_spec
 from rimless.model import build_model
 from rimless.native import native_supported, program, simulate_native, unsupported_reason
+from rimless.native.batch import native_walk_time
 from rimless.native.walk import native_flags
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim import simulate
@@ -63,6 +74,9 @@ class BenchSettings:
         Worker counts of the Monte Carlo sweeps.
     sigma : float
         Standard deviation of both disturbance torques of the Monte Carlo [N m] (paper notes 13).
+    server_samples : int
+        Control samples replayed through the controller service, back to back and paced at
+        5 ms (0: skip).
     """
 
     native_repeats: int = 20
@@ -71,9 +85,11 @@ class BenchSettings:
     mc_runs: int = 200
     mc_workers: tuple[int, ...] = (1, 2)
     sigma: float = 1.0
+    server_samples: int = 400
 
     def __post_init__(self) -> None:
-        for name in ("native_repeats", "python_repeats", "ipopt_repeats", "mc_runs"):
+        for name in ("native_repeats", "python_repeats", "ipopt_repeats", "mc_runs",
+                     "server_samples"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if "native" in name
                                                                     else 0):
@@ -145,22 +161,110 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
                        "seeds": {"count": runs, "start": 0}}, "bench")
     todo = expand(spec)
     with tempfile.TemporaryDirectory(prefix="rimless-bench-") as tmp:
-        t0 = time.perf_counter()
-        res = run_sweep(todo, tmp, workers=workers, progress=False)
-        wall = time.perf_counter() - t0
+        if workers == 1:
+            native_walk_time(reset=True)
+            t0 = time.perf_counter()
+            res = run_sweep(todo, tmp, workers=1, progress=False)
+            wall = sweep_s = time.perf_counter() - t0
+            walk = native_walk_time()
+            start_s = None
+        else:
+            t0 = time.perf_counter()
+            with dask_client(workers, None) as client:
+                client.run(native_walk_time, True)
+                t1 = time.perf_counter()
+                res = run_sweep(todo, tmp, client=client, progress=False)
+                sweep_s = time.perf_counter() - t1
+                per_worker = client.run(native_walk_time)
+            wall = time.perf_counter() - t0
+            start_s = wall - sweep_s  # the cluster's start and stop
+            walk = {"walks": sum(v["walks"] for v in per_worker.values()),
+                    "walk_s": sum(v["walk_s"] for v in per_worker.values())}
         rows = read_runs(tmp)
-    start_s = None
-    if workers > 1:  # what the sweep's wall time spends before the first walk
-        t0 = time.perf_counter()
-        with dask_client(workers, None) as client:
-            client.run(lambda: None)
-        start_s = time.perf_counter() - t0
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
+    # the sweep's time against the walks' own (their native calls), per worker
+    walks_per_worker_s = walk["walk_s"] / workers
     return {"workers": workers, "runs": runs, "wall_s": wall, "runs_per_s": runs / wall,
+            "sweep_s": sweep_s, "sweep_runs_per_s": runs / sweep_s,
             "engine_runs_per_s": res.runs_per_s, "executor": res.executor, "status": statuses,
-            "cluster_start_stop_s": start_s}
+            "cluster_start_stop_s": start_s, "native_walks": walk["walks"],
+            "native_walk_s": walk["walk_s"],
+            "overhead_outside_walks": (sweep_s / walks_per_worker_s - 1.0
+                                       if walks_per_worker_s > 0 else None)}
+
+
+def _server_latency(samples: int, pace_s: float = 0.005) -> dict[str, Any]:
+    """``step`` round trips through ``rimless serve`` (a child process) for the first
+    ``samples`` samples of a recorded NMPC walk, back to back and paced at ``pace_s``."""
+    cfg = make_config("paper-2d", {"controller": "nmpc"})
+    rec = RecordingController(make_controller(cfg, build_model(cfg.model, cfg.robot,
+                                                               cfg.ground)))
+    simulate(cfg, controller=rec)
+    recorded = rec.samples[:samples]
+    settings = cfg.flat()
+    settings.pop("controller")
+    with tempfile.TemporaryDirectory(prefix="rimless-bench-serve-") as tmp:
+        log = Path(tmp) / "server.log"
+        with log.open("w") as err:
+            proc = subprocess.Popen([sys.executable, "-m", "rimless.cli", "serve", "--port", "0"],
+                                    stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            port = _server_port(proc, log)
+            with socket.create_connection(("127.0.0.1", port), timeout=120) as sock:
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                reader = sock.makefile("rb")
+
+                def ask(msg: dict[str, Any]) -> dict[str, Any]:
+                    sock.sendall(json.dumps(msg, separators=(",", ":")).encode() + b"\n")
+                    reply = json.loads(reader.readline())
+                    if not reply.get("ok"):
+                        raise RuntimeError(f"server: {reply.get('code')}: {reply.get('message')}")
+                    return reply
+
+                out: dict[str, Any] = {"samples": len(recorded), "pace_ms": pace_s * 1e3}
+                for mode, pace in (("back_to_back", 0.0), ("paced", pace_s)):
+                    ask({"op": "reset", "controller": "nmpc", "set": settings,
+                         "t0": rec.t0, "state": list(map(float, rec.x0))})
+                    rtt, upd = np.empty(len(recorded)), np.empty(len(recorded))
+                    due = time.perf_counter()
+                    for i, (t, x, impact, u, du) in enumerate(recorded):
+                        if pace:
+                            due += pace
+                            wait = due - time.perf_counter()
+                            if wait > 0:
+                                time.sleep(wait)
+                        t0 = time.perf_counter()
+                        reply = ask({"op": "step", "t": float(t), "state": list(map(float, x)),
+                                     "impact": bool(impact)})
+                        rtt[i] = time.perf_counter() - t0
+                        upd[i] = reply["update_us"]
+                        if reply["u"] != list(u) or reply["du"] != list(du):
+                            raise RuntimeError(f"server: the reply at t={t} differs from the "
+                                               f"in-process input")
+                    out[mode] = {"round_trip_us": _stats_us(rtt),
+                                 "server_update_us_median": float(np.median(upd)),
+                                 "load_avg_1m": os.getloadavg()[0]}
+                ask({"op": "close"})
+        finally:
+            proc.terminate()
+            proc.wait(15)
+    out["paced_over_back_to_back"] = (out["paced"]["round_trip_us"]["median"]
+                                      / out["back_to_back"]["round_trip_us"]["median"])
+    return out
+
+
+def _server_port(proc: subprocess.Popen, log: Path) -> int:
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        m = re.search(r"listening on tcp://127\.0\.0\.1:(\d+)", log.read_text())
+        if m:
+            return int(m.group(1))
+        if proc.poll() is not None:
+            raise RuntimeError(f"rimless serve exited: {log.read_text().strip()[:300]}")
+        time.sleep(0.05)
+    raise RuntimeError("rimless serve did not start in 120 s")
 
 
 def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict[str, Any]:
@@ -222,6 +326,8 @@ def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict
     out["cgmres_update_ratios"] = _ratio_matrix({**medians, "cpp_reference_quoted":
                                                  CPP_REFERENCE_US})
     out["cgmres_update_us"]["cpp_reference_quoted"] = CPP_REFERENCE_US
+    # what the Python simulator's call adds to the update it calls (argument binding, buffers)
+    out["cgmres_python_minus_native_us"] = medians["python_controller"] - medians["native_loop"]
 
     if s.mc_runs:
         mc = {}
@@ -235,6 +341,10 @@ def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict
         out["monte_carlo_vs_walk"] = {
             f"{w}_workers": (1.0 / m["runs_per_s"]) / walks["nmpc/native"]
             for w, m in mc.items()}
+    if s.server_samples:
+        say(f"controller service: {s.server_samples} NMPC steps back to back and paced at 5 ms")
+        out["server"] = _server_latency(s.server_samples)
+    out["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     return out
 
 
@@ -266,11 +376,29 @@ def format_report(res: dict[str, Any]) -> str:
     if "nmpc-ipopt/python" in wr:
         lines.append(f"  nmpc-ipopt python / nmpc native = "
                      f"{wr['nmpc-ipopt/python']['nmpc/native']:.0f}x")
+    lines.append(f"  python controller - native loop = "
+                 f"{res['cgmres_python_minus_native_us']:.3f} us")
     for w, mc in res.get("monte_carlo", {}).items():
         start = mc.get("cluster_start_stop_s")
+        over = mc.get("overhead_outside_walks")
         lines.append(f"Monte Carlo, {mc['runs']} walks, {w} worker(s): {mc['wall_s']:.2f} s, "
                      f"{mc['runs_per_s']:.1f} runs/s ({mc['status']})"
-                     + (f"; an empty cluster starts and stops in {start:.2f} s" if start else ""))
+                     + (f"; cluster start and stop {start:.2f} s, sweep {mc['sweep_s']:.2f} s "
+                        f"({mc['sweep_runs_per_s']:.1f} runs/s)" if start else ""))
+        if over is not None:
+            lines.append(f"  outside the walks: {100 * over:.1f}% of the walks' own time "
+                         f"({mc['native_walks']} native walks, {mc['native_walk_s']:.2f} s)")
     for k, v in res.get("monte_carlo_ratios", {}).items():
         lines.append(f"  {k}: " + ", ".join(f"{b} {x:.2f}x" for b, x in v.items()))
+    srv = res.get("server")
+    if srv:
+        for mode in ("back_to_back", "paced"):
+            r = srv[mode]
+            lines.append(f"controller service, NMPC step {mode.replace('_', ' ')}"
+                         + (f" at {srv['pace_ms']:g} ms" if mode == "paced" else "")
+                         + f": round trip median {r['round_trip_us']['median']:.1f} us, p99 "
+                         f"{r['round_trip_us']['p99']:.1f} us ({srv['samples']} steps, load "
+                         f"{r['load_avg_1m']:.2f})")
+        lines.append(f"  paced / back to back = {srv['paced_over_back_to_back']:.2f}x")
+    lines.append(f"load at the end: {m.get('load_avg_1m_end', float('nan')):.2f}")
     return "\n".join(lines)

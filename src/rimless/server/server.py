@@ -5,14 +5,16 @@ control period (Fig. 12).  This server plays MATLAB's part for any simulator or 
 write a line of JSON to a socket (protocol: :mod:`rimless.server.protocol`, ``docs/protocol.md``).
 
 Each connection owns one controller, built from ``make_config(preset, set)`` exactly as an
-in-process walk builds it, so a walk through the server equals the in-process walk.  Each
-connection is served by a thread of its own, blocked in ``recv`` until its next request: the
-request wakes that thread directly (no event loop between the socket and the controller, no hop
-to another thread), the controller runs inline and the reply goes out with ``sendall`` on a
-TCP_NODELAY socket.  A slow controller (``nmpc-ipopt``) or a build (for NMPC the first C
-compilation, cached on disk) delays only its own connection; CasADi construction is serialised
-by a lock.  The compiled controllers release the GIL while they compute.  Requests of the step
-op are parsed by a fast path (:func:`rimless.server.protocol.decode_line`) with the same rules.
+in-process walk builds it, so a walk through the server equals the in-process walk.  One I/O
+thread waits in ``epoll`` on every socket (:class:`ControllerServer`): a request wakes it
+directly (no asyncio machinery between the socket and the controller, no hop to another
+thread), the controller runs inline and the reply goes out at once on a TCP_NODELAY socket;
+one thread serves many clients without locks or GIL hand-offs.  ``reset`` (building a
+controller; for NMPC the first C compilation, cached on disk) runs on a build thread (CasADi
+construction one at a time), and the steps of a connection whose running mean step time
+exceeds :data:`SLOW_UPDATE_S` on an update pool, so a slow controller (``nmpc-ipopt``) cannot
+stall the others.  Flat messages (``step``) are parsed and written by orjson under the same
+rules (:func:`rimless.server.protocol.parse_json`).
 
 Safe by default: binds 127.0.0.1; any other address needs a shared token (checked in ``hello``
 with a constant-time comparison, required before ``reset`` and ``step``); lines are limited in
@@ -30,14 +32,15 @@ import ipaddress
 import logging
 import math
 import os
+import queue
 import select
 import signal
 import socket
-import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -66,8 +69,10 @@ from rimless.server.protocol import (
 
 log = logging.getLogger("rimless.server")
 
+#: When the running mean of a connection's step time exceeds this [s], its steps move off the
+#: I/O loop to a worker pool (and come back below half of it).
+SLOW_UPDATE_S = 0.002
 MIN_TOKEN_CHARS = 16
-_SEND_TIMEOUT_S = 10.0
 
 
 class ServerConfigError(ValueError):
@@ -92,13 +97,6 @@ class ServerSettings:
         A connection that sends nothing for this long [s] is told ``timeout`` and closed.
     max_message_bytes : int
         Longest accepted line (without its newline) [bytes]; a longer one closes the connection.
-    anticipate_us : float
-        For a client that sends at a steady period (0.5 ms to 0.1 s), wake this long before
-        its next request is due, warm the request path and poll for it [us] (0, the default:
-        never; see :meth:`ControllerServer._anticipate`; the environment variable
-        ``RIMLESS_SERVE_ANTICIPATE_US`` sets the default).  Measured on a loaded 2-core
-        machine it halved the server's own share of a paced round trip but not the round trip
-        (``benchmarks/RESULTS.md``), so it is off by default.
     """
 
     host: str = "127.0.0.1"
@@ -107,8 +105,6 @@ class ServerSettings:
     max_connections: int = 64
     idle_timeout: float = 300.0
     max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
-    anticipate_us: float = field(default_factory=lambda: _env_float(
-        "RIMLESS_SERVE_ANTICIPATE_US", 0.0))
 
     def __post_init__(self) -> None:
         if not 0 <= self.port <= 65535:
@@ -121,8 +117,6 @@ class ServerSettings:
         if not 1024 <= self.max_message_bytes <= 64 * 2**20:
             raise ServerConfigError(f"max-message-bytes: {self.max_message_bytes} is outside "
                                     f"[1024, 67108864]")
-        if not (math.isfinite(self.anticipate_us) and 0 <= self.anticipate_us <= 2000):
-            raise ServerConfigError(f"anticipate-us: {self.anticipate_us} is outside [0, 2000]")
         if self.token is not None and len(self.token) < MIN_TOKEN_CHARS:
             raise ServerConfigError(f"token-file: the token must have at least "
                                     f"{MIN_TOKEN_CHARS} characters")
@@ -130,14 +124,6 @@ class ServerSettings:
             raise ServerConfigError(
                 f"host {self.host!r}: binding a non-loopback address needs a shared token "
                 f"(--token-file FILE); without one the server only binds 127.0.0.1")
-
-
-def _env_float(name: str, default: float) -> float:
-    """A number from the environment (``default`` when unset or not a number)."""
-    try:
-        return float(os.environ.get(name, default))
-    except ValueError:
-        return default
 
 
 def is_loopback(host: str) -> bool:
@@ -190,9 +176,20 @@ def _field_of(message: str) -> str:
 
 
 def _build(config: Config) -> tuple[Any, Any]:
-    """Model and controller of ``config``, as :func:`rimless.sim.simulate` builds them."""
-    model = build_model(config.model, config.robot, config.ground)
+    """Model and controller of ``config``, as :func:`rimless.sim.simulate` builds them.  The
+    model (its symbolic derivation, the costly part) is shared by the connections whose robot
+    and ground are equal; each has its own controller."""
+    key = (config.model, config.robot, config.ground)
+    model = _MODELS.get(key)
+    if model is None:
+        model = build_model(config.model, config.robot, config.ground)
+        if len(_MODELS) >= 16:
+            _MODELS.pop(next(iter(_MODELS)))
+        _MODELS[key] = model
     return model, make_controller(config, model)
+
+
+_MODELS: dict[tuple, Any] = {}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -209,33 +206,6 @@ class Session:
         self.started = False
         self.messages = 0
         self._n_u = 0
-        # arrival times of the requests (a periodic client's next one is anticipated)
-        self.last_arrival: float | None = None
-        self.interval: float | None = None
-
-    def arrived(self, t: float) -> None:
-        """A request began to arrive at ``t``: update the estimate of the client's period
-        (None while the client is not periodic: back-to-back or irregular requests)."""
-        if self.last_arrival is not None:
-            dt = t - self.last_arrival
-            if _MIN_PERIOD_S <= dt <= _MAX_PERIOD_S:
-                if self.interval is None or abs(dt - self.interval) > 0.5 * self.interval:
-                    self.interval = dt
-                else:
-                    self.interval += 0.2 * (dt - self.interval)
-            else:
-                self.interval = None
-        self.last_arrival = t
-
-    def warm(self) -> None:
-        """Bring this connection's request path into the caches (nothing is sent, nothing
-        changes): the controller's ``warm()`` if it has one, and the protocol's parsing and
-        writing of a step on canned messages."""
-        warm = getattr(self.controller, "warm", None)
-        if self.started and callable(warm):
-            warm()
-        parse_request(decode_line(_WARM_LINE))
-        encode(_WARM_REPLY)
 
     def handle_line(self, line: bytes) -> tuple[dict[str, Any], bool]:
         """Reply to one line; the flag says whether to close the connection after it."""
@@ -363,39 +333,30 @@ def _unauthorized() -> ProtocolError:
 
 
 _clock = time.perf_counter
-#: A periodic client's requests are anticipated when they come every 0.5 ms to 0.1 s.
-_MIN_PERIOD_S, _MAX_PERIOD_S = 0.0005, 0.1
-_WARM_LINE = b'{"op":"step","t":0.5,"state":[-0.2,0.35,1.5,0.0],"impact":false}'
-_WARM_REPLY = {"ok": True, "op": "step", "u": [1.5], "du": [0.25], "residual": 1e-9,
-               "update_us": 1.0}
 
 
 # ---------------------------------------------------------------------------------------------
-class _Connection:
-    """A connected socket and the lock that keeps its replies whole."""
+class _Conn:
+    """One connection of the I/O loop: its socket, buffers and session."""
 
-    def __init__(self, sock: socket.socket, peer: str) -> None:
+    __slots__ = ("sock", "fd", "peer", "session", "inbuf", "outbuf", "busy", "eof",
+                 "close_after", "reason", "last_active", "slow", "update_mean", "events")
+
+    def __init__(self, sock: socket.socket, peer: str, session: Session) -> None:
         self.sock = sock
+        self.fd = sock.fileno()
         self.peer = peer
-        self.lock = threading.Lock()
-        self.closed = False  # set by the server's stop(): nothing more is sent
-
-    def send(self, reply: dict[str, Any]) -> None:
-        data = _encode_reply(reply)
-        with self.lock:
-            if not self.closed:
-                self.sock.sendall(data)
-
-    def close_with(self, reply: dict[str, Any]) -> None:
-        """Send ``reply`` (best effort), then shut the socket down (wakes its thread)."""
-        with self.lock:
-            if self.closed:
-                return
-            self.closed = True
-            with contextlib.suppress(OSError):
-                self.sock.sendall(_encode_reply(reply))
-            with contextlib.suppress(OSError):
-                self.sock.shutdown(socket.SHUT_RDWR)
+        self.session = session
+        self.inbuf = bytearray()
+        self.outbuf = bytearray()
+        self.busy = False  # a request of this connection is on a worker thread
+        self.eof = False
+        self.close_after = False  # close once the output is flushed
+        self.reason = "closed by client"
+        self.last_active = time.monotonic()
+        self.slow = False
+        self.update_mean = 0.0  # running mean of the step's wall time [s]
+        self.events = 0
 
 
 def _encode_reply(reply: dict[str, Any]) -> bytes:
@@ -408,37 +369,37 @@ def _encode_reply(reply: dict[str, Any]) -> bytes:
             reply.get("op")))
 
 
-def _set_timeout(sock: socket.socket, option: int, seconds: float) -> None:
-    """A kernel-side receive or send timeout (the socket stays blocking: one system call per
-    receive, no poll before it)."""
-    sec = int(seconds)
-    usec = max(int(round((seconds - sec) * 1e6)), 1 if sec == 0 else 0)
-    sock.setsockopt(socket.SOL_SOCKET, option, struct.pack("ll", sec, usec))
+_IN = select.EPOLLIN | select.EPOLLRDHUP
+_OUT = select.EPOLLOUT
 
 
 class ControllerServer:
     """The server.  ``await start()``, then ``await stop()`` (or :func:`serve`).
 
-    An accept thread takes connections; each connection is served by a thread of its own that
-    blocks in ``recv`` (the request wakes it directly: no event loop, no thread hop), runs the
-    controller inline and replies with ``sendall`` (TCP_NODELAY).  A slow controller only
-    delays its own connection.
+    One I/O thread waits in ``epoll`` on every socket: a request wakes it directly, it reads,
+    runs the controller inline, and writes the reply (TCP_NODELAY) before it looks at the next
+    ready socket, so one thread serves many clients without locks or thread switches.  Work
+    that may take long goes to worker threads and its reply comes back to the loop: ``reset``
+    (building a controller, for NMPC the first C compilation) on one build thread (CasADi
+    construction one at a time), and the steps of a connection whose running mean step time
+    exceeds :data:`SLOW_UPDATE_S` on an update pool, so they cannot stall the others.
     """
 
     def __init__(self, settings: ServerSettings) -> None:
         self.settings = settings
         self.controllers = available_controllers()
-        self.build_lock = threading.Lock()
-        self._lock = threading.Lock()
-        self._connections: dict[int, _Connection] = {}
-        self._threads: set[threading.Thread] = set()
+        self.build_pool = ThreadPoolExecutor(1, thread_name_prefix="rimless-build")
+        self.update_pool = ThreadPoolExecutor(2, thread_name_prefix="rimless-update")
+        self.build_lock = threading.Lock()  # CasADi construction, one at a time
+        self._conns: dict[int, _Conn] = {}
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
         self._listener: socket.socket | None = None
-        self._accept_thread: threading.Thread | None = None
+        self._epoll: Any = None
+        self._wake_r = self._wake_w = -1
+        self._thread: threading.Thread | None = None
         self._closing = False
+        self._next_idle_check = 0.0
         self.address: tuple[str, int] | None = None
-        # connections that may poll for their next request at once (each polls for at most
-        # 2 anticipate_us per period): leave a CPU to everything else
-        self._spin_slots = threading.BoundedSemaphore(max(1, (os.cpu_count() or 1) - 1))
 
     @property
     def url(self) -> str:
@@ -448,7 +409,7 @@ class ControllerServer:
 
     @property
     def n_connections(self) -> int:
-        return len(self._connections)
+        return len(self._conns)
 
     async def start(self) -> None:
         s = self.settings
@@ -467,189 +428,285 @@ class ControllerServer:
         except OSError as e:
             raise ServerConfigError(f"port {s.port}: cannot listen on {s.host!r} "
                                     f"({e.strerror or e})") from None
-        lsock.settimeout(0.2)  # the accept loop looks at the closing flag this often
+        lsock.setblocking(False)
         self._listener = lsock
         sockname = lsock.getsockname()
         self.address = (sockname[0], sockname[1])
-        self._accept_thread = threading.Thread(target=self._accept_loop, name="rimless-accept",
-                                               daemon=True)
-        self._accept_thread.start()
+        self._wake_r, self._wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self._epoll = select.epoll()
+        self._epoll.register(lsock.fileno(), select.EPOLLIN)
+        self._epoll.register(self._wake_r, select.EPOLLIN)
+        self._thread = threading.Thread(target=self._run, name="rimless-io", daemon=True)
+        self._thread.start()
 
     async def stop(self) -> None:
-        """Stop listening, tell every connection ``shutting_down``, close it, join threads."""
+        """Stop listening, tell every connection ``shutting_down``, close it, free the pools."""
         await asyncio.get_running_loop().run_in_executor(None, self.stop_sync)
 
     def stop_sync(self, timeout: float = 5.0) -> None:
         self._closing = True
-        if self._accept_thread is not None:
-            self._accept_thread.join(timeout)
-        if self._listener is not None:
-            with contextlib.suppress(OSError):
-                self._listener.close()
-        with self._lock:
-            conns = list(self._connections.values())
-            threads = list(self._threads)
-        down = error_reply(ProtocolError("shutting_down", "the server is stopping"))
-        for conn in conns:
-            conn.close_with(down)
-        deadline = time.monotonic() + timeout
-        for th in threads:
-            th.join(max(0.0, deadline - time.monotonic()))
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self.build_pool.shutdown(wait=False, cancel_futures=True)
+        self.update_pool.shutdown(wait=False, cancel_futures=True)
 
-    # -- connections ---------------------------------------------------------------------
-    def _accept_loop(self) -> None:
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+
+    # -- the I/O loop --------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            while not self._closing:
+                try:
+                    self._poll_once()
+                except Exception as e:  # never the end of the server
+                    log.warning("server loop: %s: %s", type(e).__name__, e)
+        finally:
+            self._shutdown_all()
+
+    def _poll_once(self) -> None:
+        ep = self._epoll
+        events = ep.poll(self._poll_timeout())
+        lfd = self._listener.fileno()  # type: ignore[union-attr]
+        for fd, ev in events:
+            if fd == lfd:
+                self._accept_all()
+            elif fd == self._wake_r:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 4096)
+                self._finish_work()
+            else:
+                conn = self._conns.get(fd)
+                if conn is None:
+                    continue
+                if ev & _OUT:
+                    self._flush(conn)
+                if ev & (select.EPOLLIN | select.EPOLLRDHUP | select.EPOLLHUP | select.EPOLLERR):
+                    self._read(conn)
+        if time.monotonic() >= self._next_idle_check:
+            self._check_idle()
+
+    def _poll_timeout(self) -> float:
+        return max(0.0, self._next_idle_check - time.monotonic())
+
+    def _accept_all(self) -> None:
         assert self._listener is not None
-        while not self._closing:
+        while True:
             try:
                 sock, addr = self._listener.accept()
-            except TimeoutError:
-                continue
+            except (BlockingIOError, InterruptedError):
+                return
             except OSError as e:
-                if self._closing:
-                    return
                 log.warning("accept: %s", e)
-                time.sleep(0.05)
-                continue
-            try:
-                self._admit(sock, addr)
-            except Exception as e:  # never the end of the accept loop
-                log.warning("accept: %s: %s", type(e).__name__, e)
-                with contextlib.suppress(OSError):
-                    sock.close()
-
-    def _admit(self, sock: socket.socket, addr: Any) -> None:
-        sock.settimeout(None)
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        peer = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
-        conn = _Connection(sock, peer)
-        with self._lock:
-            refused = self._closing or len(self._connections) >= self.settings.max_connections
-            if not refused:
-                self._connections[id(conn)] = conn
-                th = threading.Thread(target=self._serve, args=(conn,), daemon=True,
-                                      name=f"rimless-conn-{peer}")
-                self._threads.add(th)
-        if refused:
-            code = "shutting_down" if self._closing else "busy"
-            log.info("%s: refused (%s)", peer, code)
-            err = ProtocolError(code, "the server is stopping" if self._closing else
-                                f"the server already has {self.settings.max_connections} "
-                                f"connections; try again later")
+                return
+            peer = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
             with contextlib.suppress(OSError):
-                _set_timeout(sock, socket.SO_SNDTIMEO, _SEND_TIMEOUT_S)
-                sock.sendall(encode(error_reply(err)))
-            _close_socket(sock)
-            return
-        th.start()
-
-    def _serve(self, conn: _Connection) -> None:
-        # Every exit path returns normally and logs one line.
-        session = Session(self, conn.peer)
-        reason = "closed by client"
-        log.info("%s: connected", conn.peer)
-        try:
-            reason = self._serve_session(session, conn)
-        except (ConnectionError, TimeoutError, OSError) as e:
-            reason = f"connection lost ({type(e).__name__})"
-        except Exception as e:  # a bug: one line, and the other connections go on
-            reason = f"server error ({type(e).__name__}: {e})"
-            log.warning("%s: %s", conn.peer, reason)
-        finally:
-            if conn.closed:
-                reason = "server shutting down"
-            with self._lock:
-                self._connections.pop(id(conn), None)
-                self._threads.discard(threading.current_thread())
-            _close_socket(conn.sock)
-        log.info("%s: disconnected after %d messages: %s", conn.peer, session.messages, reason)
-
-    def _serve_session(self, session: Session, conn: _Connection) -> str:
-        s = self.settings
-        sock = conn.sock
-        _set_timeout(sock, socket.SO_RCVTIMEO, s.idle_timeout)
-        _set_timeout(sock, socket.SO_SNDTIMEO, _SEND_TIMEOUT_S)
-        limit = s.max_message_bytes
-        lead = s.anticipate_us * 1e-6
-        buf = bytearray()
-        recv = sock.recv
-        while True:
-            i = buf.find(b"\n")
-            if i < 0:
-                if len(buf) > limit:
-                    return self._too_large(session, conn)
-                if lead > 0 and not buf and session.interval is not None:
-                    self._anticipate(session, sock, lead)
-                try:
-                    chunk = recv(65536)
-                except BlockingIOError:  # SO_RCVTIMEO: nothing for the idle timeout
-                    if conn.closed:
-                        return "server shutting down"
-                    conn.send(error_reply(ProtocolError(
-                        "timeout", f"nothing received for {s.idle_timeout:g} s; closing")))
-                    return "idle timeout"
-                if not chunk:
-                    if conn.closed:
-                        return "server shutting down"
-                    if buf:
-                        with contextlib.suppress(OSError):
-                            conn.send(error_reply(ProtocolError(
-                                "truncated", "the connection ended inside a message (every "
-                                             "message ends with a newline)")))
-                        return "truncated message"
-                    return "closed by client"
-                if not buf:
-                    session.arrived(_clock())
-                buf += chunk
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self._closing or len(self._conns) >= self.settings.max_connections:
+                code = "shutting_down" if self._closing else "busy"
+                log.info("%s: refused (%s)", peer, code)
+                err = ProtocolError(code, "the server is stopping" if self._closing else
+                                    f"the server already has {self.settings.max_connections} "
+                                    f"connections; try again later")
+                with contextlib.suppress(OSError):
+                    sock.settimeout(1.0)
+                    sock.sendall(encode(error_reply(err)))
+                _close_socket(sock)
                 continue
+            sock.setblocking(False)
+            conn = _Conn(sock, peer, Session(self, peer))
+            self._conns[conn.fd] = conn
+            conn.events = _IN
+            self._epoll.register(conn.fd, _IN)
+            log.info("%s: connected", peer)
+
+    def _read(self, conn: _Conn) -> None:
+        while True:
+            try:
+                chunk = conn.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                self._drop(conn, f"connection lost ({type(e).__name__})")
+                return
+            if not chunk:
+                conn.eof = True
+                break
+            conn.inbuf += chunk
+            conn.last_active = time.monotonic()
+            if len(chunk) < 65536 or len(conn.inbuf) > 4 * self.settings.max_message_bytes:
+                # drained (epoll reports the socket again if more comes), or the rest stays in
+                # the kernel until these lines are handled
+                break
+        self._process(conn)
+
+    def _process(self, conn: _Conn) -> None:
+        """Handle the complete lines of ``conn`` in order (one at a time on a worker)."""
+        limit = self.settings.max_message_bytes
+        session = conn.session
+        while not conn.busy and not conn.close_after:
+            i = conn.inbuf.find(b"\n")
+            if i < 0:
+                if len(conn.inbuf) > limit:
+                    self._too_large(conn)
+                elif conn.eof:
+                    if conn.inbuf:
+                        self._send(conn, error_reply(ProtocolError(
+                            "truncated", "the connection ended inside a message (every "
+                                         "message ends with a newline)")))
+                        self._close_after(conn, "truncated message")
+                    else:
+                        self._close_after(conn, "closed by client")
+                break
             if i > limit:
-                return self._too_large(session, conn)
-            body = bytes(buf[:i])
-            del buf[:i + 1]
+                self._too_large(conn)
+                break
+            body = bytes(conn.inbuf[:i])
+            del conn.inbuf[:i + 1]
             if body.endswith(b"\r"):
                 body = body[:-1]
             if not body.strip():
                 continue
+            offload = _is_reset(body) or (conn.slow and _is_step(body))
+            if offload:
+                conn.busy = True
+                pool = self.update_pool if conn.slow and not _is_reset(body) else \
+                    self.build_pool
+                pool.submit(self._work, conn, body)
+                break
+            t0 = _clock()
             reply, close = session.handle_line(body)
-            conn.send(reply)
-            if close:
-                return "close" if reply.get("ok") else f"closed after {reply.get('code')}"
+            self._observe(conn, reply, _clock() - t0)
+            self._reply(conn, reply, close)
 
-    def _anticipate(self, session: Session, sock: socket.socket, lead: float) -> None:
-        """A periodic client's next request is due at ``last_arrival + interval``: sleep until
-        ``lead`` before it, warm the request path (:meth:`Session.warm`), and, if a spin slot
-        is free, poll the socket until the request arrives (at most ``2 lead``), so that it
-        finds this thread on a CPU with its code and data in the caches.  Any data arriving
-        earlier ends the wait at once."""
-        assert session.last_arrival is not None and session.interval is not None
-        due = session.last_arrival + session.interval
-        wait = due - lead - _clock()
-        if wait <= 0 or select.select([sock], [], [], wait)[0]:
-            return
-        with contextlib.suppress(Exception):  # warming is an optimisation, never an error
-            session.warm()
-        if not self._spin_slots.acquire(blocking=False):
-            return
+    def _work(self, conn: _Conn, body: bytes) -> None:
+        """On a worker thread: one request; its reply goes back to the loop."""
+        t0 = _clock()
         try:
-            end = due + lead
-            peek = socket.MSG_PEEK | socket.MSG_DONTWAIT
-            while _clock() < end:
-                try:
-                    sock.recv(1, peek)
-                    return  # data (or the end of the stream): the caller's recv takes it
-                except BlockingIOError:
-                    continue
-        except OSError:
-            return
-        finally:
-            self._spin_slots.release()
+            reply, close = conn.session.handle_line(body)
+        except Exception as e:  # a bug: one line
+            reply, close = error_reply(ProtocolError("server_error", f"{type(e).__name__}: "
+                                                                     f"{e}")), False
+        self._done.put((conn, reply, close, _clock() - t0))
+        self._wake()
 
-    def _too_large(self, session: Session, conn: _Connection) -> str:
-        log.info("%s: too_large", session.peer)
-        conn.send(error_reply(ProtocolError(
+    def _finish_work(self) -> None:
+        while True:
+            try:
+                conn, reply, close, wall = self._done.get_nowait()
+            except queue.Empty:
+                return
+            conn.busy = False
+            if conn.fd not in self._conns or self._conns[conn.fd] is not conn:
+                continue  # dropped meanwhile
+            self._observe(conn, reply, wall)
+            self._reply(conn, reply, close)
+            self._process(conn)
+
+    def _observe(self, conn: _Conn, reply: dict[str, Any], wall: float) -> None:
+        """A running mean of the step's wall time, so that one late update (load, a page
+        fault) does not move a fast controller off the loop; hysteresis against flapping."""
+        if reply.get("op") != "step" or not reply.get("ok"):
+            return
+        conn.update_mean += 0.1 * (wall - conn.update_mean)
+        if conn.update_mean > SLOW_UPDATE_S:
+            conn.slow = True
+        elif conn.update_mean < 0.5 * SLOW_UPDATE_S:
+            conn.slow = False
+
+    def _reply(self, conn: _Conn, reply: dict[str, Any], close: bool) -> None:
+        self._send(conn, reply)
+        if close:
+            self._close_after(conn, "close" if reply.get("ok") else
+                              f"closed after {reply.get('code')}")
+
+    def _too_large(self, conn: _Conn) -> None:
+        log.info("%s: too_large", conn.peer)
+        self._send(conn, error_reply(ProtocolError(
             "too_large", f"message longer than {self.settings.max_message_bytes} bytes; "
                          f"closing")))
-        return "message too large"
+        self._close_after(conn, "message too large")
+
+    def _send(self, conn: _Conn, reply: dict[str, Any]) -> None:
+        conn.outbuf += _encode_reply(reply)
+        self._flush(conn)
+
+    def _flush(self, conn: _Conn) -> None:
+        while conn.outbuf:
+            try:
+                n = conn.sock.send(conn.outbuf)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                self._drop(conn, f"connection lost ({type(e).__name__})")
+                return
+            del conn.outbuf[:n]
+        want = _OUT if conn.outbuf else _IN  # a full send buffer: stop reading until it drains
+        if conn.fd in self._conns and want != conn.events:
+            conn.events = want
+            self._epoll.modify(conn.fd, want)
+        if not conn.outbuf and conn.close_after:
+            self._drop(conn, conn.reason)
+
+    def _close_after(self, conn: _Conn, reason: str) -> None:
+        conn.close_after = True
+        conn.reason = reason
+        if not conn.outbuf:
+            self._drop(conn, reason)
+
+    def _check_idle(self) -> None:
+        """Close the connections idle for ``idle_timeout``; the next check is due when the
+        first of the others would time out (at most 1 s on: new connections)."""
+        idle = self.settings.idle_timeout
+        now = time.monotonic()
+        nxt = now + min(1.0, idle)
+        for conn in list(self._conns.values()):
+            if conn.busy or conn.close_after:
+                continue
+            if now - conn.last_active > idle:
+                self._send(conn, error_reply(ProtocolError(
+                    "timeout", f"nothing received for {idle:g} s; closing")))
+                self._close_after(conn, "idle timeout")
+            else:
+                nxt = min(nxt, conn.last_active + idle + 1e-3)
+        self._next_idle_check = nxt
+
+    def _drop(self, conn: _Conn, reason: str) -> None:
+        if self._conns.get(conn.fd) is not conn:
+            return
+        del self._conns[conn.fd]
+        with contextlib.suppress(OSError, ValueError):
+            self._epoll.unregister(conn.fd)
+        _close_socket(conn.sock)
+        log.info("%s: disconnected after %d messages: %s", conn.peer, conn.session.messages,
+                 reason)
+
+    def _shutdown_all(self) -> None:
+        down = encode(error_reply(ProtocolError("shutting_down", "the server is stopping")))
+        for conn in list(self._conns.values()):
+            with contextlib.suppress(OSError):
+                conn.sock.setblocking(True)
+                conn.sock.settimeout(1.0)
+                conn.sock.sendall(bytes(conn.outbuf) + down)
+            self._drop(conn, "server shutting down")
+        if self._listener is not None:
+            with contextlib.suppress(OSError):
+                self._listener.close()
+        with contextlib.suppress(OSError):
+            self._epoll.close()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def _is_reset(body: bytes) -> bool:
+    return b'"reset"' in body
+
+
+def _is_step(body: bytes) -> bool:
+    return b'"step"' in body
 
 
 def _close_socket(sock: socket.socket) -> None:

@@ -286,39 +286,80 @@ class NativeProgram:
         plan = self._plan(config)
         params = config.to_dict() if trajectories else None
         ctx = _metric_context(config, self.name)
+        n = len(seeds)
         n_first = min(plan.n_dist, _FIRST_DRAW)
         dt_d = float(config.sim.disturbance_dt)
         resync = config.sim.sample_clock == "impact"
-        drawn_enough = False  # a walk that needs more rows is repeated with all of them
-        out = NativeBatch(seeds=seeds, metrics=[], walk_s=np.full(len(seeds), np.nan),
-                          run_s=np.zeros(len(seeds)), errors=[None] * len(seeds),
-                          trajectories=[] if trajectories else None)
-        bufs = None
+        n_read_max = 0  # a walk that needs more rows than drawn is repeated with all of them
+        out = NativeBatch(seeds=seeds, metrics=[None] * n, walk_s=np.full(n, np.nan),
+                          run_s=np.zeros(n), errors=[None] * n,
+                          trajectories=[None] * n if trajectories else None)
         clock = time.perf_counter
+
+        def draw(seed: int, rows: int) -> np.ndarray | Exception:
+            try:
+                return self._disturbance(config.sim, rows, seed)
+            except Exception as e:
+                return e
+
+        def finish(done: tuple[int, int, _Buffers] | None) -> None:
+            """The metrics (and trajectory) of a finished walk, from its buffers."""
+            if done is None:
+                return
+            i, rc, b = done
+            try:
+                out.metrics[i] = _walk_metrics(plan, rc, b, ctx)
+                if trajectories:
+                    p = {**params, "sim": {**params["sim"], "seed": seeds[i]}}
+                    out.trajectories[i] = self._trajectory(plan, rc, b, p)
+            except Exception as e:
+                out.errors[i], out.metrics[i] = e, None
+
+        def helper(done, seed_next, rows):
+            finish(done)
+            return None if seed_next is None else draw(seed_next, rows)
+
+        # Two sets of buffers: while walk i runs in C (the GIL released), a helper thread
+        # computes the metrics of walk i - 1 from the other set and draws walk i + 1's
+        # disturbance, so that this Python work is not between the walks.
+        pool = _helper_pool() if n > 1 else None
+        bufsets: list[_Buffers | None] = [None, None]
+        dist = draw(seeds[0], n_first) if n else None
+        prev = None
         for i, seed in enumerate(seeds):
             start = clock()
+            seed_next = seeds[i + 1] if i + 1 < n else None
+            job = pool.submit(helper, prev, seed_next, n_first) if pool is not None else None
+            cur = None
             try:
-                dist = self._disturbance(config.sim, n_first, seed)
+                if isinstance(dist, Exception):
+                    raise dist
                 t0 = clock()
-                rc, bufs = self._walk(plan, dist, seed, bufs)
+                rc, b = self._walk(plan, dist, seed, bufsets[i % 2])
                 out.walk_s[i] = clock() - t0
-                out.metrics.append(_walk_metrics(plan, rc, bufs, ctx))
-                if not drawn_enough:
-                    # the rows the walks read: one per redraw, one more per step with resync;
-                    # later walks draw what the first one read and a margin
-                    n_read = int(bufs.rows["t"][bufs.counts[0] - 1] / dt_d) + 3
-                    n_read += int(bufs.counts[1]) if resync else 0
-                    n_first = min(plan.n_dist, max(64, int(1.5 * n_read) + 64))
-                    drawn_enough = True
-                if trajectories:
-                    p = {**params, "sim": {**params["sim"], "seed": seed}}
-                    out.trajectories.append(self._trajectory(plan, rc, bufs, p))
+                bufsets[i % 2] = b
+                cur = (i, rc, b)
+                # the rows a walk reads: one per redraw, one more per step with resync; later
+                # walks draw what the longest so far read and a margin (drawing costs about
+                # 20 ns a row, a repeated walk a few ms)
+                n_read = int(b.rows["t"][b.counts[0] - 1] / dt_d) + 3
+                n_read += int(b.counts[1]) if resync else 0
+                if n_read > n_read_max:
+                    n_read_max = n_read
+                    n_first = min(plan.n_dist, int(1.15 * n_read_max) + 64)
             except Exception as e:  # one walk's failure is its own, not the batch's
                 out.errors[i] = e
-                out.metrics.append(None)
-                if trajectories:
-                    out.trajectories.append(None)
+            if job is not None:
+                dist = job.result()
+            else:
+                finish(prev)
+                dist = None if seed_next is None else draw(seed_next, n_first)
+            prev = cur
             out.run_s[i] = clock() - start
+        t0 = clock()
+        finish(prev)
+        if n:
+            out.run_s[n - 1] += clock() - t0
         return out
 
     # -- the parts of a walk -------------------------------------------------------------
@@ -572,6 +613,21 @@ def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers, ctx: tuple[float, float,
         out["residual_max"] = _num(res[-1])
     out["error"] = detail or None
     return out
+
+
+_HELPER: list[Any] = []
+_HELPER_LOCK = threading.Lock()
+
+
+def _helper_pool() -> Any:
+    """The thread that prepares and finishes the walks of :meth:`NativeProgram.run_batch`
+    (one per process, made on first use)."""
+    with _HELPER_LOCK:
+        if not _HELPER:
+            from concurrent.futures import ThreadPoolExecutor
+
+            _HELPER.append(ThreadPoolExecutor(1, thread_name_prefix="rimless-batch"))
+        return _HELPER[0]
 
 
 def _controller_key(config: Config) -> tuple:

@@ -53,7 +53,7 @@ def main() -> None:
     retuned = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
     fp_r = find_fixed_point(retuned)
     t = time.perf_counter()
-    radii = (0.7, 0.5, 0.35)
+    radii = (1.0, 0.7, 0.5)
     r = mfpt_markov(retuned, fp_r, args.sigma, radii=radii, workers=args.workers)
     t_chain = time.perf_counter() - t
     steps = [m["mfpt_steps"] for m in r.mesh]

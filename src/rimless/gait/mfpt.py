@@ -50,6 +50,8 @@ __all__ = ["MFPTResult", "MarkovChain", "markov_chain", "mfpt_from_walks", "mfpt
 
 #: A step longer than this [s] counts as a failure (the robot has all but stopped).
 STEP_TIME_LIMIT = 3.0
+#: The expected steps from the fixed point are solved directly only up to this many nonzeros.
+_MAX_DIRECT_NNZ = 400_000
 #: MFPTs above this are beyond what the chain resolves in double precision (reported as bound).
 MFPT_RESOLVED = 1e12
 
@@ -290,9 +292,11 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     one_minus, _ = _perron(Q, fail)
     mfpt = 1.0 / one_minus if one_minus > 0 else math.inf
     m_fp = math.inf
-    if fail.sum() > 0:
+    if fail.sum() > 0 and Q.nnz <= _MAX_DIRECT_NNZ:  # a direct solve; SuperLU fails on more
         m = spla.spsolve(sp.identity(n, format="csc") - Q.tocsc(), np.ones(n))
         m_fp = float(m[0]) if np.all(np.isfinite(m)) else math.inf
+    elif fail.sum() > 0:
+        m_fp = math.nan  # not computed (the Perron estimate above does not need it)
     return MarkovChain(radius=radius, coords=tuple(coords), scale=np.asarray(std), Q=Q,
                        fail=fail, mfpt_steps=mfpt, mfpt_from_fixed_point=m_fp,
                        lam=1.0 - one_minus, samples=samples, wall_s=time.perf_counter() - start,

@@ -160,3 +160,4 @@ def test_gait_report_writes_its_tables_figures_and_report(tmp_path):
     assert methods == {"markov", "montecarlo"}
     text = (tmp_path / "report.md").read_text()
     assert "OZC retuned" in text and "horizon at full length" in text
+    assert "## Answers" in text and summary["answers"]["most_stable"] == "OZC retuned"

@@ -209,10 +209,39 @@ def gait_report(out: Path, *, sigmas: tuple[float, ...] = (0.5, 1.0, 2.0, CALIBR
     plot_mfpt(series, out / "fig_mfpt.png", calibrated=CALIBRATED_SIGMA)
     write_dict_csv(out / "mfpt.csv", mfpt_rows)
     summary = {"controllers": results, "mfpt": mfpt_rows, "sigmas": list(sigmas),
-               "wall_s": time.perf_counter() - start}
+               "answers": _answers(results, mfpt_rows), "wall_s": time.perf_counter() - start}
     write_json(out / "gait_report.json", finite_or_none(summary))
     atomic_write_text(out / "report.md", _report_md(summary, radii, samples, basin_grid))
     return summary
+
+
+def _answers(results: dict[str, Any], mfpt_rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Which controller is the most contractive limit cycle, has the largest basin, and
+    survives longest at each sigma (Markov chain; ties and unresolved values said so)."""
+    ok = {k: e for k, e in results.items() if e["fixed_point"]["status"] == "ok"}
+    out: dict[str, Any] = {}
+    if ok:
+        out["most_stable"] = min(ok, key=lambda k: ok[k]["fixed_point"]["spectral_radius"])
+        basins = {k: e["basin"]["converged_fraction"] for k, e in ok.items() if "basin" in e}
+        if basins:
+            out["largest_basin"] = max(basins, key=basins.get)  # type: ignore[arg-type]
+    longest: dict[str, Any] = {}
+    for sigma in sorted({r["sigma"] for r in mfpt_rows}):
+        rows = [r for r in mfpt_rows if r["sigma"] == sigma and r["method"] == "markov"]
+        finite = [r for r in rows if math.isfinite(r["mfpt_steps"])]
+        if len(finite) < len(rows) and len(rows) - len(finite) > 1:
+            longest[str(sigma)] = "unresolved (several beyond the chain's reach)"
+        elif len(finite) < len(rows):
+            longest[str(sigma)] = next(r["controller"] for r in rows
+                                       if not math.isfinite(r["mfpt_steps"]))
+        elif finite:
+            best = max(finite, key=lambda r: r["mfpt_steps"])
+            rest = [r for r in finite if r is not best]
+            overlap = any(r["hi"] >= best["lo"] for r in rest)
+            longest[str(sigma)] = best["controller"] + (" (intervals overlap)" if overlap
+                                                        else "")
+    out["longest_mfpt"] = longest
+    return out
 
 
 def _num(v: Any, digits: int = 4) -> str:
@@ -271,5 +300,12 @@ def _report_md(summary: dict[str, Any], radii: tuple[float, ...], samples: int,
         extra = r.get("states") if r["method"] == "markov" else r.get("failures")
         L.append(f"| {r['controller']} | {_num(r['sigma'], 4)} | {r['method']} | "
                  f"{_num(r['mfpt_steps'])} | {_num(r['lo'])} .. {_num(r['hi'])} | {extra} |")
+    ans = summary.get("answers", {})
+    L += ["", "## Answers", "",
+          f"* Most contractive limit cycle (smallest spectral radius): "
+          f"{ans.get('most_stable', '-')}.",
+          f"* Largest basin in the slice: {ans.get('largest_basin', '-')}.",
+          "* Survives longest (largest MFPT, Markov chain):"]
+    L += [f"  * sigma = {sig} N m: {who}" for sig, who in ans.get("longest_mfpt", {}).items()]
     L += ["", f"Wall time: {summary['wall_s']:.0f} s.", ""]
     return "\n".join(L)

@@ -110,3 +110,47 @@ def test_save_load_roundtrip(tmp_path, ozc_walk):
     back = Trajectory.load(p)
     np.testing.assert_array_equal(back.x, ozc_walk.x)
     assert back.summary() == ozc_walk.summary()
+
+
+class _StepGuardBall:
+    """A point moving at constant speed whose guard jumps from +1 to -1 at p = 1: Brent's
+    method then finds the jump, where |g| is not small, and the loop takes the interval's end
+    as the event (the "bracket end is the better root" rule)."""
+
+    n_x, n_u, n_w = 2, 0, 2
+    state_names = ("p", "v")
+
+    def __init__(self):
+        import casadi as ca
+
+        x, u, w = ca.SX.sym("x", 2), ca.SX.sym("u", 0), ca.SX.sym("w", 2)
+        self.flow = ca.Function("flow", [x, u, w], [ca.vertcat(x[1], 0)])
+        self.guard = ca.Function("guard", [x], [ca.if_else(x[0] < 1.0, 1.0, -1.0)])
+        self.power = ca.Function("power", [x, u], [ca.SX(0)])
+
+    def reset(self, x, foot):
+        from rimless.hybrid import Reset
+
+        return Reset(x=np.array([x[0] - 1.0, x[1]]), foot=np.asarray(foot, float) + 1.0)
+
+    def terminal(self, x, foot):
+        return None
+
+    def base_position(self, x, foot):
+        return np.asarray(foot, float) + np.array([x[0], 0.0])
+
+
+def test_an_event_at_the_interval_end_carries_the_state_of_that_time():
+    """When the located root is not a root (|g| > tolerance) the event is the interval's end:
+    the pre-impact state must be the state at that time, not at Brent's last abscissa."""
+    from rimless.control.passive import ZeroController
+    from rimless.params import SimParams
+    from rimless.sim import run
+
+    v = 0.37
+    traj = run(_StepGuardBall(), ZeroController(0, 0.005, 2), x0=np.array([0.0, v]),
+               sim=SimParams(steps=2, x0=(0.0, v), substep=5e-4))
+    assert len(traj.impacts) == 2
+    first = traj.impacts[0]
+    assert abs(round(first.t / 0.005) * 0.005 - first.t) < 1e-12  # a cut, not the jump
+    np.testing.assert_allclose(first.x_minus[0], v * first.t, rtol=0, atol=1e-12)

@@ -214,6 +214,8 @@ class ReturnMap:
             xs_next, g_next = self._step.call_into((xs, du, w, np.array([h])))
             g_next = float(g_next[0])
             if g_now > 0.0 and g_next <= 0.0:
+                xs_end = np.array(xs_next)  # brentq's calls overwrite the step's buffers
+
                 def gfun(s: float, xs=xs, du=du) -> float:
                     return float(self._step.call_into((xs, du, w, np.array([s])))[1][0])
 
@@ -221,7 +223,7 @@ class ReturnMap:
                               maxiter=200)
                 xs_ev, g_ev = self._step.call_into((xs, du, w, np.array([s_ev])))
                 if abs(g_ev[0]) > GUARD_TOL:
-                    s_ev, xs_ev = h, xs_next
+                    s_ev, xs_ev = h, xs_end
                 xs_ev = np.array(xs_ev, float)
                 x_minus = xs_ev[:n_x].copy()
                 x_plus, R, shift = (np.array(a, float)

@@ -150,6 +150,8 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         g_next = float(g_next[0])
         fired = False
         if g_now > 0.0 and g_next <= 0.0 and exact:
+            xs_end = np.array(xs_next)  # the step's buffers are overwritten by brentq's calls
+
             def gfun(s: float, xs=xs, du=du, w=w) -> float:
                 return float(step.call_into((xs, du, w, np.array([s])))[1][0])
 
@@ -157,7 +159,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
             xs_ev, g_ev = step.call_into((xs, du, w, np.array([s_ev])))
             if abs(g_ev[0]) > GUARD_TOL:  # the bracket end is the better root
                 s_ev = h
-                xs_ev, g_ev = np.asarray(xs_next), np.array([g_next])
+                xs_ev, g_ev = xs_end, np.array([g_next])
             xs = np.array(xs_ev)
             t = t + s_ev
             fired = True

@@ -162,7 +162,7 @@ def available_controllers() -> list[str]:
 def _load_builtin() -> None:
     # Importing the modules registers their controllers.
     for mod in ("rimless.control.passive", "rimless.control.ozc", "rimless.control.nmpc",
-                "rimless.control.ipopt_nmpc"):
+                "rimless.control.ipopt_nmpc", "rimless.control.nmpc_hybrid"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as e:

@@ -256,10 +256,15 @@ class CGMRESSolver:
     fused : bool
         True: one fused compiled function per update.  False: the reference path (numpy GMRES
         calling the compiled residual), slower, used to check the fused one.
+    residual_function : casadi.Function, optional
+        An SX residual ``F(U, x0, T, p) -> F`` of shape ``(N * nu, 1)`` to track instead of
+        :func:`rimless.control.ocp.residual` of ``ocp`` (e.g. the impact-aware residual of
+        :mod:`rimless.control.ocp_hybrid`); ``settings.cost_form`` is then not used.
     """
 
     def __init__(self, ocp: OptimalControlProblem, *, N: int, horizon: Horizon,
-                 settings: SolverSettings, compile: bool = True, fused: bool = True) -> None:
+                 settings: SolverSettings, compile: bool = True, fused: bool = True,
+                 residual_function: ca.Function | None = None) -> None:
         if not isinstance(ocp, OptimalControlProblem):
             raise TypeError(f"ocp: expected an OptimalControlProblem, got {type(ocp).__name__}")
         if not isinstance(horizon, Horizon):
@@ -279,7 +284,8 @@ class CGMRESSolver:
         self.settings = settings
         self.fused = fused
         self.dim = dim
-        self._F_sx = residual(ocp, N, settings.cost_form)
+        self._F_sx = (residual(ocp, N, settings.cost_form) if residual_function is None
+                      else residual_function)
         Usym, xsym, Tsym, psym = self._F_sx.sx_in()
         F = self._F_sx(Usym, xsym, Tsym, psym)
         vU, vx, vT = ca.SX.sym("vU", dim), ca.SX.sym("vx", ocp.nx), ca.SX.sym("vT")

@@ -1,0 +1,238 @@
+"""Impact-aware NMPC of the walker: C/GMRES on the hybrid prediction (controller ``nmpc-hybrid``).
+
+The paper's NMPC (:mod:`rimless.control.nmpc`) predicts the stance flow only; when a touchdown
+falls inside the horizon its prediction goes on through the ground and its U is the optimum of a
+problem the robot does not follow, and at the first sample after the impact C/GMRES starts far
+from the new optimum.  This controller tracks the optimum of the impact-aware problem of
+:mod:`rimless.control.ocp_hybrid` (same augmented state, same cost and weights, same fixed Euler
+grid and horizon T(t); the touchdown is located exactly on the Euler polygon, the impact map and
+the leg relabelling are applied inside the prediction).  Its optimum is continuous through the
+real impact (an event at s = 0 in step 0 from x^- is the smooth problem from Delta(x^-)), so the
+continuation needs no special step there: at the first sample after an impact the U it holds is
+the one predicted through the impact.  Optionally (``impact_newton`` > 0) that U is corrected by
+Newton steps at the impact sample before it is applied (measured in docs/nmpc-hybrid.md: they buy
+little, and every sample pays for them in the generated code, which has no branches).
+
+The sample is one generated function (:func:`hybrid_sample_function`, the signature of
+:class:`rimless.control.base.NativeSpec`): the fused C/GMRES update on the hybrid residual, U[0]
+applied (Ohtsuka's ordering), the u1 integrator; the controller evaluates it compiled and the
+native walk embeds it, so both paths give the same walk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from rimless.codegen import CompiledFunction, cpu_flags
+from rimless.control.base import (
+    SAMPLE_INPUTS,
+    SAMPLE_OUTPUTS,
+    ControlAction,
+    NativeSpec,
+    register_controller,
+)
+from rimless.control.cgmres import CGMRESSolver, _gmres, _SXOps
+from rimless.control.nmpc import horizon, ocp_parameters, solver_settings, walker_ocp
+from rimless.control.ocp_hybrid import HybridWalkerProblem
+from rimless.params import Config, NMPCParams, section_code_key
+
+__all__ = ["HybridNMPCController", "hybrid_sample_function", "impact_correction_function"]
+
+_clock = time.perf_counter
+
+
+def impact_correction_function(solver: CGMRESSolver, steps: int) -> ca.Function:
+    """``(t, xa, U, p) -> U_c``: ``steps`` Newton steps on F(U, xa, T(t)) = 0 from U (each a
+    GMRES solve of full dimension with AD Jacobian-vector products, no line search)."""
+    dim = solver.dim
+    t, xa = ca.SX.sym("t"), ca.SX.sym("xa", solver.ocp.nx)
+    U, p = ca.SX.sym("U", dim), ca.SX.sym("p", solver.ocp.np)
+    F, dF = solver._F_sx, solver._dF_sx
+    T = solver.horizon.length(t)
+    zero, zx = ca.SX.zeros(dim), ca.SX.zeros(solver.ocp.nx)
+    Uc = U
+    for _ in range(steps):
+        Fv = F(Uc, xa, T, p)
+
+        def matvec(v: Any, Uc: Any = Uc) -> Any:
+            return dF(Uc, xa, T, p, v, zx, 0.0)
+
+        Uc = Uc + _gmres(matvec, -Fv, zero, dim, _SXOps, zero)
+    return ca.Function("nmpc_hybrid_newton", [t, xa, U, p], [Uc], ["t", "xa", "U", "p"],
+                       ["U_c"])
+
+
+def hybrid_sample_function(solver: CGMRESSolver, params: NMPCParams, *, impact_newton: int = 0,
+                           impact_reset_dU: bool = False) -> ca.Function:
+    """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
+
+    ``mem = [U (N), dU (N), u1]``.  At a sample with ``impact`` = 1: ``impact_newton`` Newton
+    steps on F(U, xa, T(t)) = 0 (GMRES of full dimension, AD products) replace U before it is
+    applied, and ``impact_reset_dU`` starts GMRES from dU = 0 instead of the previous dU.  Then
+    (U', dU') = the fused update, du1 = U[0], residual ||F|| at the applied U, and the u1
+    integrator of :func:`rimless.control.nmpc.sample_function`.
+    """
+    fused = solver.update_function
+    if fused is None:
+        raise ValueError("solver: needs the fused update (fused=True)")
+    dim = solver.dim
+    t, x, impact = ca.SX.sym("t"), ca.SX.sym("x", 4), ca.SX.sym("impact")
+    mem, p = ca.SX.sym("mem", 2 * dim + 1), ca.SX.sym("p", solver.ocp.np)
+    U, dU, u1 = mem[:dim], mem[dim:2 * dim], mem[2 * dim]
+    xa = ca.vertcat(x, u1)
+    on = impact > 0.5
+    if impact_newton > 0:
+        U = ca.if_else(on, impact_correction_function(solver, impact_newton)(t, xa, U, p), U)
+    if impact_reset_dU:
+        dU = ca.if_else(on, ca.SX.zeros(dim), dU)
+    U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
+    du1 = U[0]
+    if params.input_mode == "ramp":
+        u, du, u1_next = u1, du1, u1 + params.dt * du1
+    else:
+        u1_next = u1 + params.dt * du1
+        u, du = u1_next, ca.SX(0.0)
+    return ca.Function("nmpc_hybrid_sample", [t, x, impact, mem, p],
+                       [u, du, ca.vertcat(U_new, dU_new, u1_next), F_prior],
+                       SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})
+
+
+_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
+_MAX_PROTOTYPES = 16
+
+
+def _prototype(model: Any, params: NMPCParams, compile: bool, impact_newton: int,
+               impact_reset_dU: bool) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
+    key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
+           section_code_key(params), compile, impact_newton, impact_reset_dU)
+    hit = _PROTOTYPES.get(key)
+    if hit is None:
+        problem = HybridWalkerProblem(walker_ocp(model), model, params.N)
+        solver = CGMRESSolver(problem.ocp, N=params.N, horizon=horizon(params),
+                              settings=solver_settings(params), compile=compile,
+                              residual_function=problem.residual)
+        solver.problem = problem  # type: ignore[attr-defined]
+        fn = hybrid_sample_function(solver, params, impact_newton=impact_newton,
+                                    impact_reset_dU=impact_reset_dU)
+        hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=cpu_flags()))
+        if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
+            _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
+        _PROTOTYPES[key] = hit
+    solver = hit[0].clone()
+    solver.settings = dataclasses.replace(solver.settings, tolerance=params.tolerance)
+    return solver, hit[1], hit[2]
+
+
+class HybridNMPCController:
+    """Impact-aware C/GMRES NMPC of the walker (controller ``"nmpc-hybrid"``).
+
+    Parameters
+    ----------
+    model : WalkerModel
+        The controller's model (``rimless-torso``).
+    params : NMPCParams
+        The paper's weights, horizon and C/GMRES settings (``cost_form`` must be
+        "continuous"; ``apply`` is "current").
+    compile : bool
+        Compile the sample to C (False: CasADi's VM).
+    impact_newton : int
+        Newton steps on U at the first sample after an impact (default 0: none).
+    impact_reset_dU : bool
+        Start GMRES from dU = 0 at that sample (default False: the previous dU).
+    """
+
+    name = "nmpc-hybrid"
+
+    def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True,
+                 impact_newton: int = 0, impact_reset_dU: bool = False) -> None:
+        if params.cost_form != "continuous":
+            raise ValueError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
+        if getattr(params, "apply", "current") != "current":
+            raise ValueError("controller 'nmpc-hybrid': needs nmpc.apply = 'current'")
+        self.params = params
+        self.period = params.dt
+        self.n_u = 1
+        self.divergence_residual = params.divergence_residual
+        self.solver, self._sample_sx, sample = _prototype(model, params, compile,
+                                                          int(impact_newton),
+                                                          bool(impact_reset_dU))
+        self.problem: HybridWalkerProblem = self.solver.problem  # type: ignore[attr-defined]
+        self.impact_newton = int(impact_newton)
+        self.impact_reset_dU = bool(impact_reset_dU)
+        sample = self._compiled = sample.clone()
+        self.ocp = self.solver.ocp
+        self.p = ocp_parameters(params)
+        dim = self.solver.dim
+        self._t0 = 0.0
+        self._t = np.zeros(1)
+        self._x = np.zeros(4)
+        self._impact = np.zeros(1)
+        self._mem = [np.zeros(2 * dim + 1), np.zeros(2 * dim + 1)]
+        self._u, self._du, self._res = np.zeros(1), np.zeros(1), np.zeros(1)
+        self._runs = [sample.bind([self._t, self._x, self._impact, self._mem[k], self.p],
+                                  [self._u, self._du, self._mem[1 - k], self._res])
+                      for k in (0, 1)]
+        self._k = 0
+
+    @property
+    def memory(self) -> np.ndarray:
+        """The controller's state [U (N), dU (N), u1] (a copy)."""
+        return self._mem[self._k].copy()
+
+    @property
+    def U(self) -> np.ndarray:
+        """The C/GMRES solution held now (a copy)."""
+        return self._mem[self._k][:self.solver.dim].copy()
+
+    @property
+    def u1(self) -> float:
+        """The controller's integrator state u1 [N m]."""
+        return float(self._mem[self._k][-1])
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        """u1 = 0 and Newton-GMRES initialisation of U at (t0, [x0, 0]) on the hybrid
+        residual."""
+        x0 = np.asarray(x0, dtype=float)
+        self.solver.init(t0, np.append(x0, 0.0), self.p)
+        self._t0 = float(t0)
+        self._k = 0
+        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
+
+    def _update_into(self, t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
+        start = _clock()
+        self._t[0] = t - self._t0
+        self._x[:] = x
+        self._impact[0] = impact
+        if self._runs[self._k]():
+            raise RuntimeError("HybridNMPCController.update: the compiled sample failed")
+        self._k ^= 1
+        return self._res.item(), _clock() - start
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        """One control sample at ``t`` (:func:`hybrid_sample_function`)."""
+        res, elapsed = self._update_into(t, x, impact)
+        return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=res,
+                             update_s=elapsed)
+
+    def sample_into(self) -> tuple[Any, np.ndarray, np.ndarray] | None:
+        """The sampled loop's fast path (see :meth:`NMPCController.sample_into
+        <rimless.control.nmpc.NMPCController.sample_into>`); None when :meth:`update` is
+        overridden."""
+        if type(self).update is not HybridNMPCController.update or "update" in vars(self):
+            return None
+        return self._update_into, self._u, self._du
+
+    def native_spec(self) -> NativeSpec:
+        """The generated sample and the memory after :meth:`reset`, for the native walk."""
+        return NativeSpec(sample=self._sample_sx, memory=self.memory, params=self.p.copy(),
+                          t0=self._t0)
+
+
+@register_controller("nmpc-hybrid")
+def _make_nmpc_hybrid(config: Config, model: Any) -> HybridNMPCController:
+    return HybridNMPCController(model, config.nmpc)

@@ -99,6 +99,20 @@ def test_the_event_is_the_guard_crossing_and_the_model_impact(model, problem, sm
     assert len(seen) >= 9 and set(seen) == set(range(N)) and seen == sorted(seen, reverse=True)
 
 
+def test_multiple_shooting_steps_chain_to_the_same_cost(problem, smooth_walk):
+    steps = [problem.step_function(i) for i in range(N)]
+    rng = np.random.default_rng(6)
+    for xa in _states_around_impact(smooth_walk)[::2]:
+        U = rng.normal(size=N) * 20.0
+        x, m, total = xa, 0.0, 0.0
+        for i in range(N):
+            x, m, ell = steps[i](x, m, U[i], 0.05, P)
+            total += float(ell)
+        total += float(problem.ocp.terminal_cost(x, P))
+        assert total == pytest.approx(float(problem.cost(U, xa, 0.05, P)), rel=1e-12)
+        assert float(m) == (float(problem.event(U, xa, 0.05, P)[0]) >= 0)
+
+
 def test_the_optimum_is_continuous_through_a_real_impact(model, problem, smooth_walk):
     """An event at the start of the horizon (s = 0, state on the guard) is the smooth problem
     from the post-impact state."""

@@ -94,6 +94,28 @@ class HybridWalkerProblem:
         self.residual = ca.Function("walker_hyb_F", [U, x0, T, p], [F], ["U", "x0", "T", "p"],
                                     ["F"], {"cse": True})
 
+    def step_function(self, i: int) -> ca.Function:
+        """Step i of the same prediction in multiple-shooting form, ``(x, m, u, T, p) ->
+        (x_next, m_next, l)``: ``m`` is 1 once the event has happened, ``l`` the step's share of
+        J (tau times its stage cost, split at an event).  Chained from (x0, 0) with
+        phi(x_N) added it gives :attr:`cost` (tested); for stage-structured solvers (FATROP)."""
+        ocp, ths = self.ocp, self.theta1_s
+        f, L = ocp.dynamics, ocp.stage_cost
+        x, m, u = ca.SX.sym("x", 5), ca.SX.sym("m"), ca.SX.sym("u")
+        T, p = ca.SX.sym("T"), ca.SX.sym("p", ocp.np)
+        tau = T / self.N
+        fx = f(x, u, p)
+        xe = x + tau * fx
+        a, b = x[0], xe[0]
+        reach = (b >= ths) * (b > a) if i == 0 else (a < ths) * (b >= ths)
+        c = (1 - m) * reach
+        s = (ths - a) / ca.if_else(c, b - a, 1.0)
+        xp = self.reset(x + s * tau * fx)
+        x_next = ca.if_else(c, xp + (1 - s) * tau * f(xp, u, p), xe)
+        ell = tau * (L(x, u, p) + c * (1 - s) * (L(xp, 0.0, p) - L(x, 0.0, p)))
+        return ca.Function(f"walker_hyb_step{i}", [x, m, u, T, p], [x_next, m + c, ell],
+                           ["x", "m", "u", "T", "p"], ["x_next", "m_next", "l"])
+
     def rollout(self, U: Any, x0: Any, T: Any, p: Any) -> tuple[Any, dict[str, Any]]:
         """J(U; x0, T, p) and the event: ``step`` (j, or -1 without an event), ``s``, the
         states before and after the impact (x0 and Delta(x0) without an event)."""
@@ -136,8 +158,9 @@ class HybridWalkerProblem:
         J = ca.SX(0.0)
         for i in range(N):
             J = J + L(ca.if_else(before, z[i], w), U[i], p)
-            w_next = ca.if_else(c[i], xp + (1 - s) * tau * (fp0 + e5 * U[i]),
-                                w + tau * f(w, U[i], p))
+            w_cross = xp + (1 - s) * tau * (fp0 + e5 * U[i])
+            # w_1 is used only after an event in step 0: no flow from w_0 is needed
+            w_next = w_cross if i == 0 else ca.if_else(c[i], w_cross, w + tau * f(w, U[i], p))
             before = before * (1 - c[i])
             w = w_next
         J = tau * (J + (crossed - s) * (L(xp, 0.0, p) - L(zj, 0.0, p)))  # s = 0 without

@@ -1,0 +1,273 @@
+"""Four solvers on one problem: C/GMRES (``nmpc``), impact-aware C/GMRES (``nmpc-hybrid``), IPOPT
+and FATROP, each on the smooth discretised OCP of the paper and on the impact-aware one
+(:mod:`rimless.control.ocp_hybrid`).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_solvers.py            # table
+    .venv/bin/python benchmarks/bench_solvers.py --json     # one JSON object
+
+For every solver and problem (preset paper-2d, Table III, no disturbance, 20 steps):
+
+* ``update_us``: microseconds per sample (median, p99).  C/GMRES: its generated sample timed in
+  the native walk (median over ``--repeats`` walks of each walk's median and p99) and from the
+  Python simulator; IPOPT and FATROP: one warm-started solve in the closed loop (Python).
+* ``distance``: the relative distance ||U - U*|| / ||U*|| of the input sequence the controller
+  applies at a sample to the exact optimum U* of the same problem at the same state and time,
+  by samples after an impact (0, 1, 2, 5; "settled": >= 5), median over the walk's impacts.
+  U* is IPOPT's (tol 1e-12); for IPOPT's own walk it is FATROP's and for FATROP's IPOPT's, so
+  those rows give the agreement of the two exact solvers.
+* ``SR`` and ``speed``: the closed loop's specific resistance and speed.
+
+IPOPT: single shooting on U (N unknowns, exact Hessian).  FATROP: multiple shooting (states and
+inputs per stage, the Euler steps as equality constraints, the hybrid one with the event flag as
+a sixth state; ``structure_detection = "auto"``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from rimless.control.base import ControlAction
+from rimless.control.nmpc import (
+    NMPCController,
+    U1Integrator,
+    horizon,
+    ocp_parameters,
+    walker_ocp,
+)
+from rimless.control.nmpc_hybrid import HybridNMPCController
+from rimless.control.ocp import discrete_cost
+from rimless.control.ocp_hybrid import HybridWalkerProblem
+from rimless.model import build_model
+from rimless.native import simulate_native
+from rimless.params import make_config
+from rimless.sim import simulate
+
+SINCE = (0, 1, 2, 5)
+_TOL = 1e-12
+# FATROP stops without success at 1e-12 on the shortest horizons of the start (T ~ 2e-4 s)
+_TOL_FATROP = 1e-10
+
+
+class ExactSolver:
+    """min_U J(U; xa, T, p) of one discretised problem by IPOPT (single shooting) or FATROP
+    (multiple shooting), warm started from its previous solution."""
+
+    def __init__(self, model: Any, N: int, problem: str, plugin: str) -> None:
+        self.N, self.plugin, self.problem = N, plugin, problem
+        self.failures = 0  # solves that did not report success (their iterate is used)
+        ocp = walker_ocp(model)
+        hyb = HybridWalkerProblem(ocp, model, N) if problem == "hybrid" else None
+        x0, T, p = ca.SX.sym("x0", 5), ca.SX.sym("T"), ca.SX.sym("p", ocp.np)
+        self._par = ca.vertcat(x0, T, p)
+        if plugin == "ipopt":
+            U = ca.SX.sym("U", N)
+            J = (hyb.cost if hyb else discrete_cost(ocp, N))(U, x0, T, p)
+            self._solver = ca.nlpsol(f"bench_{problem}_ipopt", "ipopt",
+                                     {"x": U, "p": self._par, "f": J},
+                                     {"ipopt.tol": _TOL, "ipopt.acceptable_tol": 1e-10,
+                                      "ipopt.print_level": 0, "ipopt.sb": "yes",
+                                      "ipopt.max_iter": 200, "print_time": False})
+            self._guess = np.zeros(N)
+            self._u_index = np.arange(N)
+        else:
+            nx = 6 if hyb else 5
+            X = [ca.SX.sym(f"x{i}", nx) for i in range(N + 1)]
+            Us = [ca.SX.sym(f"u{i}") for i in range(N)]
+            w, g, J = [], [], 0
+            g.append(X[0] - (ca.vertcat(x0, 0.0) if hyb else x0))
+            for i in range(N):
+                w += [X[i], Us[i]]
+                if hyb:
+                    xn, mn, ell = hyb.step_function(i)(X[i][:5], X[i][5], Us[i], T, p)
+                    g.append(X[i + 1] - ca.vertcat(xn, mn))
+                else:
+                    g.append(X[i + 1] - (X[i] + T / N * ocp.dynamics(X[i], Us[i], p)))
+                    ell = T / N * ocp.stage_cost(X[i], Us[i], p)
+                J += ell
+            w.append(X[N])
+            J += ocp.terminal_cost(X[N][:5], p)
+            gg = ca.vertcat(*g)
+            self._solver = ca.nlpsol(f"bench_{problem}_fatrop", "fatrop",
+                                     {"x": ca.vertcat(*w), "p": self._par, "f": J, "g": gg},
+                                     {"structure_detection": "auto",
+                                      "equality": [True] * gg.numel(), "expand": True,
+                                      "fatrop.tol": _TOL_FATROP, "fatrop.print_level": 0,
+                                      "print_time": False})
+            self._guess = np.zeros(ca.vertcat(*w).numel())
+            self._u_index = np.arange(N) * (nx + 1) + nx
+            # the states of the start: the prediction of the previous U (a feasible start)
+            Ug = ca.SX.sym("Ug", N)
+            xs, x = [], ca.vertcat(x0, 0.0) if hyb else x0
+            for i in range(N):
+                xs += [x, Ug[i]]
+                if hyb:
+                    xn, mn, _ = hyb.step_function(i)(x[:5], x[5], Ug[i], T, p)
+                    x = ca.vertcat(xn, mn)
+                else:
+                    x = x + T / N * ocp.dynamics(x, Ug[i], p)
+            xs.append(x)
+            self._start = ca.Function("start", [Ug, self._par], [ca.vertcat(*xs)])
+
+    def solve(self, xa: np.ndarray, T: float, p: np.ndarray) -> tuple[np.ndarray, float]:
+        if T == 0.0:  # J does not depend on U; the limit T -> 0 of the optimum is U = 0
+            return np.zeros(self.N), 0.0
+        par = np.concatenate([xa, [T], p])
+        start = time.perf_counter()
+        if self.plugin == "ipopt":
+            sol = self._solver(x0=self._guess, p=par)
+        else:
+            guess = np.asarray(self._start(self._guess[self._u_index], par)).ravel()
+            sol = self._solver(x0=guess, p=par, lbg=0.0, ubg=0.0)
+        elapsed = time.perf_counter() - start
+        if not self._solver.stats()["success"]:
+            self.failures += 1
+        self._guess = np.asarray(sol["x"]).ravel()
+        return self._guess[self._u_index].copy(), elapsed
+
+
+class ExactNMPC:
+    """NMPC solving the problem exactly at every sample (the u1 handling of ``nmpc``)."""
+
+    def __init__(self, model: Any, params: Any, problem: str, plugin: str) -> None:
+        self.name, self.period, self.n_u = f"{plugin}-{problem}", params.dt, 1
+        self.params, self.p, self.hz = params, ocp_parameters(params), horizon(params)
+        self.solver = ExactSolver(model, params.N, problem, plugin)
+        self._u1 = U1Integrator(params)
+        self.U = np.zeros(params.N)
+
+    @property
+    def u1(self) -> float:
+        return self._u1.u1
+
+    def reset(self, t0: float, x0: np.ndarray) -> None:
+        self._t0, self._u1.u1 = float(t0), 0.0
+
+    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        xa = self._u1.augment(x).copy()
+        self.U, elapsed = self.solver.solve(xa, float(self.hz.length(t - self._t0)), self.p)
+        u, du = self._u1.apply(float(self.U[0]))
+        return ControlAction(u=u, du=du, update_s=elapsed)
+
+
+def _recorded_walk(cfg: Any, ctrl: Any) -> tuple[Any, list[tuple]]:
+    samples: list[tuple] = []
+    inner = ctrl.update
+
+    def rec(t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
+        samples.append((t, np.append(x, ctrl.u1), np.asarray(ctrl.U, float).copy(), impact))
+        act = inner(t, x, impact=impact)
+        if isinstance(ctrl, ExactNMPC):  # its applied U is the one it just solved
+            samples[-1] = (*samples[-1][:2], ctrl.U.copy(), impact)
+        return act
+
+    ctrl.update = rec
+    return simulate(cfg, controller=ctrl), samples
+
+
+def _distances(samples: list[tuple], ref: ExactSolver, p: np.ndarray, hz: Any
+               ) -> dict[str, float]:
+    rel, since, k = [], [], 10**6
+    for t, xa, U, impact in samples:
+        k = 0 if impact else k + 1
+        U_opt, _ = ref.solve(xa, float(hz.length(t)), p)
+        if t == 0.0:
+            continue
+        rel.append(np.linalg.norm(U - U_opt) / max(np.linalg.norm(U_opt), 1e-300))
+        since.append(k)
+    r, s = np.asarray(rel), np.asarray(since)
+    out = {str(j): float(np.median(r[s == j])) for j in SINCE}
+    out["settled"] = float(np.median(r[s >= 5]))
+    out["settled_p90"] = float(np.percentile(r[s >= 5], 90))
+    out["max"] = float(r.max())
+    return out
+
+
+def _pct(a: np.ndarray) -> dict[str, float]:
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
+
+
+def run(repeats: int = 5) -> dict[str, Any]:
+    base = make_config("paper-2d", {"controller": "nmpc"})
+    model = build_model(base.model, base.robot, base.ground)
+    params, p, hz = base.nmpc, ocp_parameters(base.nmpc), horizon(base.nmpc)
+    refs = {(prob, plug): ExactSolver(model, params.N, prob, plug)
+            for prob in ("smooth", "hybrid") for plug in ("ipopt", "fatrop")}
+    rows: dict[str, Any] = {}
+    for name, prob in (("nmpc", "smooth"), ("nmpc-hybrid", "hybrid")):
+        cfg = make_config("paper-2d", {"controller": name})
+        ctrl = (HybridNMPCController(model, params) if name == "nmpc-hybrid" else
+                NMPCController(model, params))
+        walk, samples = _recorded_walk(cfg, ctrl)
+        s = walk.summary()
+        simulate_native(cfg)  # compile / load
+        nat = [simulate_native(cfg).summary()["controller_update_us"] for _ in range(repeats)]
+        py = simulate(cfg).summary()["controller_update_us"]
+        rows[name] = {
+            "problem": prob, "status": s["status"], "steps": s["steps"],
+            "SR": s["specific_resistance"], "speed": s["speed_mps"],
+            "update_us": {"native_median": float(np.median([u["median"] for u in nat])),
+                          "native_p99": float(np.median([u["p99"] for u in nat])),
+                          "python_median": py["median"], "python_p99": py["p99"]},
+            "distance": _distances(samples, refs[(prob, "ipopt")], p, hz),
+            "reference_failures": refs[(prob, "ipopt")].failures}
+    for prob in ("smooth", "hybrid"):
+        for plug, other in (("ipopt", "fatrop"), ("fatrop", "ipopt")):
+            ctrl = ExactNMPC(model, params, prob, plug)
+            times: list[float] = []
+            inner = ctrl.update
+
+            def timed(t: float, x: np.ndarray, *, impact: bool = False, inner: Any = inner,
+                      times: list[float] = times) -> ControlAction:
+                act = inner(t, x, impact=impact)
+                times.append(act.update_s)
+                return act
+
+            ctrl.update = timed
+            walk, samples = _recorded_walk(base, ctrl)
+            s = walk.summary()
+            rows[f"{plug}-{prob}"] = {
+                "problem": prob, "status": s["status"], "steps": s["steps"],
+                "SR": s["specific_resistance"], "speed": s["speed_mps"],
+                "update_us": {"python_" + k: v * 1e6 for k, v in
+                              _pct(np.asarray(times)).items()},
+                "distance": _distances(samples, refs[(prob, other)], p, hz),
+                "failures": ctrl.solver.failures,
+                "reference_failures": refs[(prob, other)].failures}
+    return {"loadavg": open("/proc/loadavg").read().split()[:3], "cpus": os.cpu_count(),
+            "rows": rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--repeats", type=int, default=5, help="native walks per C/GMRES row")
+    args = ap.parse_args()
+    res = run(args.repeats)
+    if args.json:
+        print(json.dumps(res, indent=1))
+        return
+    print(f"load average {' '.join(res['loadavg'])}")
+    print(f"{'solver':16s} {'problem':7s} {'us med':>8s} {'us p99':>8s} "
+          + " ".join(f"{'d' + str(j):>8s}" for j in SINCE) + f" {'settled':>8s} {'SR':>7s} "
+          f"{'speed':>6s}")
+    for name, r in res["rows"].items():
+        u = r["update_us"]
+        med, p99 = u.get("native_median", u["python_median"]), u.get("native_p99",
+                                                                      u["python_p99"])
+        d = r["distance"]
+        print(f"{name:16s} {r['problem']:7s} {med:8.2f} {p99:8.2f} "
+              + " ".join(f"{d[str(j)]:8.2e}" for j in SINCE)
+              + f" {d['settled']:8.2e} {r['SR']:7.4f} {r['speed']:6.3f}")
+
+
+if __name__ == "__main__":
+    main()

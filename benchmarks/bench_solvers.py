@@ -191,6 +191,11 @@ def _distances(samples: list[tuple], ref: ExactSolver, p: np.ndarray, hz: Any
     return out
 
 
+def _loadavg() -> list[str]:
+    with open("/proc/loadavg") as fh:
+        return fh.read().split()[:3]
+
+
 def _pct(a: np.ndarray) -> dict[str, float]:
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
 
@@ -214,6 +219,7 @@ def run(repeats: int = 5) -> dict[str, Any]:
         rows[name] = {
             "problem": prob, "status": s["status"], "steps": s["steps"],
             "SR": s["specific_resistance"], "speed": s["speed_mps"],
+            "torso_rms": s["torso_rms_error_rad"],
             "update_us": {"native_median": float(np.median([u["median"] for u in nat])),
                           "native_p99": float(np.median([u["p99"] for u in nat])),
                           "python_median": py["median"], "python_p99": py["p99"]},
@@ -237,20 +243,106 @@ def run(repeats: int = 5) -> dict[str, Any]:
             rows[f"{plug}-{prob}"] = {
                 "problem": prob, "status": s["status"], "steps": s["steps"],
                 "SR": s["specific_resistance"], "speed": s["speed_mps"],
+                "torso_rms": s["torso_rms_error_rad"],
                 "update_us": {"python_" + k: v * 1e6 for k, v in
                               _pct(np.asarray(times)).items()},
                 "distance": _distances(samples, refs[(prob, other)], p, hz),
                 "failures": ctrl.solver.failures,
                 "reference_failures": refs[(prob, other)].failures}
-    return {"loadavg": open("/proc/loadavg").read().split()[:3], "cpus": os.cpu_count(),
+    return {"loadavg": _loadavg(), "cpus": os.cpu_count(),
             "rows": rows}
+
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "hybrid prediction alone": {},
+    "dU reset to 0 at the impact": {"impact_reset_dU": True},
+    "1 Newton step at the impact": {"impact_newton": 1},
+    "2 Newton steps at the impact": {"impact_newton": 2},
+}
+
+
+def impact_variants() -> dict[str, Any]:
+    """What to do with U and its warm start dU at the real impact (controller nmpc-hybrid):
+    distance of the applied U to the exact optimum by samples after an impact, SR, speed and
+    the update time of each variant's generated sample (called from the Python simulator)."""
+    from rimless.control.nmpc_hybrid import impact_correction_function
+
+    base = make_config("paper-2d", {"controller": "nmpc-hybrid"})
+    model = build_model(base.model, base.robot, base.ground)
+    params, p, hz = base.nmpc, ocp_parameters(base.nmpc), horizon(base.nmpc)
+    ref = ExactSolver(model, params.N, "hybrid", "ipopt")
+    out: dict[str, Any] = {}
+    for label, kw in VARIANTS.items():
+        ctrl = HybridNMPCController(model, params, **kw)
+        newton = (impact_correction_function(ctrl.solver, kw["impact_newton"])
+                  if kw.get("impact_newton") else None)
+        walk, samples = _recorded_walk(base, ctrl)
+        if newton is not None:  # the U applied at an impact sample is the corrected one
+            samples = [(t, xa, np.asarray(newton(t, xa, U, p)).ravel() if imp else U, imp)
+                       for t, xa, U, imp in samples]
+        s = walk.summary()
+        out[label] = {"SR": s["specific_resistance"], "speed": s["speed_mps"],
+                      "torso_rms": s["torso_rms_error_rad"], "status": s["status"],
+                      "steps": s["steps"],
+                      "update_us_python_median": s["controller_update_us"]["median"],
+                      "distance": _distances(samples, ref, p, hz)}
+    out["loadavg"] = _loadavg()
+    return out
+
+
+PAIRED_KEYS = ("specific_resistance", "speed_mps", "torso_rms_error_rad")
+
+
+def paired(seeds: range = range(1, 21), sigma: float = 2.733,
+           controllers: tuple[str, str] = ("nmpc", "nmpc-hybrid")) -> dict[str, Any]:
+    """Both controllers on the same disturbance sequences (native walks, seeds paired): per
+    controller the mean and the 95% interval of each metric over the seeds that walked, and
+    the per-seed difference (second minus first) with its 95% interval and sign count."""
+    from scipy import stats
+
+    walks: dict[str, list[dict[str, Any]]] = {c: [] for c in controllers}
+    for c in controllers:
+        for seed in seeds:
+            cfg = make_config("paper-2d", {"controller": c, "sim.disturbance_std_contact": sigma,
+                                           "sim.disturbance_std_hip": sigma, "sim.seed": seed})
+            walks[c].append(simulate_native(cfg).summary())
+
+    def ci(a: np.ndarray) -> list[float]:
+        m, h = float(np.mean(a)), float(stats.sem(a) * stats.t.ppf(0.975, a.size - 1))
+        return [m, m - h, m + h]
+
+    ok = [all(walks[c][i]["status"] == "ok" for c in controllers) for i in range(len(seeds))]
+    out: dict[str, Any] = {"sigma": sigma, "seeds": [seeds.start, seeds.stop - 1],
+                           "walked": {c: sum(w["status"] == "ok" for w in walks[c])
+                                      for c in controllers},
+                           "paired_walked": int(sum(ok)), "metrics": {}}
+    for k in PAIRED_KEYS:
+        a = np.array([w[k] for w, o in zip(walks[controllers[0]], ok, strict=True) if o])
+        b = np.array([w[k] for w, o in zip(walks[controllers[1]], ok, strict=True) if o])
+        d = b - a
+        out["metrics"][k] = {controllers[0]: ci(a), controllers[1]: ci(b), "difference": ci(d),
+                             "p_paired_t": float(stats.ttest_rel(b, a).pvalue),
+                             "second_lower": int((d < 0).sum()), "n": int(d.size)}
+    out["loadavg"] = _loadavg()
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--repeats", type=int, default=5, help="native walks per C/GMRES row")
+    ap.add_argument("--paired", action="store_true",
+                    help="instead: nmpc against nmpc-hybrid under the calibrated disturbance "
+                         "(sigma = 2.733 N m, seeds 1-20, paired)")
+    ap.add_argument("--impact-variants", action="store_true",
+                    help="instead: what nmpc-hybrid does with U and dU at the real impact")
     args = ap.parse_args()
+    if args.impact_variants:
+        print(json.dumps(impact_variants(), indent=1))
+        return
+    if args.paired:
+        print(json.dumps(paired(), indent=1))
+        return
     res = run(args.repeats)
     if args.json:
         print(json.dumps(res, indent=1))

@@ -171,10 +171,23 @@ class RobotParams(_Validated):
 
 @dataclass(frozen=True, kw_only=True)
 class GroundParams(_Validated):
-    """A straight ground line; slope > 0 descends in the walking direction."""
+    """A straight ground line; slope > 0 descends in the walking direction.  Rough ground
+    (docs/rough-ground.md): touchdown k meets a foothold dh_k [m] (vertical) above the stance
+    foot, drawn i.i.d. N(0, roughness^2) or given as ``terrain_heights`` (both periodic, see
+    :func:`rimless.sim.simulator.terrain_offsets`)."""
 
     _section = "ground"
     slope: float = _f(0.0, "ground slope gamma [rad], positive downhill", -0.5, 0.5, role=CODE)
+    roughness: float = _f(0.0, "std of the per-step foothold height change dh [m] (0: flat)",
+                          0.0, 0.1, role=RUNTIME)
+    terrain_seed: int = _f(0, "seed of the drawn foothold heights", 0, None, role=RUNTIME)
+    terrain_heights: tuple[float, ...] = _vec(
+        (), "given per-step foothold height changes dh_1, dh_2, ... [m], repeated when the walk "
+        "is longer (empty: drawn from roughness and terrain_seed)", None, role=RUNTIME)
+
+    def _check(self) -> None:
+        if self.terrain_heights and self.roughness > 0.0:
+            raise ParameterError("ground.terrain_heights: give it or ground.roughness, not both")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -67,6 +67,8 @@ typedef struct {
   double period, dt_d, t_stop, L, ew, mg, scale, fall_penalty, xtol, rtol;
   long long steps_limit, has_duration, resync, exact, ramp, n_dist, maxiter, obs_impact,
       obs_time, max_ep;
+  const double *offs; /* rough ground: touchdown k's guard offset is offs[(k - 1) % n_off] */
+  long long n_off;    /* 0: flat, offset 0.0 */
 } ve_cfg;
 
 static void ve_cfg_read(ve_cfg *c, const double *d, const long long *i) {
@@ -75,6 +77,7 @@ static void ve_cfg_read(ve_cfg *c, const double *d, const long long *i) {
   c->steps_limit = i[0]; c->has_duration = i[1]; c->resync = i[2]; c->exact = i[3];
   c->ramp = i[4]; c->n_dist = i[5]; c->maxiter = i[6]; c->obs_impact = i[7];
   c->obs_time = i[8]; c->max_ep = i[9];
+  c->offs = d + 10; c->n_off = i[10];
 }
 
 static int ve_alloc(ve_mem *m) {
@@ -133,18 +136,19 @@ static int ve_checks(ve_mem *m, const double *x, double *hub) {
 static const int ve_rule_status[NW_N_RULES] = NW_RULE_STATUS_TABLE;
 
 /* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c, the signbit variant of scipy >= 1.10)
- * on g(s) = guard(step(xs, du, w, s)): the port of rimless/native/driver.c */
+ * on g(s) = guard(step(xs, du, w, s)) - off (the step's terrain offset): the port of
+ * rimless/native/driver.c */
 static double ve_brentq(ve_mem *m, const double *xs, const double *du, const double *w,
-                        double xa, double xb, double xtol, double rtol, int iter, double *tmp,
-                        int *status) {
+                        double off, double xa, double xb, double xtol, double rtol, int iter,
+                        double *tmp, int *status) {
   double xpre = xa, xcur = xb;
   double xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0., sbis;
   double delta, stry, dpre, dblk;
   int err = 0;
   *status = 0;
-  fpre = ve_step(m, xs, du, w, xpre, tmp, &err);
+  fpre = ve_step(m, xs, du, w, xpre, tmp, &err) - off;
   if (isnan(fpre)) { *status = VE_ERR_BRENT_NAN; return 0.; }
-  fcur = ve_step(m, xs, du, w, xcur, tmp, &err);
+  fcur = ve_step(m, xs, du, w, xcur, tmp, &err) - off;
   if (isnan(fcur)) { *status = VE_ERR_BRENT_NAN; return 0.; }
   if (fpre * fcur > 0) { *status = VE_ERR_BRENT_SIGN; return 0.; }
   if (fpre == 0) return xpre;
@@ -192,7 +196,7 @@ static double ve_brentq(ve_mem *m, const double *xs, const double *du, const dou
       xcur += scur;
     else
       xcur += (sbis > 0 ? delta : -delta);
-    fcur = ve_step(m, xs, du, w, xcur, tmp, &err);
+    fcur = ve_step(m, xs, du, w, xcur, tmp, &err) - off;
     if (isnan(fcur)) { *status = VE_ERR_BRENT_NAN; return 0.; }
   }
   *status = VE_ERR_BRENT_CONV;
@@ -255,14 +259,15 @@ static int ve_advance(ve_mem *m, const ve_cfg *c, double *s, long long *si, cons
     double g_next = ve_step(m, xs, du, w, h, xs_next, &err);
     if (err) return err;
     double g_now = s[VE_S_GNOW];
+    double off = c->n_off > 0 ? c->offs[si[VE_I_STEPS] % c->n_off] : 0.0;
     int fired = 0;
-    if (g_now > 0.0 && g_next <= 0.0 && c->exact) {
+    if (g_now - off > 0.0 && g_next - off <= 0.0 && c->exact) {
       int bs = 0;
-      double s_ev = ve_brentq(m, xs, du, w, 0.0, h, c->xtol, c->rtol, (int)c->maxiter, xs_tmp,
-                              &bs);
+      double s_ev = ve_brentq(m, xs, du, w, off, 0.0, h, c->xtol, c->rtol, (int)c->maxiter,
+                              xs_tmp, &bs);
       if (bs) return bs;
       double g_ev = ve_step(m, xs, du, w, s_ev, xs_tmp, &err);
-      if (fabs(g_ev) > VE_GUARD_TOL) { /* the bracket end is the better root */
+      if (fabs(g_ev - off) > VE_GUARD_TOL) { /* the bracket end is the better root */
         s_ev = h;
         memcpy(xs, xs_next, sizeof(xs_next));
       } else {
@@ -270,7 +275,7 @@ static int ve_advance(ve_mem *m, const ve_cfg *c, double *s, long long *si, cons
       }
       s[VE_S_T] = t + s_ev;
       fired = 1;
-    } else if (g_next <= 0.0 && g_now > 0.0 && !c->exact) {
+    } else if (g_next - off <= 0.0 && g_now - off > 0.0 && !c->exact) {
       memcpy(xs, xs_next, sizeof(xs_next));
       s[VE_S_T] = t_next;
       fired = 1;

@@ -130,14 +130,16 @@ class Walk2DVectorEnv(VectorEnv):
         self._n_act = env.action_space.shape[0]
         L = np.inf if env.torque_limit is None else env.torque_limit
         # t_stop = t0 + span, every walk starting at t0 = 0 (Walk2DEnv.reset)
-        self._cfg_d = np.array([env.period, env._dt_d, 0.0 + env._span, L, env.energy_weight,
-                                env._mg, env.reward_scale, env.fall_penalty, 1e-15,
-                                4 * np.finfo(float).eps])
+        self._cfg_d = np.concatenate([[env.period, env._dt_d, 0.0 + env._span, L,
+                                       env.energy_weight, env._mg, env.reward_scale,
+                                       env.fall_penalty, 1e-15, 4 * np.finfo(float).eps],
+                                      env._offs])  # rough ground: the terrain offsets
         self._cfg_i = np.array([-1 if env._steps_limit is None else env._steps_limit,
                                 int(env._has_duration), int(env._resync), int(env._exact),
                                 int(env.action_mode == "ramp"), env._n_dist, 200,
                                 int(env.observe_impact), int(env.observe_time),
-                                -1 if env.max_episode_steps is None else env.max_episode_steps],
+                                -1 if env.max_episode_steps is None else env.max_episode_steps,
+                                len(env._offs)],
                                np.int64)
         self._n_rows = env._n_dist
         self._st = np.zeros((n, self._nd))

@@ -68,7 +68,7 @@ from rimless.metrics import specific_resistance
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.loop import SampleClock
-from rimless.sim.simulator import GUARD_TOL, disturbance_rows
+from rimless.sim.simulator import GUARD_TOL, disturbance_rows, terrain_offsets
 from rimless.status import COMPLETED, NOT_FINITE, OUT_OF_TIME, WALKER_RULES, Status, Stop
 
 __all__ = ["REWARDS", "Walk2DEnv", "env_config", "walk_summary"]
@@ -139,6 +139,10 @@ class Walk2DEnv(gym.Env):
         Truncate after this many steps (control periods).
     control_period : float, optional
         One step [s]; default the config's controller period.
+    roughness, terrain_seed : float, int, optional
+        Rough ground (``ground.roughness`` [m], ``ground.terrain_seed``; docs/rough-ground.md):
+        the footholds of :func:`rimless.sim.simulator.terrain_offsets`, the same terrain in
+        every episode.  Default: the config's (flat for ``paper-2d``).
     """
 
     metadata = {"render_modes": []}
@@ -150,7 +154,8 @@ class Walk2DEnv(gym.Env):
                  reward: str = "progress_energy", energy_weight: float = 1.0,
                  reward_scale: float | None = None, fall_penalty: float = 0.0,
                  max_episode_steps: int | None = None, control_period: float | None = None,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, roughness: float | None = None,
+                 terrain_seed: int | None = None) -> None:
         super().__init__()
         if render_mode is not None:
             raise ParameterError(f"render_mode: Walk2D renders nothing, got {render_mode!r}")
@@ -163,6 +168,11 @@ class Walk2DEnv(gym.Env):
         if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
             raise ParameterError(f"torque_limit: must be a positive number [N m] or None, got "
                                  f"{torque_limit}")
+        overrides = dict(overrides or {})
+        if roughness is not None:
+            overrides["ground.roughness"] = roughness
+        if terrain_seed is not None:
+            overrides["ground.terrain_seed"] = terrain_seed
         cfg = env_config(preset, config, overrides, sigma)
         self.config = cfg
         self.period = _period = _control_period(cfg, control_period)
@@ -194,6 +204,9 @@ class Walk2DEnv(gym.Env):
         self._exact = sim.impact_detection == "exact"
         self._n_dist = disturbance_rows(self._span, self._dt_d, self._resync)
         self._mg = p.total_mass * p.g
+        #: guard offsets of rough ground (empty: flat); touchdown k reads (k - 1) mod n
+        self._offs = terrain_offsets(cfg.ground, sim.steps)
+        self._c = 0.0
 
         inf, pi = math.inf, math.pi
         low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
@@ -381,20 +394,22 @@ class Walk2DEnv(gym.Env):
             self._run()
             g_next = float(self._g[0])
             g_now = self._g_now
+            n_off = len(self._offs)
+            c = self._c = float(self._offs[self.steps % n_off]) if n_off else 0.0
             fired = False
-            if g_now > 0.0 and g_next <= 0.0 and self._exact:
+            if g_now - c > 0.0 and g_next - c <= 0.0 and self._exact:
                 s_ev = brentq(self._guard_at, 0.0, h, xtol=1e-15, rtol=_BRENT_RTOL,
                                maxiter=200)
                 self._hb[0] = s_ev
                 self._run_b()
-                if abs(self._g_b[0]) > GUARD_TOL:  # the bracket end is the better root
+                if abs(self._g_b[0] - c) > GUARD_TOL:  # the bracket end is the better root
                     s_ev = h
                     xs[:] = xs_next
                 else:
                     xs[:] = self._xs_b
                 self.t = t + s_ev
                 fired = True
-            elif g_next <= 0.0 and g_now > 0.0 and not self._exact:
+            elif g_next - c <= 0.0 and g_now - c > 0.0 and not self._exact:
                 xs[:] = xs_next
                 self.t = t_next
                 fired = True
@@ -423,10 +438,11 @@ class Walk2DEnv(gym.Env):
                 return impacts
 
     def _guard_at(self, s: float) -> float:
-        """The guard after ``s`` seconds of the current interval (brentq's function)."""
+        """The guard minus the step's terrain offset after ``s`` seconds of the current
+        interval (brentq's function)."""
         self._hb[0] = s
         self._run_b()
-        return float(self._g_b[0])
+        return float(self._g_b[0]) - self._c
 
     # ------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:

@@ -83,6 +83,8 @@ class ReturnMap:
 
     def __init__(self, config: Config, *, compile: bool = True) -> None:
         cfg = analysis_config(config)
+        if cfg.ground.roughness > 0.0 or cfg.ground.terrain_heights:
+            raise ParameterError("ground.roughness: gait analysis assumes flat ground (0)")
         self.config = cfg
         model = build_model(cfg.model, cfg.robot, cfg.ground)
         system = WalkerHybridSystem(model)

@@ -127,19 +127,20 @@ static int nw_terminal(nw_mem *m, const double *x, int *rule) {
 }
 
 /* Brent's method exactly as scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c, the signbit
- * variant of scipy >= 1.10), on g(s) = guard(step(xs, du, w, s)); NaN raises there, here it is
- * an error code.  Returns the root; *status gets 0 or an NW_ERR_BRENT_* code. */
+ * variant of scipy >= 1.10), on g(s) = guard(step(xs, du, w, s)) - c (c: the step's terrain
+ * offset); NaN raises there, here it is an error code.  Returns the root; *status gets 0 or an
+ * NW_ERR_BRENT_* code. */
 static double nw_brentq(nw_mem *m, const double *xs, const double *du, const double *w,
-                        double xa, double xb, double xtol, double rtol, int iter, double *tmp,
-                        int *status, double *bad_x) {
+                        double c, double xa, double xb, double xtol, double rtol, int iter,
+                        double *tmp, int *status, double *bad_x) {
   double xpre = xa, xcur = xb;
   double xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0., sbis;
   double delta, stry, dpre, dblk;
   int err = 0;
   *status = 0;
-  fpre = nw_step(m, xs, du, w, xpre, tmp, &err);
+  fpre = nw_step(m, xs, du, w, xpre, tmp, &err) - c;
   if (isnan(fpre)) { *status = NW_ERR_BRENT_NAN; *bad_x = xpre; return 0.; }
-  fcur = nw_step(m, xs, du, w, xcur, tmp, &err);
+  fcur = nw_step(m, xs, du, w, xcur, tmp, &err) - c;
   if (isnan(fcur)) { *status = NW_ERR_BRENT_NAN; *bad_x = xcur; return 0.; }
   if (fpre * fcur > 0) { *status = NW_ERR_BRENT_SIGN; return 0.; }
   if (fpre == 0) return xpre;
@@ -187,7 +188,7 @@ static double nw_brentq(nw_mem *m, const double *xs, const double *du, const dou
       xcur += scur;
     else
       xcur += (sbis > 0 ? delta : -delta);
-    fcur = nw_step(m, xs, du, w, xcur, tmp, &err);
+    fcur = nw_step(m, xs, du, w, xcur, tmp, &err) - c;
     if (isnan(fcur)) { *status = NW_ERR_BRENT_NAN; *bad_x = xcur; return 0.; }
   }
   *status = NW_ERR_BRENT_CONV;
@@ -222,10 +223,12 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
  * One whole walk.
  *
  * cfg_d: [t0, t_stop, dt_c, dt_d, xtol, rtol, t_ctrl0, divergence_limit, converge_tol,
- *   target (NW_NX)]: with converge_tol > 0 the walk ends "ok" (reason kind 3) at the first
- *   touchdown whose post-impact state is within converge_tol of target in every component
+ *   target (NW_NX), terrain offsets (n_off)]: with converge_tol > 0 the walk ends "ok" (reason
+ *   kind 3) at the first touchdown whose post-impact state is within converge_tol of target in
+ *   every component; touchdown k happens where the guard minus offset (k - 1) mod n_off crosses
+ *   zero from above (rimless.sim.simulator.terrain_offsets; n_off = 0: flat, offset 0.0)
  * cfg_i: [has_duration, steps_limit (-1: none), n_dist, maxiter, n_avail, resync (1: the
- *   control and redraw clocks restart at every touchdown, sim.sample_clock = "impact")]
+ *   control and redraw clocks restart at every touchdown, sim.sample_clock = "impact"), n_off]
  * x0 (NW_NX); dist (n_avail x NW_NW, row-major): the first n_avail of the n_dist rows the
  *   Python path draws (a seeded sequence does not depend on its length); a run that needs more
  *   returns NW_ERR_DIST and is repeated with all rows
@@ -253,6 +256,9 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
   const int resync = (int)cfg_i[5];
   const double conv_tol = cfg_d[8];
   const double *target = cfg_d + 9;
+  const double *offs = cfg_d + 9 + NW_NX;
+  const long long n_off = cfg_i[6];
+  double c = n_off > 0 ? offs[0] : 0.0; /* the terrain offset of the step under way */
   nw_mem m;
   nw_rows r = {out_t, out_x, out_u, out_w, out_e, out_foot, out_hub, cap, 0};
   double xs[NW_NXS], xs_next[NW_NXS], xs_tmp[NW_NXS], du[NW_NU1], w[NW_NW], foot[2] = {0., 0.};
@@ -332,19 +338,19 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
     g_next = nw_step(&m, xs, du, w, h, xs_next, &err);
     if (err) { rc = err; goto done; }
     int fired = 0;
-    if (g_now > 0.0 && g_next <= 0.0 && NW_EXACT) {
+    if (g_now - c > 0.0 && g_next - c <= 0.0 && NW_EXACT) {
       int bs = 0;
-      double s_ev = nw_brentq(&m, xs, du, w, 0.0, h, xtol, rtol, maxiter, xs_tmp, &bs, err_x);
+      double s_ev = nw_brentq(&m, xs, du, w, c, 0.0, h, xtol, rtol, maxiter, xs_tmp, &bs, err_x);
       if (bs) { rc = bs; goto done; }
       double g_ev = nw_step(&m, xs, du, w, s_ev, xs_tmp, &err);
-      if (fabs(g_ev) > NW_GUARD_TOL) { /* the bracket end is the better root */
+      if (fabs(g_ev - c) > NW_GUARD_TOL) { /* the bracket end is the better root */
         s_ev = h;
         memcpy(xs_tmp, xs_next, sizeof(xs_tmp));
       }
       memcpy(xs, xs_tmp, sizeof(xs));
       t = t + s_ev;
       fired = 1;
-    } else if (g_next <= 0.0 && g_now > 0.0 && !NW_EXACT) {
+    } else if (g_next - c <= 0.0 && g_now - c > 0.0 && !NW_EXACT) {
       memcpy(xs, xs_next, sizeof(xs));
       t = t_next;
       fired = 1;
@@ -376,6 +382,7 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
       n_imp++;
       memcpy(xs, x_plus, sizeof(x_plus));
       g_now = nw_guard(&m, xs);
+      c = n_off > 0 ? offs[n_imp % n_off] : 0.0;
       impact_pending = 1;
       if (resync) { /* rimless.sim.loop.ControlSampler.restart and a new redraw clock */
         c0 = t;

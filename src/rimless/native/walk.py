@@ -46,7 +46,7 @@ from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
 from rimless.sim.loop import diverged_detail, divergence_limit
-from rimless.sim.simulator import GUARD_TOL, disturbance_rows
+from rimless.sim.simulator import GUARD_TOL, disturbance_rows, terrain_offsets
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.status import (
     CONVERGED,
@@ -239,7 +239,8 @@ class NativeProgram:
             memory: np.ndarray | None = None, converge: tuple[np.ndarray, float] | None = None,
             x0: np.ndarray | None = None, _key: tuple | None = None) -> Trajectory:
         """Simulate ``config`` (same code-shaping settings as the build; run-time settings such
-        as the seed, the disturbance, x0, the stop rule or the NMPC weights may differ).
+        as the seed, the disturbance, x0, the stop rule, the terrain (``ground.roughness``...,
+        docs/rough-ground.md) or the NMPC weights may differ).
 
         Returns the :class:`~rimless.sim.Trajectory` that :func:`rimless.sim.simulate` gives,
         with ``metadata["simulator"] = "native"``.
@@ -397,11 +398,12 @@ class NativeProgram:
                              f"{mem0.size}/{p.size}, the program has {lay.n_mem}/{lay.n_p}")
         limit = divergence_limit(controller)
         target, tol = (np.zeros(n_x), 0.0) if converge is None else converge
-        cfg_d = np.array([t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL,
-                          t0 if memory is not None else spec.t0, limit, float(tol),
-                          *np.asarray(target, float).reshape(n_x)])
+        offs = terrain_offsets(config.ground, sim.steps)  # rough ground (empty: flat)
+        cfg_d = np.concatenate([[t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL,
+                                 t0 if memory is not None else spec.t0, limit, float(tol)],
+                                np.asarray(target, float).reshape(n_x), offs])
         cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
-                          _BRENT_MAXITER, 0, int(resync == 2)],
+                          _BRENT_MAXITER, 0, int(resync == 2), len(offs)],
                          np.int64)
         return _Plan(sim=sim, x0=x0, cfg_d=cfg_d, cfg_i=cfg_i, n_dist=n_dist,
                      n_samples=n_samples, n_redraws=n_redraws, imp_cap=imp_cap, lib=lib,

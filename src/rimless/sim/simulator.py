@@ -27,7 +27,7 @@ from scipy.optimize import brentq
 from rimless.control import make_controller
 from rimless.hybrid import HybridSystem, WalkerHybridSystem
 from rimless.model import build_model
-from rimless.params import Config, SimParams
+from rimless.params import Config, GroundParams, SimParams
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
 from rimless.sim.loop import ControlSampler, SampleClock
@@ -38,7 +38,27 @@ if TYPE_CHECKING:
     from rimless.control import Controller
 
 GUARD_TOL = 1e-10
+#: Footholds of a drawn terrain; a walk with more touchdowns meets them again (periodic).
+TERRAIN_STEPS = 4096
 _STEPPERS: dict[tuple, tuple] = {}
+
+
+def terrain_offsets(ground: GroundParams, steps: int | None = None) -> np.ndarray:
+    """The guard offsets of rough ground (docs/rough-ground.md): entry k - 1 is
+    c_k = dh_k cos(slope) [m], the height of touchdown k's foothold above the stance foot's
+    ground line along its normal (dh_k vertical), so that step k ends where g(x) - c_k crosses
+    zero from above.  Touchdown k reads entry (k - 1) mod n: ``ground.terrain_heights``
+    repeated, or max(:data:`TERRAIN_STEPS`, ``steps``) heights drawn i.i.d.
+    N(0, roughness^2) by ``np.random.default_rng(terrain_seed)``.  Empty on flat ground
+    (roughness 0, no heights): the loops then subtract 0.0, which changes no bit."""
+    if ground.terrain_heights:
+        dh = np.asarray(ground.terrain_heights, float)
+    elif ground.roughness > 0.0:
+        n = max(TERRAIN_STEPS, int(steps or 0))
+        dh = np.random.default_rng(ground.terrain_seed).normal(0.0, ground.roughness, n)
+    else:
+        return np.zeros(0)
+    return np.ascontiguousarray(dh * math.cos(ground.slope))
 
 
 def _stepper(system: HybridSystem, h_max: float, substep: float):
@@ -66,7 +86,8 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
     system = WalkerHybridSystem(model)
     if controller is None:
         controller = make_controller(config, model)
-    traj = run(system, controller, x0=config.initial_state(), sim=config.sim)
+    traj = run(system, controller, x0=config.initial_state(), sim=config.sim,
+               terrain=terrain_offsets(config.ground, config.sim.steps))
     traj.metadata.update({"controller": controller.name, "model": config.model,
                           "params": config.to_dict()})
     return traj
@@ -74,7 +95,8 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
 
 def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: SimParams,
         t0: float = 0.0, foot0: np.ndarray | None = None,
-        disturbance: np.ndarray | None = None) -> Trajectory:
+        disturbance: np.ndarray | None = None,
+        terrain: np.ndarray | None = None) -> Trajectory:
     """Simulate from ``x0`` at ``t0`` until ``sim.steps`` impacts or ``sim.duration``.
 
     Parameters
@@ -87,6 +109,10 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     disturbance : (k, n_w) array, optional
         Disturbance rows held for ``sim.disturbance_dt`` each; by default drawn from
         ``sim.seed`` with ``sim.disturbance_std_contact`` / ``sim.disturbance_std_hip``.
+    terrain : (n,) array, optional
+        Rough ground (:func:`terrain_offsets`): touchdown k is where the guard minus
+        ``terrain[(k - 1) % n]`` crosses zero from above.  None or empty: flat.  The terminal
+        rules stay those of the stance foot's ground line.
     """
     n_x, n_u, n_w = system.n_x, system.n_u, system.n_w
     x0 = np.asarray(x0, float)
@@ -115,6 +141,9 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     row = 0  # the next disturbance row (the redraw count: one clock or one per step)
     T, X, U, Wl, E, H, F = [], [], [], [], [], [], []
     impacts: list[Impact] = []
+    offs = np.zeros(0) if terrain is None else np.asarray(terrain, float).reshape(-1)
+    n_off = len(offs)
+    c = float(offs[0]) if n_off else 0.0  # the offset of the step under way
 
     def record() -> None:
         x = xs[:n_x]
@@ -149,21 +178,21 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         xs_next, g_next = step.call_into((xs, du, w, np.array([h])))
         g_next = float(g_next[0])
         fired = False
-        if g_now > 0.0 and g_next <= 0.0 and exact:
+        if g_now - c > 0.0 and g_next - c <= 0.0 and exact:
             xs_end = np.array(xs_next)  # the step's buffers are overwritten by brentq's calls
 
-            def gfun(s: float, xs=xs, du=du, w=w) -> float:
-                return float(step.call_into((xs, du, w, np.array([s])))[1][0])
+            def gfun(s: float, xs=xs, du=du, w=w, c=c) -> float:
+                return float(step.call_into((xs, du, w, np.array([s])))[1][0]) - c
 
             s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
             xs_ev, g_ev = step.call_into((xs, du, w, np.array([s_ev])))
-            if abs(g_ev[0]) > GUARD_TOL:  # the bracket end is the better root
+            if abs(g_ev[0] - c) > GUARD_TOL:  # the bracket end is the better root
                 s_ev = h
                 xs_ev, g_ev = xs_end, np.array([g_next])
             xs = np.array(xs_ev)
             t = t + s_ev
             fired = True
-        elif g_next <= 0.0 and g_now > 0.0 and not exact:
+        elif g_next - c <= 0.0 and g_now - c > 0.0 and not exact:
             xs = np.array(xs_next)
             t = t_next
             fired = True
@@ -181,6 +210,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                                   impulse=np.asarray(rs.info.get("impulse", np.zeros(2))),
                                   foot=foot.copy()))
             g_now = float(system.guard(xs[:n_x]))
+            c = float(offs[len(impacts) % n_off]) if n_off else 0.0
             sampler.note_impact()
             if resync:
                 sampler.restart(t)

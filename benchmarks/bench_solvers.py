@@ -254,8 +254,9 @@ def run(repeats: int = 5) -> dict[str, Any]:
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "hybrid prediction alone": {},
-    "dU reset to 0 at the impact": {"impact_reset_dU": True},
+    "hybrid prediction alone, GMRES from dU = 0 (default)": {},
+    "hybrid prediction alone, GMRES warm started from the previous dU": {"warm_start": True},
+    "warm started, dU reset to 0 at the impact": {"warm_start": True, "impact_reset_dU": True},
     "1 Newton step at the impact": {"impact_newton": 1},
     "2 Newton steps at the impact": {"impact_newton": 2},
 }

@@ -11,7 +11,8 @@ real impact (an event at s = 0 in step 0 from x^- is the smooth problem from Del
 continuation needs no special step there: at the first sample after an impact the U it holds is
 the one predicted through the impact.  Optionally (``impact_newton`` > 0) that U is corrected by
 Newton steps at the impact sample before it is applied (measured in docs/nmpc-hybrid.md: they buy
-little, and every sample pays for them in the generated code, which has no branches).
+little, and every sample pays for them in the generated code, which has no branches).  GMRES
+starts from dU = 0 at every sample by default (``warm_start``).
 
 The sample is one generated function (:func:`hybrid_sample_function`, the signature of
 :class:`rimless.control.base.NativeSpec`): the fused C/GMRES update on the hybrid residual, U[0]
@@ -68,12 +69,17 @@ def impact_correction_function(solver: CGMRESSolver, steps: int) -> ca.Function:
 
 
 def hybrid_sample_function(solver: CGMRESSolver, params: NMPCParams, *, impact_newton: int = 0,
-                           impact_reset_dU: bool = False) -> ca.Function:
+                           impact_reset_dU: bool = False, warm_start: bool = False
+                           ) -> ca.Function:
     """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
 
-    ``mem = [U (N), dU (N), u1]``.  At a sample with ``impact`` = 1: ``impact_newton`` Newton
-    steps on F(U, xa, T(t)) = 0 (GMRES of full dimension, AD products) replace U before it is
-    applied, and ``impact_reset_dU`` starts GMRES from dU = 0 instead of the previous dU.  Then
+    ``mem = [U (N), dU (N), u1]``.  GMRES starts from dU = 0 (``warm_start=False``, the
+    default: the previous dU is a poor guess where the event enters the horizon, moves to the
+    next step or passes, and without it the update needs one residual sweep less) or from the
+    previous dU (``warm_start=True``, Ohtsuka's; with ``impact_reset_dU`` from 0 at an impact
+    sample only).  At a sample with ``impact`` = 1, ``impact_newton`` Newton steps on
+    F(U, xa, T(t)) = 0 (GMRES of full dimension, AD products) replace U before it is applied.
+    Then
     (U', dU') = the fused update, du1 = U[0], residual ||F|| at the applied U, and the u1
     integrator of :func:`rimless.control.nmpc.sample_function`.
     """
@@ -88,7 +94,9 @@ def hybrid_sample_function(solver: CGMRESSolver, params: NMPCParams, *, impact_n
     on = impact > 0.5
     if impact_newton > 0:
         U = ca.if_else(on, impact_correction_function(solver, impact_newton)(t, xa, U, p), U)
-    if impact_reset_dU:
+    if not warm_start:
+        dU = ca.SX.zeros(dim)
+    elif impact_reset_dU:
         dU = ca.if_else(on, ca.SX.zeros(dim), dU)
     U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
     du1 = U[0]
@@ -107,9 +115,10 @@ _MAX_PROTOTYPES = 16
 
 
 def _prototype(model: Any, params: NMPCParams, compile: bool, impact_newton: int,
-               impact_reset_dU: bool) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
+               impact_reset_dU: bool, warm_start: bool
+               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
     key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
-           section_code_key(params), compile, impact_newton, impact_reset_dU)
+           section_code_key(params), compile, impact_newton, impact_reset_dU, warm_start)
     hit = _PROTOTYPES.get(key)
     if hit is None:
         problem = HybridWalkerProblem(walker_ocp(model), model, params.N)
@@ -118,7 +127,7 @@ def _prototype(model: Any, params: NMPCParams, compile: bool, impact_newton: int
                               residual_function=problem.residual)
         solver.problem = problem  # type: ignore[attr-defined]
         fn = hybrid_sample_function(solver, params, impact_newton=impact_newton,
-                                    impact_reset_dU=impact_reset_dU)
+                                    impact_reset_dU=impact_reset_dU, warm_start=warm_start)
         hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=cpu_flags()))
         if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
             _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
@@ -143,13 +152,17 @@ class HybridNMPCController:
     impact_newton : int
         Newton steps on U at the first sample after an impact (default 0: none).
     impact_reset_dU : bool
-        Start GMRES from dU = 0 at that sample (default False: the previous dU).
+        With ``warm_start``: start GMRES from dU = 0 at that sample.
+    warm_start : bool
+        Start GMRES from the previous dU (Ohtsuka's C/GMRES) instead of zero (default False;
+        docs/nmpc-hybrid.md has both measured).
     """
 
     name = "nmpc-hybrid"
 
     def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True,
-                 impact_newton: int = 0, impact_reset_dU: bool = False) -> None:
+                 impact_newton: int = 0, impact_reset_dU: bool = False,
+                 warm_start: bool = False) -> None:
         if params.cost_form != "continuous":
             raise ValueError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
         if getattr(params, "apply", "current") != "current":
@@ -160,7 +173,8 @@ class HybridNMPCController:
         self.divergence_residual = params.divergence_residual
         self.solver, self._sample_sx, sample = _prototype(model, params, compile,
                                                           int(impact_newton),
-                                                          bool(impact_reset_dU))
+                                                          bool(impact_reset_dU),
+                                                          bool(warm_start))
         self.problem: HybridWalkerProblem = self.solver.problem  # type: ignore[attr-defined]
         self.impact_newton = int(impact_newton)
         self.impact_reset_dU = bool(impact_reset_dU)

@@ -127,6 +127,9 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     if config.model != "rimless-torso":
         raise ParameterError(f"model: the 3D robot is the wheel with a torso ('rimless-torso'), "
                              f"got {config.model!r}")
+    if config.ground.roughness > 0.0 or config.ground.terrain_heights:
+        raise ParameterError("ground.roughness: per-step footholds are the 2D model's rough "
+                             "ground; the 3D walk takes its terrain from mujoco.terrain")
     if config.sim.sample_clock != "free":
         raise ParameterError("sim.sample_clock: the 3D walk runs the free clock ('free'); "
                              "'impact' needs the exact touchdowns of the 2D model")

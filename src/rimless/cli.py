@@ -92,7 +92,7 @@ def walk(
     preset: Preset = "paper-2d",
     model: Annotated[str | None, typer.Option(help="rimless-torso or rimless")] = None,
     controller: Annotated[str | None, typer.Option(
-        help="ozc, nmpc, nmpc-hybrid, nmpc-track, nmpc-ipopt or none")] = None,
+        help="ozc, nmpc, nmpc-hybrid, nmpc-ipopt or none")] = None,
     steps: Annotated[int | None, typer.Option(help="stop after N impacts")] = None,
     duration: Annotated[float | None, typer.Option(help="stop after S simulated seconds")] = None,
     slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
@@ -155,8 +155,7 @@ def walk3d(
     preset: Preset = "paper-3d",
     terrain: Annotated[str | None, typer.Option(help="flat, 1, 2, 3 or seed:K")] = None,
     roughness: Annotated[float | None, typer.Option(help="terrain RMS height [m]")] = None,
-    controller: Annotated[str | None, typer.Option(
-        help="ozc, nmpc, nmpc-hybrid, nmpc-track, nmpc-ipopt or none")] = None,
+    controller: Annotated[str | None, typer.Option(help="ozc, nmpc, nmpc-ipopt or none")] = None,
     duration: Annotated[float | None, typer.Option(help="simulated seconds (default 20)")
                         ] = None,
     set_: Sets = None,

@@ -135,72 +135,27 @@ static int ve_checks(ve_mem *m, const double *x, double *hub) {
 
 static const int ve_rule_status[NW_N_RULES] = NW_RULE_STATUS_TABLE;
 
-/* scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c, the signbit variant of scipy >= 1.10)
- * on g(s) = guard(step(xs, du, w, s)) - off (the step's terrain offset): the port of
- * rimless/native/driver.c */
+/* the guard of the step's interval at s minus the terrain offset, for rl_brentq (the port of
+ * scipy's brentq in rimless/native/brentq.c, prepended to this file, shared with the walk) */
+typedef struct {
+  ve_mem *m;
+  const double *xs, *du, *w;
+  double off;
+  double *tmp;
+  int err;
+} ve_guard_ctx;
+
+static double ve_guard_at(void *p, double s) {
+  ve_guard_ctx *g = (ve_guard_ctx *)p;
+  return ve_step(g->m, g->xs, g->du, g->w, s, g->tmp, &g->err) - g->off;
+}
+
 static double ve_brentq(ve_mem *m, const double *xs, const double *du, const double *w,
                         double off, double xa, double xb, double xtol, double rtol, int iter,
                         double *tmp, int *status) {
-  double xpre = xa, xcur = xb;
-  double xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0., sbis;
-  double delta, stry, dpre, dblk;
-  int err = 0;
-  *status = 0;
-  fpre = ve_step(m, xs, du, w, xpre, tmp, &err) - off;
-  if (isnan(fpre)) { *status = VE_ERR_BRENT_NAN; return 0.; }
-  fcur = ve_step(m, xs, du, w, xcur, tmp, &err) - off;
-  if (isnan(fcur)) { *status = VE_ERR_BRENT_NAN; return 0.; }
-  if (fpre * fcur > 0) { *status = VE_ERR_BRENT_SIGN; return 0.; }
-  if (fpre == 0) return xpre;
-  if (fcur == 0) return xcur;
-  for (int i = 0; i < iter; i++) {
-    if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
-      xblk = xpre;
-      fblk = fpre;
-      spre = scur = xcur - xpre;
-    }
-    if (fabs(fblk) < fabs(fcur)) {
-      xpre = xcur;
-      xcur = xblk;
-      xblk = xpre;
-      fpre = fcur;
-      fcur = fblk;
-      fblk = fpre;
-    }
-    delta = (xtol + rtol * fabs(xcur)) / 2;
-    sbis = (xblk - xcur) / 2;
-    if (fcur == 0 || fabs(sbis) < delta) return xcur;
-    if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
-      if (xpre == xblk) {
-        stry = -fcur * (xcur - xpre) / (fcur - fpre);
-      } else {
-        dpre = (fpre - fcur) / (xpre - xcur);
-        dblk = (fblk - fcur) / (xblk - xcur);
-        stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
-      }
-      double lim = 3 * fabs(sbis) - delta;
-      if (2 * fabs(stry) < (fabs(spre) < lim ? fabs(spre) : lim)) {
-        spre = scur;
-        scur = stry;
-      } else {
-        spre = sbis;
-        scur = sbis;
-      }
-    } else {
-      spre = sbis;
-      scur = sbis;
-    }
-    xpre = xcur;
-    fpre = fcur;
-    if (fabs(scur) > delta)
-      xcur += scur;
-    else
-      xcur += (sbis > 0 ? delta : -delta);
-    fcur = ve_step(m, xs, du, w, xcur, tmp, &err) - off;
-    if (isnan(fcur)) { *status = VE_ERR_BRENT_NAN; return 0.; }
-  }
-  *status = VE_ERR_BRENT_CONV;
-  return xcur;
+  ve_guard_ctx g = {m, xs, du, w, off, tmp, 0};
+  double bad_x = 0.0;
+  return rl_brentq(ve_guard_at, &g, xa, xb, xtol, rtol, iter, status, &bad_x);
 }
 
 /* hub x of the walk now (foot + checks' hub offset); sets the rule index */

@@ -79,7 +79,8 @@ def _library(env: Walk2DEnv) -> Any:
     defines = {"VE_NX": n_x, "VE_NU": system.n_u, "VE_NW": system.n_w,
                "VE_GUARD_TOL": repr(GUARD_TOL), **status_defines()}
     head = "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    source = resources.files("rimless.envs").joinpath("vec2d.c").read_text()
+    source = (resources.files("rimless.native").joinpath("brentq.c").read_text()
+              + resources.files("rimless.envs").joinpath("vec2d.c").read_text())
     lib = compile_library(fns, extra_source="\n" + head + source, extra_flags=native_flags())
     for name in ("rl_vec_reset", "rl_vec_step"):
         getattr(lib, name).restype = ctypes.c_int

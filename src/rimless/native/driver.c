@@ -126,73 +126,27 @@ static int nw_terminal(nw_mem *m, const double *x, int *rule) {
   return -1;
 }
 
-/* Brent's method exactly as scipy.optimize.brentq (scipy/optimize/Zeros/brentq.c, the signbit
- * variant of scipy >= 1.10), on g(s) = guard(step(xs, du, w, s)) - c (c: the step's terrain
- * offset); NaN raises there, here it is an error code.  Returns the root; *status gets 0 or an
- * NW_ERR_BRENT_* code. */
+/* the guard of the step's interval at s minus the terrain offset, for rl_brentq (brentq.c) */
+typedef struct {
+  nw_mem *m;
+  const double *xs, *du, *w;
+  double c;
+  double *tmp;
+  int err;
+} nw_guard_ctx;
+
+static double nw_guard_at(void *p, double s) {
+  nw_guard_ctx *g = (nw_guard_ctx *)p;
+  return nw_step(g->m, g->xs, g->du, g->w, s, g->tmp, &g->err) - g->c;
+}
+
+/* Brent's method (brentq.c) on g(s) = guard(step(xs, du, w, s)) - c; *status 0 or an
+ * NW_ERR_BRENT_* code */
 static double nw_brentq(nw_mem *m, const double *xs, const double *du, const double *w,
                         double c, double xa, double xb, double xtol, double rtol, int iter,
                         double *tmp, int *status, double *bad_x) {
-  double xpre = xa, xcur = xb;
-  double xblk = 0., fpre, fcur, fblk = 0., spre = 0., scur = 0., sbis;
-  double delta, stry, dpre, dblk;
-  int err = 0;
-  *status = 0;
-  fpre = nw_step(m, xs, du, w, xpre, tmp, &err) - c;
-  if (isnan(fpre)) { *status = NW_ERR_BRENT_NAN; *bad_x = xpre; return 0.; }
-  fcur = nw_step(m, xs, du, w, xcur, tmp, &err) - c;
-  if (isnan(fcur)) { *status = NW_ERR_BRENT_NAN; *bad_x = xcur; return 0.; }
-  if (fpre * fcur > 0) { *status = NW_ERR_BRENT_SIGN; return 0.; }
-  if (fpre == 0) return xpre;
-  if (fcur == 0) return xcur;
-  for (int i = 0; i < iter; i++) {
-    if (fpre != 0 && fcur != 0 && (signbit(fpre) != signbit(fcur))) {
-      xblk = xpre;
-      fblk = fpre;
-      spre = scur = xcur - xpre;
-    }
-    if (fabs(fblk) < fabs(fcur)) {
-      xpre = xcur;
-      xcur = xblk;
-      xblk = xpre;
-      fpre = fcur;
-      fcur = fblk;
-      fblk = fpre;
-    }
-    delta = (xtol + rtol * fabs(xcur)) / 2;
-    sbis = (xblk - xcur) / 2;
-    if (fcur == 0 || fabs(sbis) < delta) return xcur;
-    if (fabs(spre) > delta && fabs(fcur) < fabs(fpre)) {
-      if (xpre == xblk) {
-        stry = -fcur * (xcur - xpre) / (fcur - fpre); /* interpolate */
-      } else {
-        dpre = (fpre - fcur) / (xpre - xcur); /* extrapolate */
-        dblk = (fblk - fcur) / (xblk - xcur);
-        stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre));
-      }
-      double lim = 3 * fabs(sbis) - delta;
-      if (2 * fabs(stry) < (fabs(spre) < lim ? fabs(spre) : lim)) {
-        spre = scur; /* good short step */
-        scur = stry;
-      } else {
-        spre = sbis;
-        scur = sbis;
-      }
-    } else {
-      spre = sbis;
-      scur = sbis;
-    }
-    xpre = xcur;
-    fpre = fcur;
-    if (fabs(scur) > delta)
-      xcur += scur;
-    else
-      xcur += (sbis > 0 ? delta : -delta);
-    fcur = nw_step(m, xs, du, w, xcur, tmp, &err) - c;
-    if (isnan(fcur)) { *status = NW_ERR_BRENT_NAN; *bad_x = xcur; return 0.; }
-  }
-  *status = NW_ERR_BRENT_CONV;
-  return xcur;
+  nw_guard_ctx g = {m, xs, du, w, c, tmp, 0};
+  return rl_brentq(nw_guard_at, &g, xa, xb, xtol, rtol, iter, status, bad_x);
 }
 
 /* Output buffers (preallocated by Python), row-major per row. */

@@ -210,7 +210,8 @@ class NativeProgram:
             if lib is None:
                 head = "".join(f"#define {k} {v}\n" for k, v in self._defines[exact].items())
                 lib = compile_library(self._functions,
-                                      extra_source="\n" + head + _c_source("driver.c"),
+                                      extra_source="\n" + head + _c_source("brentq.c")
+                                      + _c_source("driver.c"),
                                       extra_flags=native_flags())
                 fn = lib.rl_native_walk
                 fn.restype = ctypes.c_int

@@ -52,8 +52,8 @@ from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings
 from rimless.control.ocp import OptimalControlProblem, residual
 from rimless.params import Config, NMPCParams, section_code_key
 
-__all__ = ["NMPCController", "U1Integrator", "horizon", "ocp_parameters", "sample_function",
-           "solver_settings", "walker_ocp"]
+__all__ = ["NMPCController", "SampledCGMRES", "U1Integrator", "horizon", "ocp_parameters",
+           "sample_function", "solver_settings", "walker_ocp"]
 
 
 def walker_ocp(model: Any) -> OptimalControlProblem:
@@ -190,43 +190,30 @@ class U1Integrator:
         return u, du
 
 
-class NMPCController:
-    """C/GMRES NMPC of the walker (controller ``"nmpc"``).
+class SampledCGMRES:
+    """A C/GMRES controller whose whole sample is one generated function
+    ``sample(t, x, impact, mem, p) -> (u, du, mem_next, residual)`` with mem = [U (N), dU (N),
+    u1]: evaluated through two bindings that swap the memory buffers (the outputs of one sample
+    are the inputs of the next without a copy), reset by the solver's Newton-GMRES
+    initialisation, and handed to the native walk as it is (:meth:`native_spec`).  Subclasses
+    build the solver and the sample and call :meth:`_setup`."""
 
-    Parameters
-    ----------
-    model : WalkerModel
-        The controller's model (``rimless-torso``).
-    params : NMPCParams
-        Weights, horizon, C/GMRES settings, input mode.
-    compile : bool
-        Compile the update to C (False: CasADi's VM, for tests).
-    apply : {"current", "updated"}
-        Apply the U held at the sample (Ohtsuka's ordering) or the one this sample's update
-        returns (see the module docstring).
-    """
+    name = "cgmres"
 
-    name = "nmpc"
-
-    def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True,
-                 apply: Literal["current", "updated"] = "current") -> None:
-        if apply not in ("current", "updated"):
-            raise ValueError(f"apply: {apply!r} is not one of 'current', 'updated'")
-        self.apply = apply
+    def _setup(self, params: NMPCParams, solver: CGMRESSolver, sample_sx: ca.Function,
+               sample: CompiledFunction, p: np.ndarray) -> None:
         self.params = params
         self.period = params.dt
         self.n_u = 1
         self.divergence_residual = params.divergence_residual
-        self.solver, self._sample_sx, sample = _prototype(model, params, apply, compile)
+        self.solver, self._sample_sx = solver, sample_sx
         # its own buffers and work arrays on the shared library: controllers may update
         # concurrently (one per connection of the controller service)
         sample = self._compiled = sample.clone()
-        self.ocp = self.solver.ocp
-        self.p = ocp_parameters(params)
-        dim = self.solver.dim
+        self.ocp = solver.ocp
+        self.p = p
+        dim = solver.dim
         self._t0 = 0.0
-        # [t, x, mem, p] -> [u, du, mem_next, residual]: two bindings that swap the memory
-        # buffers, so the outputs of one sample are the inputs of the next without a copy.
         self._t = np.zeros(1)
         self._x = np.zeros(4)
         self._impact = np.zeros(1)
@@ -261,17 +248,9 @@ class NMPCController:
         self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
-        """One control sample at ``t`` (:func:`sample_function`); ``impact`` needs no special
-        handling (the continuation simply continues from the post-impact state)."""
-        start = _clock()
-        self._t[0] = t - self._t0
-        self._x[:] = x
-        self._impact[0] = impact
-        if self._runs[self._k]():
-            raise RuntimeError("NMPCController.update: the compiled sample failed")
-        self._k ^= 1
-        elapsed = _clock() - start
-        return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=float(self._res[0]),
+        """One control sample at ``t`` (the generated sample); ``impact`` is passed on."""
+        res, elapsed = self._update_into(t, x, impact)
+        return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=res,
                              update_s=elapsed)
 
     def _update_into(self, t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
@@ -280,7 +259,7 @@ class NMPCController:
         self._x[:] = x
         self._impact[0] = impact
         if self._runs[self._k]():
-            raise RuntimeError("NMPCController.update: the compiled sample failed")
+            raise RuntimeError(f"{type(self).__name__}.update: the compiled sample failed")
         self._k ^= 1
         elapsed = _clock() - start
         return self._res.item(), elapsed
@@ -291,7 +270,7 @@ class NMPCController:
         without its :class:`ControlAction`, writing the plant input and its rate into ``u`` and
         ``du`` (this controller's buffers, overwritten by the next sample).  None when
         :meth:`update` is overridden (a subclass, or a wrapper set on the instance)."""
-        if type(self).update is not NMPCController.update or "update" in vars(self):
+        if type(self).update is not SampledCGMRES.update or "update" in vars(self):
             return None
         return self._update_into, self._u, self._du
 
@@ -299,6 +278,33 @@ class NMPCController:
         """The generated sample and the memory after :meth:`reset`, for the native walk."""
         return NativeSpec(sample=self._sample_sx, memory=self.memory, params=self.p.copy(),
                           t0=self._t0)
+
+
+class NMPCController(SampledCGMRES):
+    """C/GMRES NMPC of the walker (controller ``"nmpc"``).
+
+    Parameters
+    ----------
+    model : WalkerModel
+        The controller's model (``rimless-torso``).
+    params : NMPCParams
+        Weights, horizon, C/GMRES settings, input mode.
+    compile : bool
+        Compile the update to C (False: CasADi's VM, for tests).
+    apply : {"current", "updated"}
+        Apply the U held at the sample (Ohtsuka's ordering) or the one this sample's update
+        returns (see the module docstring).
+    """
+
+    name = "nmpc"
+
+    def __init__(self, model: Any, params: NMPCParams, *, compile: bool = True,
+                 apply: Literal["current", "updated"] = "current") -> None:
+        if apply not in ("current", "updated"):
+            raise ValueError(f"apply: {apply!r} is not one of 'current', 'updated'")
+        self.apply = apply
+        solver, sample_sx, sample = _prototype(model, params, apply, compile)
+        self._setup(params, solver, sample_sx, sample, ocp_parameters(params))
 
 
 @register_controller("nmpc")

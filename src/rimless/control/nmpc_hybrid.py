@@ -27,18 +27,21 @@ import time
 from typing import Any
 
 import casadi as ca
-import numpy as np
 
 from rimless.codegen import CompiledFunction, cpu_flags
 from rimless.control.base import (
     SAMPLE_INPUTS,
     SAMPLE_OUTPUTS,
-    ControlAction,
-    NativeSpec,
     register_controller,
 )
 from rimless.control.cgmres import CGMRESSolver, _gmres, _SXOps
-from rimless.control.nmpc import horizon, ocp_parameters, solver_settings, walker_ocp
+from rimless.control.nmpc import (
+    SampledCGMRES,
+    horizon,
+    ocp_parameters,
+    solver_settings,
+    walker_ocp,
+)
 from rimless.control.ocp_hybrid import HybridWalkerProblem
 from rimless.params import Config, NMPCParams, section_code_key
 
@@ -137,7 +140,7 @@ def _prototype(model: Any, params: NMPCParams, compile: bool, impact_newton: int
     return solver, hit[1], hit[2]
 
 
-class HybridNMPCController:
+class HybridNMPCController(SampledCGMRES):
     """Impact-aware C/GMRES NMPC of the walker (controller ``"nmpc-hybrid"``).
 
     Parameters
@@ -167,84 +170,12 @@ class HybridNMPCController:
             raise ValueError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
         if getattr(params, "apply", "current") != "current":
             raise ValueError("controller 'nmpc-hybrid': needs nmpc.apply = 'current'")
-        self.params = params
-        self.period = params.dt
-        self.n_u = 1
-        self.divergence_residual = params.divergence_residual
-        self.solver, self._sample_sx, sample = _prototype(model, params, compile,
-                                                          int(impact_newton),
-                                                          bool(impact_reset_dU),
-                                                          bool(warm_start))
+        solver, sample_sx, sample = _prototype(model, params, compile, int(impact_newton),
+                                               bool(impact_reset_dU), bool(warm_start))
+        self._setup(params, solver, sample_sx, sample, ocp_parameters(params))
         self.problem: HybridWalkerProblem = self.solver.problem  # type: ignore[attr-defined]
         self.impact_newton = int(impact_newton)
         self.impact_reset_dU = bool(impact_reset_dU)
-        sample = self._compiled = sample.clone()
-        self.ocp = self.solver.ocp
-        self.p = ocp_parameters(params)
-        dim = self.solver.dim
-        self._t0 = 0.0
-        self._t = np.zeros(1)
-        self._x = np.zeros(4)
-        self._impact = np.zeros(1)
-        self._mem = [np.zeros(2 * dim + 1), np.zeros(2 * dim + 1)]
-        self._u, self._du, self._res = np.zeros(1), np.zeros(1), np.zeros(1)
-        self._runs = [sample.bind([self._t, self._x, self._impact, self._mem[k], self.p],
-                                  [self._u, self._du, self._mem[1 - k], self._res])
-                      for k in (0, 1)]
-        self._k = 0
-
-    @property
-    def memory(self) -> np.ndarray:
-        """The controller's state [U (N), dU (N), u1] (a copy)."""
-        return self._mem[self._k].copy()
-
-    @property
-    def U(self) -> np.ndarray:
-        """The C/GMRES solution held now (a copy)."""
-        return self._mem[self._k][:self.solver.dim].copy()
-
-    @property
-    def u1(self) -> float:
-        """The controller's integrator state u1 [N m]."""
-        return float(self._mem[self._k][-1])
-
-    def reset(self, t0: float, x0: np.ndarray) -> None:
-        """u1 = 0 and Newton-GMRES initialisation of U at (t0, [x0, 0]) on the hybrid
-        residual."""
-        x0 = np.asarray(x0, dtype=float)
-        self.solver.init(t0, np.append(x0, 0.0), self.p)
-        self._t0 = float(t0)
-        self._k = 0
-        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
-
-    def _update_into(self, t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
-        start = _clock()
-        self._t[0] = t - self._t0
-        self._x[:] = x
-        self._impact[0] = impact
-        if self._runs[self._k]():
-            raise RuntimeError("HybridNMPCController.update: the compiled sample failed")
-        self._k ^= 1
-        return self._res.item(), _clock() - start
-
-    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
-        """One control sample at ``t`` (:func:`hybrid_sample_function`)."""
-        res, elapsed = self._update_into(t, x, impact)
-        return ControlAction(u=self._u.copy(), du=self._du.copy(), residual=res,
-                             update_s=elapsed)
-
-    def sample_into(self) -> tuple[Any, np.ndarray, np.ndarray] | None:
-        """The sampled loop's fast path (see :meth:`NMPCController.sample_into
-        <rimless.control.nmpc.NMPCController.sample_into>`); None when :meth:`update` is
-        overridden."""
-        if type(self).update is not HybridNMPCController.update or "update" in vars(self):
-            return None
-        return self._update_into, self._u, self._du
-
-    def native_spec(self) -> NativeSpec:
-        """The generated sample and the memory after :meth:`reset`, for the native walk."""
-        return NativeSpec(sample=self._sample_sx, memory=self.memory, params=self.p.copy(),
-                          t0=self._t0)
 
 
 @register_controller("nmpc-hybrid")

@@ -17,7 +17,6 @@ energy-optimal gait.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,9 +24,9 @@ import casadi as ca
 import numpy as np
 
 from rimless.codegen import CompiledFunction
-from rimless.control.base import ControlAction, NativeSpec, register_controller
+from rimless.control.base import register_controller
 from rimless.control.cgmres import CGMRESSolver
-from rimless.control.nmpc import horizon, sample_function, solver_settings
+from rimless.control.nmpc import SampledCGMRES, horizon, sample_function, solver_settings
 from rimless.control.ocp import OptimalControlProblem
 from rimless.params import Config, NMPCParams, section_code_key
 
@@ -87,7 +86,7 @@ def _prototype(model: Any, params: NMPCParams, degree: int, rate: bool, compile:
     return hit[0].clone(), hit[1], hit[2]
 
 
-class NMPCTrackController:
+class NMPCTrackController(SampledCGMRES):
     """C/GMRES NMPC tracking theta2_ref(theta1) (controller ``"nmpc-track"``).
 
     ``coefficients``: c_0..c_degree of the reference in s = theta1 / (alpha / 2) (default: the
@@ -104,35 +103,10 @@ class NMPCTrackController:
             raise ValueError("nmpc-track: the reference needs finite coefficients")
         self.degree = c.size - 1
         self.coefficients = c
-        self.params = params
-        self.period = params.dt
-        self.n_u = 1
-        self.divergence_residual = params.divergence_residual
         self.rate = rate
-        self.solver, self._sample_sx, self._sample = _prototype(model, params, self.degree,
-                                                                rate, compile)
-        self.p = np.concatenate([c, [params.R], params.Q, params.Sf]).astype(float)
-        self._t0 = 0.0
-        self._mem = np.zeros(2 * self.solver.dim + 1)
-
-    def reset(self, t0: float, x0: np.ndarray) -> None:
-        x0 = np.asarray(x0, dtype=float)
-        self.solver.init(t0, np.append(x0, 0.0), self.p)
-        self._t0 = float(t0)
-        self._mem = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
-
-    def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
-        start = time.perf_counter()
-        out = self._sample.call_into((np.array([t - self._t0]), np.ascontiguousarray(x, float),
-                                      np.array([float(impact)]), self._mem, self.p))
-        u, du, mem, res = (np.array(o, float).ravel() for o in out)
-        self._mem = mem
-        return ControlAction(u=u, du=du, residual=float(res[0]),
-                             update_s=time.perf_counter() - start)
-
-    def native_spec(self) -> NativeSpec:
-        return NativeSpec(sample=self._sample_sx, memory=self._mem.copy(), params=self.p.copy(),
-                          t0=self._t0)
+        solver, sample_sx, sample = _prototype(model, params, self.degree, rate, compile)
+        p = np.concatenate([c, [params.R], params.Q, params.Sf]).astype(float)
+        self._setup(params, solver, sample_sx, sample, p)
 
 
 @register_controller("nmpc-track")

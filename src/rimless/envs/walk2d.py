@@ -111,6 +111,23 @@ def _box(low: list[float], high: list[float]) -> spaces.Box:
     return spaces.Box(np.array(low, float), np.array(high, float), dtype=np.float64)
 
 
+def walker_spaces(observe_impact: bool, observe_time: bool, torque_limit: float | None,
+                  period: float, action_mode: str) -> tuple[spaces.Box, spaces.Box]:
+    """The observation and action spaces of the planar state (both environments): the state
+    [rad, rad, rad/s, rad/s] with the optional impact flag and time since the touchdown [s];
+    u1 [N m] (``hold``) or u1 and its rate du1 [N m/s] (``ramp``) within ``torque_limit``."""
+    inf, pi = math.inf, math.pi
+    low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
+    if observe_impact:
+        low, high = [*low, 0.0], [*high, 1.0]
+    if observe_time:
+        low, high = [*low, 0.0], [*high, inf]
+    L = inf if torque_limit is None else torque_limit
+    if action_mode == "hold":
+        return _box(low, high), _box([-L], [L])
+    return _box(low, high), _box([-L, -2 * L / period], [L, 2 * L / period])
+
+
 class Walk2DEnv(gym.Env):
     """The planar rimless wheel with a torso, one control period per step (module docstring).
 
@@ -208,18 +225,8 @@ class Walk2DEnv(gym.Env):
         self._offs = terrain_offsets(cfg.ground, sim.steps)
         self._c = 0.0
 
-        inf, pi = math.inf, math.pi
-        low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
-        if self.observe_impact:
-            low, high = [*low, 0.0], [*high, 1.0]
-        if self.observe_time:
-            low, high = [*low, 0.0], [*high, inf]
-        self.observation_space = _box(low, high)
-        L = inf if self.torque_limit is None else self.torque_limit
-        if action_mode == "hold":
-            self.action_space = _box([-L], [L])
-        else:
-            self.action_space = _box([-L, -2 * L / _period], [L, 2 * L / _period])
+        self.observation_space, self.action_space = walker_spaces(
+            self.observe_impact, self.observe_time, self.torque_limit, _period, action_mode)
 
         # buffers of the compiled RK4 interval: one binding for the cuts, one for brentq
         n_x, n_u = self.system.n_x, self.system.n_u

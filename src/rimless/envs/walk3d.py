@@ -30,8 +30,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
+from rimless.envs.walk2d import walker_spaces
 from rimless.metrics import specific_resistance
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim.loop import SampleClock
@@ -45,10 +45,6 @@ from rimless.sim3d.loop import (
 from rimless.status import COMPLETED, ROLLED_BACK, Status, Stop, time_stop
 
 __all__ = ["Walk3DEnv"]
-
-
-def _box(low: list[float], high: list[float]) -> spaces.Box:
-    return spaces.Box(np.array(low, float), np.array(high, float), dtype=np.float64)
 
 
 class Walk3DEnv(gym.Env):
@@ -141,16 +137,8 @@ class Walk3DEnv(gym.Env):
         self._mjp = mj
         self._xpos = self.data.xpos
         self._wheel = self.robot.wheel_body
-        inf, pi = math.inf, math.pi
-        low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
-        if self.observe_impact:
-            low, high = [*low, 0.0], [*high, 1.0]
-        if self.observe_time:
-            low, high = [*low, 0.0], [*high, inf]
-        self.observation_space = _box(low, high)
-        L = self.torque_limit
-        self.action_space = _box([-L], [L]) if action_mode == "hold" else \
-            _box([-L, -2 * L / self.period], [L, 2 * L / self.period])
+        self.observation_space, self.action_space = walker_spaces(
+            self.observe_impact, self.observe_time, self.torque_limit, self.period, action_mode)
         self._ready = False
 
     # ------------------------------------------------------------------------------------

@@ -26,7 +26,6 @@ Environment.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import functools
 import hashlib
@@ -332,9 +331,12 @@ class CompiledFunction:
     def __del__(self) -> None:
         release = getattr(self, "_release", None)
         if release is not None:
-            # At interpreter shutdown ctypes may already be torn down.
-            with contextlib.suppress(Exception):
+            # At interpreter shutdown ctypes (and this module's globals, contextlib among them)
+            # may already be torn down: a plain try, which needs no global
+            try:  # noqa: SIM105 (contextlib may be gone at shutdown)
                 release(self._mem)
+            except Exception:
+                pass
 
     def __repr__(self) -> str:
         how = "compiled" if self.compiled else "vm"

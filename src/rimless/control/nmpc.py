@@ -53,7 +53,7 @@ from rimless.control.ocp import OptimalControlProblem, residual
 from rimless.params import Config, NMPCParams, section_code_key
 
 __all__ = ["NMPCController", "SampledCGMRES", "U1Integrator", "horizon", "ocp_parameters",
-           "sample_function", "solver_settings", "walker_ocp"]
+           "sample_function", "solver_settings", "u1_rule", "walker_ocp"]
 
 
 def walker_ocp(model: Any) -> OptimalControlProblem:
@@ -95,6 +95,16 @@ def horizon(params: NMPCParams) -> Horizon:
     return Horizon(Tf=params.Tf, alpha=params.horizon_alpha)
 
 
+def u1_rule(params: NMPCParams, u1: Any, du1: Any) -> tuple[Any, Any, Any]:
+    """The controller's u1 integrator (paper notes 10) as expressions: (plant input at the
+    sample, its rate until the next one, u1 at the next sample).  "ramp": u = u1, du = du1,
+    u1' = u1 + dt du1; "step": u1' = u1 + dt du1, u = u1', du = 0."""
+    if params.input_mode == "ramp":
+        return u1, du1, u1 + params.dt * du1
+    u1_next = u1 + params.dt * du1
+    return u1_next, ca.SX(0.0), u1_next
+
+
 def sample_function(solver: CGMRESSolver, params: NMPCParams,
                     apply: Literal["current", "updated"]) -> ca.Function:
     """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
@@ -120,11 +130,7 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
     else:
         F = residual(solver.ocp, solver.N, solver.settings.cost_form)
         du1, res = U_new[0], ca.norm_2(F(U_new, xa, solver.horizon.length(t), p))
-    if params.input_mode == "ramp":
-        u, du, u1_next = u1, du1, u1 + params.dt * du1
-    else:
-        u1_next = u1 + params.dt * du1
-        u, du = u1_next, ca.SX(0.0)
+    u, du, u1_next = u1_rule(params, u1, du1)
     return ca.Function("nmpc_sample", [t, x, impact, mem, p],
                        [u, du, ca.vertcat(U_new, dU_new, u1_next), res],
                        SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})

@@ -40,6 +40,7 @@ from rimless.control.nmpc import (
     horizon,
     ocp_parameters,
     solver_settings,
+    u1_rule,
     walker_ocp,
 )
 from rimless.control.ocp_hybrid import HybridWalkerProblem
@@ -103,11 +104,7 @@ def hybrid_sample_function(solver: CGMRESSolver, params: NMPCParams, *, impact_n
         dU = ca.if_else(on, ca.SX.zeros(dim), dU)
     U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
     du1 = U[0]
-    if params.input_mode == "ramp":
-        u, du, u1_next = u1, du1, u1 + params.dt * du1
-    else:
-        u1_next = u1 + params.dt * du1
-        u, du = u1_next, ca.SX(0.0)
+    u, du, u1_next = u1_rule(params, u1, du1)
     return ca.Function("nmpc_hybrid_sample", [t, x, impact, mem, p],
                        [u, du, ca.vertcat(U_new, dU_new, u1_next), F_prior],
                        SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})

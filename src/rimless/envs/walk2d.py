@@ -111,6 +111,23 @@ def _box(low: list[float], high: list[float]) -> spaces.Box:
     return spaces.Box(np.array(low, float), np.array(high, float), dtype=np.float64)
 
 
+def step_outcome(env: Any, dx: float, dw: float) -> tuple[float, bool, bool]:
+    """Reward, terminated, truncated of one step of a walker environment (both): progress
+    ``dx`` [m] minus ``energy_weight`` times the work ``dw`` over M g, in ``reward_scale``;
+    terminated when the walk fell or stalled (less ``fall_penalty``), truncated when it ended
+    otherwise or at ``max_episode_steps``."""
+    reward = (dx - env.energy_weight * dw / env._mg) / env.reward_scale
+    stop = env._stop
+    terminated = stop is not None and stop.status in (Status.FELL, Status.STALLED)
+    truncated = stop is not None and not terminated
+    if terminated:
+        reward -= env.fall_penalty
+    if not (terminated or truncated) and env.max_episode_steps is not None \
+            and env.n_steps >= env.max_episode_steps:
+        truncated = True
+    return reward, terminated, truncated
+
+
 def walker_spaces(observe_impact: bool, observe_time: bool, torque_limit: float | None,
                   period: float, action_mode: str) -> tuple[spaces.Box, spaces.Box]:
     """The observation and action spaces of the planar state (both environments): the state
@@ -372,15 +389,7 @@ class Walk2DEnv(gym.Env):
         self.n_steps += 1
         hub_x = self._hub_x
         dx, dw = hub_x - hub_before, float(xs[-1]) - work_before
-        reward = (dx - self.energy_weight * dw / self._mg) / self.reward_scale
-        stop = self._stop
-        terminated = stop is not None and stop.status in (Status.FELL, Status.STALLED)
-        truncated = stop is not None and not terminated
-        if terminated:
-            reward -= self.fall_penalty
-        if not (terminated or truncated) and self.max_episode_steps is not None \
-                and self.n_steps >= self.max_episode_steps:
-            truncated = True
+        reward, terminated, truncated = step_outcome(self, dx, dw)
         info: dict[str, Any] = {"t": self.t, "impact": impacts > 0, "steps": self.steps}
         if terminated or truncated:
             self._ready = False

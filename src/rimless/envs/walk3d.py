@@ -31,7 +31,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from rimless.envs.walk2d import walker_spaces
+from rimless.envs.walk2d import step_outcome, walker_spaces
 from rimless.metrics import specific_resistance
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim.loop import SampleClock
@@ -42,7 +42,7 @@ from rimless.sim3d.loop import (
     controller_model,
     initial_state,
 )
-from rimless.status import COMPLETED, ROLLED_BACK, Status, Stop, time_stop
+from rimless.status import COMPLETED, ROLLED_BACK, Stop, time_stop
 
 __all__ = ["Walk3DEnv"]
 
@@ -247,15 +247,7 @@ class Walk3DEnv(gym.Env):
         self._impact_flag = self.steps > impacts_before
         self.n_steps += 1
         dx, dw = self._hub_x - hub_before, self._work - work_before
-        reward = (dx - self.energy_weight * dw / self._mg) / self.reward_scale
-        stop = self._stop
-        terminated = stop is not None and stop.status in (Status.FELL, Status.STALLED)
-        truncated = stop is not None and not terminated
-        if terminated:
-            reward -= self.fall_penalty
-        if not (terminated or truncated) and self.max_episode_steps is not None \
-                and self.n_steps >= self.max_episode_steps:
-            truncated = True
+        reward, terminated, truncated = step_outcome(self, dx, dw)
         info: dict[str, Any] = {"t": self._t, "impact": self._impact_flag, "steps": self.steps}
         if terminated or truncated:
             self._ready = False

@@ -103,50 +103,74 @@ static double nw_guard(nw_mem *m, const double *x) {
   return g;
 }
 
-/* WalkerHybridSystem.checks: the index of the terminal rule that holds (-1: none), the hub */
-static int nw_checks(nw_mem *m, const double *x, double *hub) {
+/* WalkerHybridSystem.checks: the index of the terminal rule that holds (-1: none) as the
+ * function returns it (a double: NaN when the state is not finite), the hub */
+static double nw_checks(nw_mem *m, const double *x, double *hub) {
   double rule = -1.0;
   m->arg[0] = x;
   m->res[0] = &rule;
   m->res[1] = hub;
   rl_nw_checks(m->arg, m->res, m->iw, m->w, 0);
-  return (int)rule;
+  return rule;
 }
 
 static const int nw_rule_status[NW_N_RULES] = NW_RULE_STATUS_TABLE;
 
 /* WalkerHybridSystem.terminal: the status of the first rule that holds, else -1; *rule gets
- * its index into rimless.status.WALKER_RULES (0: the state is not finite) */
-static int nw_terminal(nw_mem *m, const double *x, int *rule) {
-  double hub[2];
+ * its index into rimless.status.WALKER_RULES (0: the state is not finite).  checks_rule is
+ * nw_checks of this very state, which nw_record evaluated for the row's hub (one evaluation
+ * per row instead of two). */
+static int nw_terminal(const double *x, double checks_rule, int *rule) {
   for (int i = 0; i < NW_NX; ++i)
     if (!isfinite(x[i])) { *rule = 0; return nw_rule_status[0]; }
-  int k = nw_checks(m, x, hub);
+  int k = (int)checks_rule;
   if (k >= 0) { *rule = k; return nw_rule_status[k]; }
   return -1;
 }
 
-/* the guard of the step's interval at s minus the terrain offset, for rl_brentq (brentq.c) */
+/* the guard of the step's interval at s minus the terrain offset, for rl_brentq (brentq.c).
+ * The step is a pure function of (xs, du, w, s), so no call is made twice with the same
+ * arguments: the whole interval's step (s = h, made before the crossing was seen: g_h, x_h)
+ * and the last NW_MEMO evaluations of Brent's method (the root it returns is one of them,
+ * nw_memo) are reused, bit for bit.  Arguments are compared by their bits (0.0 != -0.0). */
+#define NW_MEMO 8
 typedef struct {
   nw_mem *m;
   const double *xs, *du, *w;
   double c;
-  double *tmp;
-  int err;
+  double h, g_h;
+  const double *x_h;
+  int err, n;
+  double s[NW_MEMO], g[NW_MEMO], x[NW_MEMO][NW_NXS];
 } nw_guard_ctx;
+
+static int nw_same(double a, double b) { return memcmp(&a, &b, sizeof(double)) == 0; }
 
 static double nw_guard_at(void *p, double s) {
   nw_guard_ctx *g = (nw_guard_ctx *)p;
-  return nw_step(g->m, g->xs, g->du, g->w, s, g->tmp, &g->err) - g->c;
+  if (nw_same(s, g->h)) return g->g_h - g->c;
+  int k = g->n++ % NW_MEMO;
+  g->s[k] = s;
+  g->g[k] = nw_step(g->m, g->xs, g->du, g->w, s, g->x[k], &g->err);
+  return g->g[k] - g->c;
 }
 
-/* Brent's method (brentq.c) on g(s) = guard(step(xs, du, w, s)) - c; *status 0 or an
- * NW_ERR_BRENT_* code */
-static double nw_brentq(nw_mem *m, const double *xs, const double *du, const double *w,
-                        double c, double xa, double xb, double xtol, double rtol, int iter,
-                        double *tmp, int *status, double *bad_x) {
-  nw_guard_ctx g = {m, xs, du, w, c, tmp, 0};
-  return rl_brentq(nw_guard_at, &g, xa, xb, xtol, rtol, iter, status, bad_x);
+/* the step to s if nw_guard_at made it (its state; *gs its guard), else NULL */
+static const double *nw_memo(const nw_guard_ctx *g, double s, double *gs) {
+  if (nw_same(s, g->h)) { *gs = g->g_h; return g->x_h; }
+  int n = g->n < NW_MEMO ? g->n : NW_MEMO;
+  for (int i = 1; i <= n; ++i) {
+    int k = (g->n - i) % NW_MEMO;
+    if (nw_same(s, g->s[k])) { *gs = g->g[k]; return g->x[k]; }
+  }
+  return NULL;
+}
+
+/* Brent's method (brentq.c) on g(s) = guard(step(xs, du, w, s)) - c over [xa, xb]; *status 0
+ * or an NW_ERR_BRENT_* code */
+static double nw_brentq(nw_guard_ctx *g, double xa, double xb, double xtol, double rtol,
+                        int iter, int *status, double *bad_x) {
+  return rl_brentq(nw_guard_at, g, xa, xb, xtol, rtol, iter, status, bad_x);
 }
 
 /* Output buffers (preallocated by Python), row-major per row. */
@@ -155,8 +179,9 @@ typedef struct {
   long long cap, n;
 } nw_rows;
 
+/* a row; *checks_rule (when not NULL) gets nw_checks' rule of xs (see nw_terminal) */
 static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const double *w,
-                     const double *foot) {
+                     const double *foot, double *checks_rule) {
   if (r->n >= r->cap) return NW_ERR_ROWS;
   long long k = r->n++;
   double hub[2];
@@ -167,7 +192,8 @@ static int nw_record(nw_mem *m, nw_rows *r, double t, const double *xs, const do
   r->e[k] = xs[NW_NXS - 1];
   r->foot[2 * k] = foot[0];
   r->foot[2 * k + 1] = foot[1];
-  nw_checks(m, xs, hub);
+  double rule = nw_checks(m, xs, hub);
+  if (checks_rule) *checks_rule = rule;
   r->hub[2 * k] = foot[0] + hub[0];
   r->hub[2 * k + 1] = foot[1] + hub[1];
   return 0;
@@ -272,15 +298,16 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
         status = NW_SOLVER_DIVERGED;
         reason_kind = 2;
         reason = finite ? NW_DIVERGED_2 : NW_DIVERGED_1;
-        if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
+        if ((rc = nw_record(&m, &r, t, xs, w, foot, NULL))) goto done;
         break;
       }
       memcpy(du, du_new, sizeof(du));
       for (int i = 0; i < NW_NU; ++i) xs[NW_NX + i] = u_new[i];
       kc += 1;
     }
-    if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
-    status = nw_terminal(&m, xs, &reason);
+    double checks_rule;
+    if ((rc = nw_record(&m, &r, t, xs, w, foot, &checks_rule))) goto done;
+    status = nw_terminal(xs, checks_rule, &reason);
     if (status >= 0) { reason_kind = 1; break; }
     if (has_duration && t >= t_stop - 1e-12) { status = NW_OK; break; }
     if (t >= t_stop - 1e-12) { status = NW_TIME_LIMIT; break; }
@@ -294,9 +321,25 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
     int fired = 0;
     if (g_now - c > 0.0 && g_next - c <= 0.0 && NW_EXACT) {
       int bs = 0;
-      double s_ev = nw_brentq(&m, xs, du, w, c, 0.0, h, xtol, rtol, maxiter, xs_tmp, &bs, err_x);
+      nw_guard_ctx gc;
+      gc.m = &m;
+      gc.xs = xs;
+      gc.du = du;
+      gc.w = w;
+      gc.c = c;
+      gc.h = h;
+      gc.g_h = g_next;
+      gc.x_h = xs_next;
+      gc.err = 0;
+      gc.n = 0;
+      double s_ev = nw_brentq(&gc, 0.0, h, xtol, rtol, maxiter, &bs, err_x);
       if (bs) { rc = bs; goto done; }
-      double g_ev = nw_step(&m, xs, du, w, s_ev, xs_tmp, &err);
+      double g_ev;
+      const double *x_ev = nw_memo(&gc, s_ev, &g_ev);
+      if (x_ev)
+        memcpy(xs_tmp, x_ev, sizeof(xs_tmp));
+      else
+        g_ev = nw_step(&m, xs, du, w, s_ev, xs_tmp, &err);
       if (fabs(g_ev - c) > NW_GUARD_TOL) { /* the bracket end is the better root */
         s_ev = h;
         memcpy(xs_tmp, xs_next, sizeof(xs_tmp));
@@ -315,7 +358,7 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
     }
     if (fired) {
       double x_plus[NW_NX], impulse[2], shift[2];
-      if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done; /* pre-impact row */
+      if ((rc = nw_record(&m, &r, t, xs, w, foot, NULL))) goto done; /* pre-impact row */
       if (n_imp >= imp_cap) { rc = NW_ERR_IMPACTS; goto done; }
       m.arg[0] = xs;
       m.res[0] = x_plus;
@@ -349,14 +392,14 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
         for (int i = 0; i < NW_NX; ++i)
           if (!(fabs(xs[i] - target[i]) <= conv_tol)) near = 0;
         if (near) {
-          if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
+          if ((rc = nw_record(&m, &r, t, xs, w, foot, NULL))) goto done;
           status = NW_OK;
           reason_kind = 3;
           break;
         }
       }
       if (steps_limit >= 0 && n_imp >= steps_limit) {
-        if ((rc = nw_record(&m, &r, t, xs, w, foot))) goto done;
+        if ((rc = nw_record(&m, &r, t, xs, w, foot, NULL))) goto done;
         status = NW_OK;
         break;
       }

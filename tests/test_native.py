@@ -81,7 +81,11 @@ def test_native_equals_python(overrides):
     {"controller": "ozc", "sim.impact_detection": "next_sample", "sim.steps": 5},
     {"controller": "nmpc", "sim.steps": None, "sim.duration": 1.3, "disturbance_dt": 0.002,
      **DISTURBED},
-], ids=["next-sample", "duration-finer-disturbance"])
+    {"controller": "nmpc", "nmpc.u_max": 5.0, "sim.steps": 6, **DISTURBED},
+    {"controller": "nmpc", "shooting": "multiple", "sim.steps": 6, **DISTURBED},
+    {"controller": "nmpc", "shooting": "multiple", "nmpc.u_max": 5.0, "sim.steps": 6},
+], ids=["next-sample", "duration-finer-disturbance", "nmpc-bounded", "nmpc-multiple",
+        "nmpc-multiple-bounded"])
 def test_native_equals_python_variants(overrides):
     """Impacts applied at the next sample; a run of fixed duration whose disturbance is redrawn
     between control samples (cuts of both grids)."""
@@ -141,7 +145,8 @@ def test_sweep_runner_uses_native(monkeypatch):
     # fixed horizon: the Newton-GMRES initialisation iterates (T(t0) = Tf > 0)
     {"controller": "nmpc", "horizon_alpha": 0.0, "input_mode": "step"},
     {"controller": "ozc", "kp": 3000.0, "u_max": 8.0},
-], ids=["nmpc", "nmpc-fixed-horizon-step", "ozc"])
+    {"controller": "nmpc", "shooting": "multiple", "nmpc.u_max": 5.0},
+], ids=["nmpc", "nmpc-fixed-horizon-step", "ozc", "nmpc-multiple-bounded"])
 def test_export_c_matches_python_controller(overrides, tmp_path):
     from rimless.control import make_controller
     from rimless.model import build_model

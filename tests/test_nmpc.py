@@ -139,10 +139,15 @@ def test_table_iv_row_3_no_disturbance(walk, capsys):
     assert s["optimality_residual"]["median"] < 1.0
 
 
-def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys):
+@pytest.mark.parametrize("variant", [{}, {"shooting": "multiple"}, {"u_max": 5.0},
+                                     {"shooting": "multiple", "u_max": 5.0}],
+                         ids=["single", "multiple", "bounded", "multiple-bounded"])
+def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys, variant):
     """At every sample of a no-disturbance walk, the U C/GMRES holds (and applies) is compared
-    with IPOPT's optimum of the same problem at the same state and time."""
-    ctrl = NMPCController(model, PAPER.nmpc)
+    with IPOPT's optimum of the same problem at the same state and time (with a torque bound:
+    the condensed OCP the controller solves)."""
+    params = dataclasses.replace(PAPER.nmpc, **variant)
+    ctrl = NMPCController(model, params)
     samples = []
     update = ctrl.update
 
@@ -151,7 +156,7 @@ def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys):
         return update(t, x, impact=impact)
 
     ctrl.update = recording_update
-    walk = simulate(PAPER, controller=ctrl)
+    walk = simulate(dataclasses.replace(PAPER, nmpc=params), controller=ctrl)
     assert walk.status == "ok"
     ref = IpoptReference(ctrl.ocp, N=PAPER.nmpc.N, horizon=ctrl.solver.horizon)
     ref.reset(0.0)
@@ -163,12 +168,13 @@ def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys):
         assert info["success"]
         if t == 0.0:
             continue  # U = U_opt = 0 at the start (T = 0)
+        U = U[:PAPER.nmpc.N]  # du1 (the multiple-shooting nodes are not U)
         rel.append(np.linalg.norm(U - U_opt) / np.linalg.norm(U_opt))
         since.append(k_since)
     rel, since = np.asarray(rel), np.asarray(since)
     settled = rel[since >= 5]
     with capsys.disabled():
-        print(f"\n[C/GMRES vs IPOPT, relative ||U - U*||] settled (>= 5 samples after an "
+        print(f"\n[C/GMRES {variant} vs IPOPT, relative ||U - U*||] settled (>= 5 samples after an "
               f"impact): median {np.median(settled):.2e}, p90 {np.percentile(settled, 90):.2e}, "
               f"max {settled.max():.2e}")
         print("  k samples after an impact: " + ", ".join(
@@ -199,3 +205,136 @@ def test_literal_cost_form_falls_with_table_iii():
     traj = simulate(make_config("paper-2d", {"controller": "nmpc", "cost_form": "literal"}))
     assert traj.status == "fell"
     assert traj.duration < 1.0
+
+
+# -- torque bound and multiple shooting ------------------------------------------------------
+BOUNDED = dataclasses.replace(PAPER.nmpc, u_max=5.0)
+
+
+def test_constrained_residual_is_the_gradient_of_the_lagrangian(model, walk):
+    """With equality constraints (the bound's dummy-input form) F = (N/T) d/d[U, mu] of
+    J + tau sum_i mu_i C_i, by central differences."""
+    ocp, N = walker_ocp(model, BOUNDED, bound_form="dummy"), PAPER.nmpc.N
+    assert (ocp.nu, ocp.nc, ocp.nuc) == (2, 1, 3)
+    p = ocp_parameters(BOUNDED)
+    F, J = residual(ocp, N), discrete_cost(ocp, N)
+    from rimless.control.ocp import rollout
+
+    Us, x0s, Ts, ps = F.sx_in()
+    xs = rollout(ocp, Us, x0s, Ts, ps, N)
+    lag = J(Us, x0s, Ts, ps) + Ts / N * sum(
+        Us[3 * i + 2] * ocp.constraints(xs[i], Us[3 * i:3 * i + 2], ps) for i in range(N))
+    import casadi as ca
+
+    Lag = ca.Function("lag", [Us, x0s, Ts, ps], [lag])
+    rng = np.random.default_rng(3)
+    T = 0.03
+    for xa in _sample_states(walk, 3):
+        U = np.column_stack([rng.normal(size=N) * 20, 1 + rng.random(N), rng.random(N)]).ravel()
+        grad = central_gradient(lambda U, xa=xa: float(Lag(U, xa, T, p)), U, 1e-5)
+        got = np.asarray(F(U, xa, T, p)).ravel()
+        np.testing.assert_allclose(got, grad * N / T, rtol=1e-6,
+                                   atol=1e-6 * np.abs(grad * N / T).max())
+
+
+def test_condensed_bound_has_the_dummy_input_optimum(model):
+    """Eliminating the dummy input v = sqrt(u_max^2 - g^2) and its multiplier leaves the same
+    stationary point: Newton on both forms, near the bound (u1 = 4.6 of 5 N m)."""
+    from rimless.control.cgmres import CGMRESSolver
+    from rimless.control.nmpc import horizon, solver_settings
+
+    N, p = BOUNDED.N, ocp_parameters(BOUNDED)
+    xa = np.array([-0.1, 0.25, 1.4, -0.6, 4.6])
+    sols = {}
+    for form in ("condensed", "dummy"):
+        ocp = walker_ocp(model, BOUNDED, bound_form=form)
+        solver = CGMRESSolver(ocp, N=N, horizon=horizon(BOUNDED),
+                              settings=solver_settings(BOUNDED), compile=False)
+        U0 = None
+        if form == "dummy":  # v > 0 and the multiplier that zeroes H_v
+            v = np.sqrt(BOUNDED.u_max ** 2 - xa[4] ** 2)
+            U0 = np.tile([0.0, v, BOUNDED.u_max_weight / (2 * v)], N)
+        sols[form] = solver.init(1.0, xa, p, U0=U0)
+        assert solver.residual_norm < 1e-8
+    du1 = sols["dummy"].reshape(N, 3)[:, 0]
+    g = xa[4] + BOUNDED.dt * du1[0]
+    assert abs(g) < BOUNDED.u_max and abs(g) > 4.0  # the bound matters here
+    np.testing.assert_allclose(sols["condensed"], du1, rtol=1e-7, atol=1e-7)
+    v = sols["dummy"].reshape(N, 3)[:, 1]
+    assert np.all(v > 0)
+
+
+@pytest.fixture(scope="module")
+def bounded_walks():
+    out = {}
+    for um in (2.0, 5.0):
+        cfg = make_config("paper-2d", {"controller": "nmpc", "nmpc.u_max": um})
+        ctrl = make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground))
+        asked = []
+        update = ctrl.update
+
+        def recording_update(t, x, *, impact=False, ctrl=ctrl, asked=asked, update=update,
+                             dt=cfg.nmpc.dt):
+            asked.append(ctrl.u1 + dt * ctrl.U[0])  # the OCP's own next torque
+            return update(t, x, impact=impact)
+
+        ctrl.update = recording_update
+        out[um] = (simulate(cfg, controller=ctrl), np.abs(asked))
+    return out
+
+
+def test_walk_with_a_torque_bound_never_exceeds_it(bounded_walks, capsys):
+    """--set nmpc.u_max=2: the paper's gait needs more (it falls), but the hip torque never
+    exceeds 2 N m; u_max = 5 N m is active on the cycle and the walker completes its steps."""
+    for um, (tr, asked) in bounded_walks.items():
+        u = np.abs(tr.u[:, 0])
+        assert u.max() <= um + 1e-12
+        assert tr.status in ("ok", "fell")
+        with capsys.disabled():
+            print(f"\n[nmpc u_max={um}] {tr.status} after {tr.steps} steps, max |u| "
+                  f"{u.max():.3f}; the OCP's torque above the bound at "
+                  f"{(asked > um).sum()} of {asked.size} samples (max {asked.max():.2f})")
+    tr, asked = bounded_walks[5.0]
+    unbounded = simulate(PAPER)
+    assert np.abs(unbounded.u).max() > 7.0  # the bound is active
+    assert tr.status == "ok" and tr.steps == 20 and np.abs(tr.u).max() > 4.99
+    # the OCP holds the bound itself at all but a few samples after touchdowns
+    assert (asked > 5.0).mean() < 0.01
+    assert tr.summary()["specific_resistance"] == pytest.approx(
+        unbounded.summary()["specific_resistance"], rel=0.02)
+
+
+def test_multiple_shooting_nodes_and_closed_loop(model):
+    """With zero defects the multiple-shooting residual is the single-shooting one; the closed
+    loops agree within 1% SR, without and with the calibrated disturbance."""
+    from rimless.control.ocp import shooting_residual
+
+    ocp, N = walker_ocp(model), PAPER.nmpc.N
+    G, defects = shooting_residual(ocp, N)
+    F = residual(ocp, N)
+    rng = np.random.default_rng(5)
+    U, xa, p = rng.normal(size=N) * 10, np.array([-0.1, 0.3, 1.5, 0.2, 1.0]), \
+        ocp_parameters(PAPER.nmpc)
+    Fg, S = G(U, xa, 0.04, p, np.zeros(2 * N * 5))
+    np.testing.assert_allclose(np.asarray(Fg).ravel(), np.asarray(F(U, xa, 0.04, p)).ravel(),
+                               rtol=1e-13, atol=1e-10)
+    assert np.abs(np.asarray(defects(U, xa, 0.04, p, S))).max() < 1e-12
+    for dist in ({}, {"sim.disturbance_std_contact": 2.733, "sim.disturbance_std_hip": 2.733,
+                      "sim.seed": 4}):
+        sr = [simulate(make_config("paper-2d", {"controller": "nmpc", "nmpc.shooting": sh,
+                                                **dist})).summary()["specific_resistance"]
+              for sh in ("single", "multiple")]
+        assert sr[1] == pytest.approx(sr[0], rel=0.01)
+
+
+@pytest.mark.parametrize(("sets", "match"), [
+    ({"nmpc.shooting": "multiple", "nmpc.directional": "exact"}, "forward_difference"),
+    ({"nmpc.u_max": 5.0, "nmpc.cost_form": "literal"}, "continuous"),
+    ({"nmpc.u_max": 0.0}, "u_max"),
+    ({"nmpc.shooting": "triple"}, "shooting"),
+])
+def test_bound_and_shooting_settings_are_checked(sets, match):
+    from rimless.params import ParameterError
+
+    with pytest.raises(ParameterError, match=match):
+        make_config("paper-2d", {"controller": "nmpc", **sets})

@@ -300,11 +300,30 @@ class NMPCParams(_Validated):
         1e8, "'solver_diverged' when the optimality residual ||F|| of a sample exceeds this "
         "(walks of the paper's settings stay below 1e3; paper notes 20)", 0.0, None,
         lo_open=True, role=RUNTIME)
+    u_max: float | None = _f(
+        None, "bound on the hip torque |u1| [N m]: Ohtsuka's dummy-input constraint, "
+        "condensed to a barrier in the OCP; the plant input saturates at it (None: unbounded)",
+        0.0, None, lo_open=True, role=CODE)
+    u_max_weight: float = _f(
+        0.01, "weight w of the bound's dummy input (cost -w v): smaller is closer to the hard "
+        "bound and stiffer", 0.0, None, lo_open=True, role=CODE)
+    shooting: Literal["single", "multiple"] = field(
+        default="single",
+        metadata={"doc": "'single': states and costates eliminated by a sweep (the paper); "
+                         "'multiple': condensed multiple shooting, the nodes tracked by the "
+                         "continuation", "role": CODE})
 
     def _check(self) -> None:
         # U has N * n_u unknowns (n_u = 1: the walker's du1); GMRES cannot build more Krylov
         # directions than that (rimless.control.cgmres.CGMRESSolver refuses it too).
         n_u = 1
+        if self.shooting == "multiple" and (self.cost_form != "continuous"
+                                            or self.directional != "forward_difference"):
+            raise ParameterError("nmpc.shooting: 'multiple' needs nmpc.cost_form = "
+                                 "'continuous' and nmpc.directional = 'forward_difference'")
+        if self.u_max is not None and self.cost_form != "continuous":
+            raise ParameterError("nmpc.u_max: a torque bound needs nmpc.cost_form = "
+                                 "'continuous'")
         if self.kmax > self.N * n_u:
             raise ParameterError(
                 f"nmpc.kmax: {self.kmax} exceeds nmpc.N * {n_u} = {self.N * n_u} (GMRES "

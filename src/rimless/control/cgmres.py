@@ -35,9 +35,17 @@ import casadi as ca
 import numpy as np
 
 from rimless.codegen import CompiledFunction, compile_functions
-from rimless.control.ocp import COST_FORMS, CostForm, OptimalControlProblem, residual
+from rimless.control.ocp import (
+    COST_FORMS,
+    CostForm,
+    OptimalControlProblem,
+    residual,
+    shooting_residual,
+)
 
-__all__ = ["CGMRESSolver", "Horizon", "SolverSettings", "gmres"]
+__all__ = ["SHOOTINGS", "CGMRESSolver", "Horizon", "SolverSettings", "gmres"]
+
+SHOOTINGS: tuple[str, ...] = ("single", "multiple")
 
 # Smallest positive normal double: a divisor floor that never changes a meaningful quotient.
 _TINY = float(np.finfo(float).tiny)
@@ -105,6 +113,13 @@ class SolverSettings:
         Jacobian-vector products by forward differences (the paper) or by AD.
     cost_form : {"continuous", "literal"}
         Discretisation of the cost (see :mod:`rimless.control.ocp`; paper notes 6).
+    shooting : {"single", "multiple"}
+        Single shooting (the paper: the states and costates are eliminated by a sweep at
+        every evaluation) or condensed multiple shooting (Shimizu, Ohtsuka and Diehl 2009):
+        the shooting nodes of states and costates are unknowns of the continuation, their
+        defects decay as dD/dt = -zeta D, and GMRES still solves for U only
+        (:func:`rimless.control.ocp.shooting_residual`).  Multiple shooting needs the
+        continuous form and forward differences.
     """
 
     sampling_time: float
@@ -115,6 +130,7 @@ class SolverSettings:
     max_init_iterations: int = 50
     directional: Literal["forward_difference", "exact"] = "forward_difference"
     cost_form: CostForm = "continuous"
+    shooting: Literal["single", "multiple"] = "single"
 
     def __post_init__(self) -> None:
         for name in ("sampling_time", "zeta", "finite_difference_epsilon", "tolerance"):
@@ -132,6 +148,13 @@ class SolverSettings:
         if self.cost_form not in COST_FORMS:
             raise ValueError(f"SolverSettings.cost_form: {self.cost_form!r} is not one of "
                              f"{', '.join(map(repr, COST_FORMS))}")
+        if self.shooting not in SHOOTINGS:
+            raise ValueError(f"SolverSettings.shooting: {self.shooting!r} is not one of "
+                             f"{', '.join(map(repr, SHOOTINGS))}")
+        if self.shooting == "multiple" and (self.cost_form != "continuous"
+                                            or self.directional != "forward_difference"):
+            raise ValueError("SolverSettings.shooting: 'multiple' needs cost_form "
+                             "'continuous' and directional 'forward_difference'")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -244,9 +267,10 @@ class CGMRESSolver:
     Parameters
     ----------
     ocp : OptimalControlProblem
-        The problem (any nx, nu, np).
+        The problem (any nx, nu, np; nc equality constraints, whose multipliers join U).
     N : int
-        Euler steps over the horizon; U has ``N * nu`` entries ``[u_0; ...; u_{N-1}]``.
+        Euler steps over the horizon; U has ``N * nuc`` entries ``[u_0; mu_0; ...]``
+        (``N * nu`` without constraints).
     horizon : Horizon
         T(t); the clock starts at the ``t0`` given to :meth:`init`.
     settings : SolverSettings
@@ -259,7 +283,8 @@ class CGMRESSolver:
     residual_function : casadi.Function, optional
         An SX residual ``F(U, x0, T, p) -> F`` of shape ``(N * nu, 1)`` to track instead of
         :func:`rimless.control.ocp.residual` of ``ocp`` (e.g. the impact-aware residual of
-        :mod:`rimless.control.ocp_hybrid`); ``settings.cost_form`` is then not used.
+        :mod:`rimless.control.ocp_hybrid`); ``settings.cost_form`` is then not used, and
+        ``settings.shooting`` must be "single".
     """
 
     def __init__(self, ocp: OptimalControlProblem, *, N: int, horizon: Horizon,
@@ -273,17 +298,24 @@ class CGMRESSolver:
             raise TypeError(f"settings: expected SolverSettings, got {type(settings).__name__}")
         if isinstance(N, bool) or not isinstance(N, int) or N < 1:
             raise ValueError(f"N: expected an integer >= 1, got {N!r}")
-        dim = N * ocp.nu
+        dim = N * ocp.nuc
         if settings.kmax > dim:
             raise ValueError(f"settings.kmax: {settings.kmax} exceeds the dimension N * nu = "
-                             f"{N} * {ocp.nu} = {dim} of U (GMRES cannot take more "
+                             f"{N} * {ocp.nuc} = {dim} of U (GMRES cannot take more "
                              f"iterations than U has unknowns); lower kmax or raise N")
+        multiple = settings.shooting == "multiple"
+        if multiple and (residual_function is not None or not fused):
+            raise ValueError("settings.shooting: 'multiple' needs the solver's own residual "
+                             "and the fused update")
         self.ocp = ocp
         self.N = N
         self.horizon = horizon
         self.settings = settings
         self.fused = fused
         self.dim = dim
+        #: size of the multiple-shooting nodes S = [x_1..x_N, lambda_1..lambda_N] (0: single)
+        self.n_s = 2 * N * ocp.nx if multiple else 0
+        self._shooting = shooting_residual(ocp, N) if multiple else None
         self._F_sx = (residual(ocp, N, settings.cost_form) if residual_function is None
                       else residual_function)
         Usym, xsym, Tsym, psym = self._F_sx.sx_in()
@@ -311,9 +343,9 @@ class CGMRESSolver:
         self._x = np.zeros(ocp.nx)  # state of the last update or init
         self._p = np.zeros(ocp.np)
         self._prior = np.full(1, math.nan)
-        self._pairs = [(np.zeros(dim), np.zeros(dim)) for _ in range(2)]
-        self._k = 0  # index of the pair (U, dU) holding the current solution
-        self._U, self._dU = self._pairs[0]
+        self._pairs = [(np.zeros(dim), np.zeros(dim), np.zeros(self.n_s)) for _ in range(2)]
+        self._k = 0  # index of the triple (U, dU, S) holding the current solution
+        self._U, self._dU, self._S = self._pairs[0]
         self._residual_norm: float | None = math.nan
         self.init_iterations = 0
         self._runs: list[Any] | None = None
@@ -325,15 +357,17 @@ class CGMRESSolver:
         if fn is None:
             fn = self._shared["update"] = CompiledFunction(self._update_sx,
                                                            compile=self._compile)
-        self._runs = [fn.bind([self._t, self._x, *self._pairs[k], self._p],
-                              [*self._pairs[1 - k], self._prior]) for k in (0, 1)]
+        n = 3 if self.n_s else 2  # (U, dU[, S])
+        self._runs = [fn.bind([self._t, self._x, *self._pairs[k][:n], self._p],
+                              [*self._pairs[1 - k][:n], self._prior]) for k in (0, 1)]
         return self._runs
 
     @property
     def update_function(self) -> ca.Function | None:
         """The fused symbolic update ``(t, x, U, dU_prev, p) -> (U_new, dU, F_norm_prior)``
         (t is the time since init; None for ``fused=False``), e.g. for embedding in other
-        generated code."""
+        generated code.  With multiple shooting ``(t, x, U, dU_prev, S, p) -> (U_new, dU,
+        S_new, F_norm_prior)``."""
         return self._update_sx
 
     def clone(self) -> CGMRESSolver:
@@ -353,12 +387,52 @@ class CGMRESSolver:
         U = ca.SX.sym("U", self.dim)
         dU0 = ca.SX.sym("dU_prev", self.dim)
         p = ca.SX.sym("p", ocp.np)
+        if self.n_s:
+            S = ca.SX.sym("S", self.n_s)
+            dU, U_new, S_new, F0 = self._update_multiple(t, x, U, dU0, S, p)
+            return ca.Function(f"{ocp.name}_cgmres{self.N}_ms_update", [t, x, U, dU0, S, p],
+                               [U_new, dU, S_new, ca.norm_2(F0)],
+                               ["t", "x", "U", "dU_prev", "S", "p"],
+                               ["U_new", "dU", "S_new", "F_norm_prior"], {"cse": True})
         dU, U_new, F0 = self._update_core(t, x, U, dU0, p, hz, s, _SXOps,
                                           ca.SX.zeros(self.dim))
         return ca.Function(f"{ocp.name}_cgmres{self.N}_update", [t, x, U, dU0, p],
                            [U_new, dU, ca.norm_2(F0)], ["t", "x", "U", "dU_prev", "p"],
                            ["U_new", "dU", "F_norm_prior"],
                            {"cse": True})
+
+    def _update_multiple(self, t: Any, x: Any, U: Any, dU0: Any, S: Any, p: Any
+                         ) -> tuple[Any, Any, Any, Any]:
+        """One condensed multiple-shooting C/GMRES step (symbols): GMRES on U with the nodes
+        rebuilt from defects that decay at rate zeta, then U and the nodes S advanced.
+
+        Returns dU/dt, the new U, the new S and F at the stored nodes."""
+        ocp, s, hz = self.ocp, self.settings, self.horizon
+        G, defects = self._shooting
+        h, dt = s.finite_difference_epsilon, s.sampling_time
+        T = hz.length(t)
+        D = defects(U, x, T, p, S)
+        F0 = G(U, x, T, p, D)[0]
+        xh = x + h * ocp.dynamics(x, U[:ocp.nu], p)
+        Th = hz.length(t + h)
+        Dh = (1.0 - h * s.zeta) * D
+        Fxh = G(U, xh, Th, p, Dh)[0]
+        b = -s.zeta * F0 - (Fxh - F0) / h
+
+        def matvec(v: Any) -> Any:
+            return (G(U + h * v, xh, Th, p, Dh)[0] - Fxh) / h
+
+        dU = _gmres(matvec, b, dU0, s.kmax, _SXOps, ca.SX.zeros(self.dim))
+        S_h = G(U + h * dU, xh, Th, p, Dh)[1]
+        return dU, U + dt * dU, S + (dt / h) * (S_h - S), F0
+
+    def nodes(self, U: np.ndarray, x: np.ndarray, t: float) -> np.ndarray:
+        """Multiple shooting: the consistent nodes S (zero defects) of U from x at t."""
+        if not self.n_s:
+            raise ValueError("nodes: the solver uses single shooting")
+        G = self._shooting[0]
+        return np.asarray(G(U, x, self.horizon_length(t), self._p,
+                            np.zeros(self.n_s))[1]).ravel()
 
     def _update_core(self, t: Any, x: Any, U: Any, dU0: Any, p: Any, hz: Horizon,
                      s: SolverSettings, ops: Any, zero: Any,
@@ -461,6 +535,8 @@ class CGMRESSolver:
         self.init_iterations = it
         self._U[:] = U
         self._dU[:] = 0.0
+        if self.n_s:
+            self._S[:] = self.nodes(U, x0, t0)
         self._t[0] = 0.0
         self._x[:] = x0
         self._residual_norm = norm
@@ -497,7 +573,7 @@ class CGMRESSolver:
             if runs[self._k]():
                 raise RuntimeError("CGMRESSolver.update: the compiled update failed")
             self._k ^= 1
-            self._U, self._dU = self._pairs[self._k]
+            self._U, self._dU, self._S = self._pairs[self._k]
         return self._U.copy()
 
     def _reference_update(self) -> None:
@@ -530,6 +606,12 @@ class CGMRESSolver:
     def U(self) -> np.ndarray:
         """Current solution [u_0; ...; u_{N-1}], shape ``(N * nu,)`` (a copy)."""
         return self._U.copy()
+
+    @property
+    def S(self) -> np.ndarray:
+        """Multiple shooting: the nodes [x_1..x_N, lambda_1..lambda_N] (a copy; empty for
+        single shooting)."""
+        return self._S.copy()
 
     @property
     def dU(self) -> np.ndarray:

@@ -51,6 +51,9 @@ class IpoptReference:
                  ipopt_options: dict[str, Any] | None = None) -> None:
         if not isinstance(horizon, Horizon):
             raise TypeError(f"horizon: expected a Horizon, got {type(horizon).__name__}")
+        if ocp.nc:
+            raise ValueError(f"ocp: {ocp.name} has equality constraints; the reference solves "
+                             "unconstrained problems (give the condensed form)")
         self.ocp = ocp
         self.N = N
         self.horizon = horizon

@@ -52,14 +52,47 @@ from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings
 from rimless.control.ocp import OptimalControlProblem, residual
 from rimless.params import Config, NMPCParams, section_code_key
 
-__all__ = ["NMPCController", "SampledCGMRES", "U1Integrator", "horizon", "ocp_parameters",
+__all__ = ["BARRIER_RELAX", "NMPCController", "SampledCGMRES", "U1Integrator", "horizon",
+           "ocp_parameters",
            "sample_function", "solver_settings", "u1_rule", "walker_ocp"]
 
 
-def walker_ocp(model: Any) -> OptimalControlProblem:
+#: The bound's barrier is exact for s = u_max^2 - g^2 >= BARRIER_RELAX u_max^2 (|g| <= 0.9995
+#: u_max) and continued below by its second-order Taylor polynomial, finite and smooth outside.
+BARRIER_RELAX = 1e-3
+
+
+def _relaxed_sqrt(s: Any, delta: float) -> Any:
+    r = delta ** 0.5
+    taylor = r + (s - delta) / (2 * r) - (s - delta) ** 2 / (8 * delta * r)
+    return ca.if_else(s >= delta, ca.sqrt(ca.fmax(s, delta)), taylor)
+
+
+def walker_ocp(model: Any, params: NMPCParams | None = None, *,
+               bound_form: Literal["condensed", "dummy"] = "condensed"
+               ) -> OptimalControlProblem:
     """The OCP of eqs (19)-(23) for a walker model with a torso (n_q = 2, n_u = 1).
 
     Parameters ``p = [theta2d, R, Q (5), Sf (5)]`` (see :func:`ocp_parameters`).
+
+    With ``params.u_max`` set, the torque bound |g| <= u_max on g = u1 + dt du1, the torque one
+    sampling period dt after each node (at node 0 the torque the plant reaches at the next
+    sample), is Ohtsuka's dummy-input constraint (``bound_form="dummy"``; autogenu's bounds):
+    inputs [du1, v], a multiplier per stage, and
+
+        C = g^2 + v^2 - u_max^2 = 0,   L += -w v   (w = ``u_max_weight``).
+
+    Its dummy and multiplier have closed forms, v = sqrt(u_max^2 - g^2) (the branch v > 0 the
+    linear cost selects) and mu = w / (2 v), so eliminating them (``"condensed"``, what the
+    controller solves) leaves the same optimum with U of the unbounded size:
+
+        L += -w sqrt(u_max^2 - g^2),
+
+    a barrier whose slope is unbounded at |g| = u_max.  Below s = BARRIER_RELAX u_max^2 the
+    square root is continued by its Taylor polynomial (a relaxed barrier), so that a state
+    outside the bound (a disturbance, the growing horizon) gives a finite, smooth, steep cost
+    instead of NaN.  The two forms have the same stationary points wherever the barrier is
+    exact (tested).
     """
     if not getattr(model, "has_torso", False) or model.n_q != 2 or model.n_u != 1:
         raise ValueError("controller 'nmpc': needs the walker with a torso (model "
@@ -74,7 +107,19 @@ def walker_ocp(model: Any) -> OptimalControlProblem:
     e = xa - ca.vertcat(0, theta2d, 0, 0, 0)
     L = 0.5 * ca.dot(Q, e * e) + 0.5 * R * du1 ** 2
     phi = 0.5 * ca.dot(Sf, e * e)
-    return OptimalControlProblem(x=xa, u=du1, p=p, f=f, L=L, phi=phi, name="walker")
+    if params is None or params.u_max is None:
+        return OptimalControlProblem(x=xa, u=du1, p=p, f=f, L=L, phi=phi, name="walker")
+    g, w, umax = u1 + params.dt * du1, params.u_max_weight, params.u_max
+    if bound_form == "dummy":
+        v = ca.SX.sym("v")
+        return OptimalControlProblem(x=xa, u=ca.vertcat(du1, v), p=p, f=f, L=L - w * v,
+                                     phi=phi, C=g ** 2 + v ** 2 - umax ** 2,
+                                     name="walker_bounded_dummy")
+    if bound_form != "condensed":
+        raise ValueError(f"bound_form: {bound_form!r} is not one of 'condensed', 'dummy'")
+    barrier = _relaxed_sqrt(umax ** 2 - g ** 2, BARRIER_RELAX * umax ** 2)
+    return OptimalControlProblem(x=xa, u=du1, p=p, f=f, L=L - w * barrier, phi=phi,
+                                 name="walker_bounded")
 
 
 def ocp_parameters(params: NMPCParams) -> np.ndarray:
@@ -87,7 +132,7 @@ def solver_settings(params: NMPCParams) -> SolverSettings:
     return SolverSettings(sampling_time=params.dt, zeta=params.zeta,
                           finite_difference_epsilon=params.fd_step, kmax=params.kmax,
                           tolerance=params.tolerance, directional=params.directional,
-                          cost_form=params.cost_form)
+                          cost_form=params.cost_form, shooting=params.shooting)
 
 
 def horizon(params: NMPCParams) -> Horizon:
@@ -98,10 +143,18 @@ def horizon(params: NMPCParams) -> Horizon:
 def u1_rule(params: NMPCParams, u1: Any, du1: Any) -> tuple[Any, Any, Any]:
     """The controller's u1 integrator (paper notes 10) as expressions: (plant input at the
     sample, its rate until the next one, u1 at the next sample).  "ramp": u = u1, du = du1,
-    u1' = u1 + dt du1; "step": u1' = u1 + dt du1, u = u1', du = 0."""
-    if params.input_mode == "ramp":
-        return u1, du1, u1 + params.dt * du1
+    u1' = u1 + dt du1; "step": u1' = u1 + dt du1, u = u1', du = 0.
+
+    With ``u_max`` the actuator saturates: u1' is clipped to [-u_max, u_max] (and du to the
+    ramp that reaches it), so the plant never sees more than the bound; the OCP's own
+    constraint (:func:`walker_ocp`) keeps the clip inactive up to the continuation's error.
+    """
     u1_next = u1 + params.dt * du1
+    if params.u_max is not None:
+        u1_next = ca.fmin(ca.fmax(u1_next, -params.u_max), params.u_max)
+    if params.input_mode == "ramp":
+        du = du1 if params.u_max is None else (u1_next - u1) / params.dt
+        return u1, du, u1_next
     return u1_next, ca.SX(0.0), u1_next
 
 
@@ -109,7 +162,8 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
                     apply: Literal["current", "updated"]) -> ca.Function:
     """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
 
-    ``mem = [U (N), dU (N), u1]``; ``t`` is the time since the controller's reset, ``x`` the
+    ``mem = [U (dim), dU (dim), S (n_s), u1]`` (S: the multiple-shooting nodes, empty for
+    single shooting); ``t`` is the time since the controller's reset, ``x`` the
     measured state (4,); the impact flag is not used (the continuation continues through a
     leg switch).  With xa = [x, u1]: (U', dU') = the fused C/GMRES update at (t, xa);
     du1 = U[0] (``apply="current"``) or U'[0] (``"updated"``); residual ||F|| at the applied U;
@@ -119,20 +173,28 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
     fused = solver.update_function
     if fused is None:
         raise ValueError("solver: needs the fused update (fused=True)")
-    dim, n_x = solver.dim, solver.ocp.nx - 1
+    dim, n_x, n_s = solver.dim, solver.ocp.nx - 1, solver.n_s
     t, x, impact = ca.SX.sym("t"), ca.SX.sym("x", n_x), ca.SX.sym("impact")
-    mem, p = ca.SX.sym("mem", 2 * dim + 1), ca.SX.sym("p", solver.ocp.np)
-    U, dU, u1 = mem[:dim], mem[dim:2 * dim], mem[2 * dim]
+    mem, p = ca.SX.sym("mem", 2 * dim + n_s + 1), ca.SX.sym("p", solver.ocp.np)
+    U, dU, S, u1 = mem[:dim], mem[dim:2 * dim], mem[2 * dim:2 * dim + n_s], mem[-1]
     xa = ca.vertcat(x, u1)
-    U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
+    if n_s:
+        if apply != "current":
+            raise ValueError("apply: multiple shooting applies the current U")
+        U_new, dU_new, S_new, F_prior = fused(t, xa, U, dU, S, p)
+        U_new = ca.vertcat(U_new, S_new)  # the memory's [U, S] parts, in order below
+    else:
+        U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
     if apply == "current":
         du1, res = U[0], F_prior
     else:
         F = residual(solver.ocp, solver.N, solver.settings.cost_form)
         du1, res = U_new[0], ca.norm_2(F(U_new, xa, solver.horizon.length(t), p))
     u, du, u1_next = u1_rule(params, u1, du1)
+    mem_next = (ca.vertcat(U_new[:dim], dU_new, U_new[dim:], u1_next) if n_s
+                else ca.vertcat(U_new, dU_new, u1_next))
     return ca.Function("nmpc_sample", [t, x, impact, mem, p],
-                       [u, du, ca.vertcat(U_new, dU_new, u1_next), res],
+                       [u, du, mem_next, res],
                        SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})
 
 
@@ -153,7 +215,7 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
            section_code_key(params), apply, compile)
     hit = _PROTOTYPES.get(key)
     if hit is None:
-        solver = CGMRESSolver(walker_ocp(model), N=params.N, horizon=horizon(params),
+        solver = CGMRESSolver(walker_ocp(model, params), N=params.N, horizon=horizon(params),
                               settings=solver_settings(params), compile=compile)
         fn = sample_function(solver, params, apply)
         # compiled as the native walk compiles it (cpu_flags: same numbers, faster code)
@@ -208,6 +270,8 @@ class SampledCGMRES:
 
     def _setup(self, params: NMPCParams, solver: CGMRESSolver, sample_sx: ca.Function,
                sample: CompiledFunction, p: np.ndarray) -> None:
+        if int(sample_sx.size1_in(3)) != 2 * solver.dim + solver.n_s + 1:
+            raise ValueError("sample: its memory is not [U, dU, S, u1] of the solver")
         self.params = params
         self.period = params.dt
         self.n_u = 1
@@ -223,7 +287,7 @@ class SampledCGMRES:
         self._t = np.zeros(1)
         self._x = np.zeros(4)
         self._impact = np.zeros(1)
-        self._mem = [np.zeros(2 * dim + 1), np.zeros(2 * dim + 1)]
+        self._mem = [np.zeros(2 * dim + solver.n_s + 1) for _ in range(2)]
         self._u, self._du, self._res = np.zeros(1), np.zeros(1), np.zeros(1)
         self._runs = [sample.bind([self._t, self._x, self._impact, self._mem[k], self.p],
                                   [self._u, self._du, self._mem[1 - k], self._res])
@@ -232,12 +296,13 @@ class SampledCGMRES:
 
     @property
     def memory(self) -> np.ndarray:
-        """The controller's state [U (N), dU (N), u1] (a copy)."""
+        """The controller's state [U (dim), dU (dim), S (n_s), u1] (a copy)."""
         return self._mem[self._k].copy()
 
     @property
     def U(self) -> np.ndarray:
-        """The C/GMRES solution held now [du1_0, ..., du1_(N-1)] (a copy)."""
+        """The C/GMRES solution held now [du1_0, ..., du1_(N-1)] (with a torque bound
+        [du1_0, v_0, mu_0, ...]; a copy)."""
         return self._mem[self._k][:self.solver.dim].copy()
 
     @property
@@ -251,7 +316,7 @@ class SampledCGMRES:
         self.solver.init(t0, np.append(x0, 0.0), self.p)
         self._t0 = float(t0)
         self._k = 0
-        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, [0.0]])
+        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, self.solver.S, [0.0]])
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         """One control sample at ``t`` (the generated sample); ``impact`` is passed on."""

@@ -167,6 +167,9 @@ class HybridNMPCController(SampledCGMRES):
             raise ValueError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
         if getattr(params, "apply", "current") != "current":
             raise ValueError("controller 'nmpc-hybrid': needs nmpc.apply = 'current'")
+        if params.u_max is not None or params.shooting != "single":
+            raise ValueError("controller 'nmpc-hybrid': supports neither nmpc.u_max nor "
+                             "nmpc.shooting = 'multiple' (use controller 'nmpc')")
         solver, sample_sx, sample = _prototype(model, params, compile, int(impact_newton),
                                                bool(impact_reset_dU), bool(warm_start))
         self._setup(params, solver, sample_sx, sample, ocp_parameters(params))

@@ -32,7 +32,7 @@ import numpy as np
 
 from rimless.control import RecordingController, make_controller
 from rimless.control.nmpc import NMPCController
-from rimless.control.ocp import residual
+from rimless.control.ocp import residual, shooting_residual
 from rimless.control.ozc import ozc_law
 from rimless.model import build_model
 from rimless.native.walk import _c_source
@@ -101,6 +101,11 @@ def _nmpc_files(config: Config, model: Any) -> dict[str, str]:
     horizon = ca.Function("T", [t], [ca.SX(solver.horizon.length(t))], ["t"], ["T"])
     fns = [_dense(sample, "rimless_nmpc_sample"), _dense(F, "rimless_nmpc_F"),
            _dense(dF, "rimless_nmpc_dF"), _dense(horizon, "rimless_nmpc_T")]
+    if solver.n_s:  # multiple shooting: the consistent nodes of the initial U
+        G = shooting_residual(ctrl.ocp, solver.N)[0]
+        fns.append(_dense(ca.Function("nodes", [U, x0, T, p],
+                                      [G(U, x0, T, p, ca.DM.zeros(solver.n_s))[1]],
+                                      ["U", "x0", "T", "p"], ["S"]), "rimless_nmpc_nodes"))
     sz = _work_sizes(fns)
     params = np.asarray(ctrl.p, float)
     nx = model.n_x
@@ -120,13 +125,15 @@ def _nmpc_files(config: Config, model: Any) -> dict[str, str]:
  * Tf = {solver.horizon.Tf!r} s, horizon alpha = {solver.horizon.alpha!r} 1/s, \
 dt = {ctrl.period!r} s, input_mode "{config.nmpc.input_mode}",
  * cost_form "{solver.settings.cost_form}", directional "{solver.settings.directional}", \
-apply "{info["apply"]}".
+apply "{info["apply"]}",
+ * shooting "{solver.settings.shooting}", u_max {config.nmpc.u_max!r} N m.
  * Parameters p = [theta2d, R, Q (5), Sf (5)] (run-time values in rimless_nmpc.p).
  * Memory: one rimless_nmpc struct, no allocation; double precision.
  */
 
 #define RIMLESS_NMPC_NX {nx}
 #define RIMLESS_NMPC_DIM {info["dim"]}
+#define RIMLESS_NMPC_NS {solver.n_s}
 #define RIMLESS_NMPC_NP {info["n_p"]}
 #define RIMLESS_NMPC_DT {ctrl.period!r}
 #define RIMLESS_NMPC_TOLERANCE {solver.settings.tolerance!r}
@@ -140,6 +147,7 @@ apply "{info["apply"]}".
 typedef struct {{
   double U[RIMLESS_NMPC_DIM];  /* the solution [du1_0, ..., du1_(N-1)] over the horizon */
   double dU[RIMLESS_NMPC_DIM]; /* its rate dU/dt (the GMRES warm start) */
+  double S[RIMLESS_NMPC_NS + 1]; /* multiple shooting: nodes [x_1..x_N, lambda_1..lambda_N] */
   double u1;                   /* the integrator state: the hip torque [N m] */
   double t0;                   /* time of the initialisation [s] */
   double p[RIMLESS_NMPC_NP];   /* parameters [theta2d, R, Q (5), Sf (5)] */

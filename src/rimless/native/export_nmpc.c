@@ -6,6 +6,8 @@
 #include "rimless_nmpc.h"
 
 #define NW_DIM RIMLESS_NMPC_DIM
+#define NW_NS RIMLESS_NMPC_NS
+#define NW_NMEM (2 * NW_DIM + NW_NS + 1) /* the sample's memory [U, dU, S, u1] */
 
 static void rn_residual(rimless_nmpc *c, const double *U, const double *xa, double T,
                         double *F) {
@@ -134,19 +136,30 @@ int rimless_nmpc_init(rimless_nmpc *c, double t0, const double x0[RIMLESS_NMPC_N
     c->U[i] = U[i];
     c->dU[i] = 0.0;
   }
+#if RIMLESS_NMPC_NS > 0
+  /* multiple shooting: the nodes of U from [x0, 0] with zero defects */
+  c->arg[0] = U;
+  c->arg[1] = xa;
+  c->arg[2] = &T;
+  c->arg[3] = c->p;
+  c->res[0] = c->S;
+  rimless_nmpc_nodes(c->arg, c->res, c->iw, c->w, 0);
+#endif
   c->residual = norm;
   return norm < RIMLESS_NMPC_TOLERANCE ? it : -1;
 }
 
 void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_NX], double *u,
                          double *du) {
-  /* the generated sample: (t, x, impact, [U, dU, u1], p) -> (u, du, [U, dU, u1]', ||F||) */
-  double mem[2 * NW_DIM + 1], mem_next[2 * NW_DIM + 1], t_rel = t - c->t0, impact = 0.0;
+  /* the generated sample: (t, x, impact, [U, dU, S, u1], p) -> (u, du, [U, dU, S, u1]', ||F||)
+   * (S: the multiple-shooting nodes, none for single shooting) */
+  double mem[NW_NMEM], mem_next[NW_NMEM], t_rel = t - c->t0, impact = 0.0;
   for (int i = 0; i < NW_DIM; ++i) {
     mem[i] = c->U[i];
     mem[NW_DIM + i] = c->dU[i];
   }
-  mem[2 * NW_DIM] = c->u1;
+  for (int i = 0; i < NW_NS; ++i) mem[2 * NW_DIM + i] = c->S[i];
+  mem[NW_NMEM - 1] = c->u1;
   c->arg[0] = &t_rel;
   c->arg[1] = x;
   c->arg[2] = &impact;
@@ -161,5 +174,6 @@ void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_
     c->U[i] = mem_next[i];
     c->dU[i] = mem_next[NW_DIM + i];
   }
-  c->u1 = mem_next[2 * NW_DIM];
+  for (int i = 0; i < NW_NS; ++i) c->S[i] = mem_next[2 * NW_DIM + i];
+  c->u1 = mem_next[NW_NMEM - 1];
 }

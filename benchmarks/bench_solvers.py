@@ -1,5 +1,6 @@
-"""Four solvers on one problem: C/GMRES (``nmpc``), impact-aware C/GMRES (``nmpc-hybrid``), IPOPT
-and FATROP, each on the smooth discretised OCP of the paper and on the impact-aware one
+"""Four solvers on one problem: C/GMRES (``nmpc``: single and multiple shooting, with and without
+the torque bound ``nmpc.u_max``), impact-aware C/GMRES (``nmpc-hybrid``), IPOPT and FATROP, each
+on the smooth discretised OCP of the paper and on the impact-aware one
 (:mod:`rimless.control.ocp_hybrid`).
 
 Usage::
@@ -16,7 +17,9 @@ For every solver and problem (preset paper-2d, Table III, no disturbance, 20 ste
   applies at a sample to the exact optimum U* of the same problem at the same state and time,
   by samples after an impact (0, 1, 2, 5; "settled": >= 5), median over the walk's impacts.
   U* is IPOPT's (tol 1e-12); for IPOPT's own walk it is FATROP's and for FATROP's IPOPT's, so
-  those rows give the agreement of the two exact solvers.
+  those rows give the agreement of the two exact solvers.  With the bound (``u_max`` = 5 N m,
+  active on the cycle) U* is IPOPT's optimum of the bounded problem the controller solves
+  (the condensed barrier of :func:`rimless.control.nmpc.walker_ocp`).
 * ``SR`` and ``speed``: the closed loop's specific resistance and speed.
 
 IPOPT: single shooting on U (N unknowns, exact Hessian).  FATROP: multiple shooting (states and
@@ -27,6 +30,7 @@ a sixth state; ``structure_detection = "auto"``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -52,6 +56,7 @@ from rimless.params import make_config
 from rimless.sim import simulate
 
 SINCE = (0, 1, 2, 5)
+BOUND = 5.0  # N m: the torque bound of the bounded rows (the unbounded walk peaks at 7.5)
 _TOL = 1e-12
 # FATROP stops without success at 1e-12 on the shortest horizons of the start (T ~ 2e-4 s)
 _TOL_FATROP = 1e-10
@@ -61,10 +66,11 @@ class ExactSolver:
     """min_U J(U; xa, T, p) of one discretised problem by IPOPT (single shooting) or FATROP
     (multiple shooting), warm started from its previous solution."""
 
-    def __init__(self, model: Any, N: int, problem: str, plugin: str) -> None:
+    def __init__(self, model: Any, N: int, problem: str, plugin: str,
+                 params: Any = None) -> None:
         self.N, self.plugin, self.problem = N, plugin, problem
         self.failures = 0  # solves that did not report success (their iterate is used)
-        ocp = walker_ocp(model)
+        ocp = walker_ocp(model, params)  # with params.u_max: the bounded problem
         hyb = HybridWalkerProblem(ocp, model, N) if problem == "hybrid" else None
         x0, T, p = ca.SX.sym("x0", 5), ca.SX.sym("T"), ca.SX.sym("p", ocp.np)
         self._par = ca.vertcat(x0, T, p)
@@ -200,18 +206,31 @@ def _pct(a: np.ndarray) -> dict[str, float]:
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
 
 
-def run(repeats: int = 5) -> dict[str, Any]:
-    base = make_config("paper-2d", {"controller": "nmpc"})
+def run(repeats: int = 5, dt: float | None = None) -> dict[str, Any]:
+    """The table.  ``dt``: instead, only the C/GMRES rows of the smooth and bounded problems
+    with the sample period nmpc.dt = dt and zeta = 1 / dt (the paper: 5 ms, 200 1/s)."""
+    period = {} if dt is None else {"nmpc.dt": dt, "nmpc.zeta": 1.0 / dt}
+    base = make_config("paper-2d", {"controller": "nmpc", **period})
     model = build_model(base.model, base.robot, base.ground)
     params, p, hz = base.nmpc, ocp_parameters(base.nmpc), horizon(base.nmpc)
     refs = {(prob, plug): ExactSolver(model, params.N, prob, plug)
             for prob in ("smooth", "hybrid") for plug in ("ipopt", "fatrop")}
+    bounded_ref = ExactSolver(model, params.N, "smooth", "ipopt",
+                              dataclasses.replace(params, u_max=BOUND))
     rows: dict[str, Any] = {}
-    for name, prob in (("nmpc", "smooth"), ("nmpc-hybrid", "hybrid")):
-        cfg = make_config("paper-2d", {"controller": name})
+    for name, prob in (("nmpc", "smooth"), ("nmpc-multiple", "smooth"),
+                       ("nmpc-bounded", "bounded"), ("nmpc-multiple-bounded", "bounded"),
+                       ("nmpc-hybrid", "hybrid"))[:4 if dt else 5]:
+        sets = {"nmpc.shooting": "multiple" if "multiple" in name else "single", **period}
+        if prob == "bounded":
+            sets["nmpc.u_max"] = BOUND
+        cfg = make_config("paper-2d", {"controller": name.split("-multiple")[0]
+                                       .replace("-bounded", ""), **sets})
         ctrl = (HybridNMPCController(model, params) if name == "nmpc-hybrid" else
-                NMPCController(model, params))
+                NMPCController(model, cfg.nmpc))
         walk, samples = _recorded_walk(cfg, ctrl)
+        samples = [(t, xa, U[:params.N], imp) for t, xa, U, imp in samples]  # du1 only
+        ref = bounded_ref if prob == "bounded" else refs[(prob, "ipopt")]
         s = walk.summary()
         simulate_native(cfg)  # compile / load
         nat = [simulate_native(cfg).summary()["controller_update_us"] for _ in range(repeats)]
@@ -223,9 +242,9 @@ def run(repeats: int = 5) -> dict[str, Any]:
             "update_us": {"native_median": float(np.median([u["median"] for u in nat])),
                           "native_p99": float(np.median([u["p99"] for u in nat])),
                           "python_median": py["median"], "python_p99": py["p99"]},
-            "distance": _distances(samples, refs[(prob, "ipopt")], p, hz),
-            "reference_failures": refs[(prob, "ipopt")].failures}
-    for prob in ("smooth", "hybrid"):
+            "distance": _distances(samples, ref, p, hz),
+            "reference_failures": ref.failures}
+    for prob in () if dt else ("smooth", "hybrid"):
         for plug, other in (("ipopt", "fatrop"), ("fatrop", "ipopt")):
             ctrl = ExactNMPC(model, params, prob, plug)
             times: list[float] = []
@@ -335,6 +354,9 @@ def main() -> None:
     ap.add_argument("--paired", action="store_true",
                     help="instead: nmpc against nmpc-hybrid under the calibrated disturbance "
                          "(sigma = 2.733 N m, seeds 1-20, paired)")
+    ap.add_argument("--dt", type=float, default=None,
+                    help="instead: the C/GMRES rows only, at this sample period [s] with "
+                         "zeta = 1/dt")
     ap.add_argument("--impact-variants", action="store_true",
                     help="instead: what nmpc-hybrid does with U and dU at the real impact")
     args = ap.parse_args()
@@ -344,7 +366,7 @@ def main() -> None:
     if args.paired:
         print(json.dumps(paired(), indent=1))
         return
-    res = run(args.repeats)
+    res = run(args.repeats, args.dt)
     if args.json:
         print(json.dumps(res, indent=1))
         return

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from rimless.codegen import compile_library
+from rimless.experiments.bench import _timed
 from rimless.native.walk import NativeProgram, _c_source, native_flags, program
 from rimless.params import make_config
 
@@ -95,15 +96,20 @@ def with_driver(prog: NativeProgram, driver: str, instrument: bool = False
     ``driver`` (driver.c's text), instrumented or not."""
     if not instrument:
         head = "".join(f"#define {k} {v}\n" for k, v in prog._defines[True].items())
-        lib = compile_library(prog._functions, extra_source="\n" + head
-                              + _c_source("brentq.c") + driver, extra_flags=native_flags())
-        lib.rl_native_walk.restype = ctypes.c_int
-        lib.rl_native_walk.argtypes = None
-        copy = object.__new__(NativeProgram)
-        copy.__dict__.update(prog.__dict__)
-        copy._libs = {True: lib}
-        return copy, lib
+        return _with_library(prog, head + _c_source("brentq.c") + driver)
     return instrumented(prog, driver)
+
+
+def _with_library(prog: NativeProgram, source: str) -> tuple[NativeProgram, Any]:
+    """A shallow copy of ``prog`` whose exact-impact library is built from ``source``."""
+    lib = compile_library(prog._functions, extra_source="\n" + source,
+                          extra_flags=native_flags())
+    lib.rl_native_walk.restype = ctypes.c_int
+    lib.rl_native_walk.argtypes = None
+    copy = object.__new__(NativeProgram)
+    copy.__dict__.update(prog.__dict__)
+    copy._libs = {True: lib}
+    return copy, lib
 
 
 def instrumented(prog: NativeProgram, src: str | None = None) -> tuple[NativeProgram, Any]:
@@ -118,23 +124,7 @@ def instrumented(prog: NativeProgram, src: str | None = None) -> tuple[NativePro
         raise RuntimeError("brentq.c changed: cannot instrument rl_brentq")
     brent = brent.replace("static double rl_brentq(", "static double rl_brentq_plain(")
     head = "".join(f"#define {k} {v}\n" for k, v in prog._defines[True].items())
-    lib = compile_library(prog._functions, extra_source="\n" + head + _PRELUDE + brent
-                          + _BRENT_WRAP + src, extra_flags=native_flags())
-    lib.rl_native_walk.restype = ctypes.c_int
-    lib.rl_native_walk.argtypes = None
-    copy = object.__new__(NativeProgram)
-    copy.__dict__.update(prog.__dict__)
-    copy._libs = {True: lib}
-    return copy, lib
-
-
-def _median_time(fn: Any, repeats: int) -> tuple[float, Any]:
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), out
+    return _with_library(prog, head + _PRELUDE + brent + _BRENT_WRAP + src)
 
 
 def _sr(traj: Any) -> float:
@@ -147,10 +137,10 @@ def profile(controller: str, repeats: int) -> dict[str, Any]:
     prog = program(cfg)
     prog.library()
     prog.run(cfg)
-    run_s, traj = _median_time(lambda: prog.run(cfg), repeats)
+    run_s, traj = _timed(lambda: prog.run(cfg), repeats)
     plan = prog._plan(cfg)
     dist = prog._disturbance(cfg.sim, min(plan.n_dist, 4096))
-    call_s, (_, bufs) = _median_time(lambda: prog._walk(plan, dist, cfg.sim.seed), repeats)
+    call_s, (_, bufs) = _timed(lambda: prog._walk(plan, dist, cfg.sim.seed), repeats)
     upd = np.asarray(traj.update_s, float)
     ctrl_s = float(np.nansum(upd))
     # the instrumented copy
@@ -234,7 +224,7 @@ def substep_table(repeats: int, seeds: int) -> list[dict[str, Any]]:
             prog = program(cfg)
             prog.library()
             prog.run(cfg)
-            t, traj = _median_time(lambda cfg=cfg, prog=prog: prog.run(cfg),
+            t, traj = _timed(lambda cfg=cfg, prog=prog: prog.run(cfg),
                                    repeats if sigma == 0 or seed == 1 else max(3, repeats // 5))
             sr[(h, c, sigma, seed)] = _sr(traj)
             ms[(h, c, sigma, seed)] = t * 1e3

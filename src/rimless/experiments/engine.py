@@ -472,6 +472,24 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     return result
 
 
+class _Opaque:
+    """A task's arguments that Dask passes through as one object: it would otherwise walk every
+    run's settings dict looking for futures (a third of the client's CPU in a native sweep)."""
+
+    __slots__ = ("args",)
+
+    def __init__(self, args: tuple[Any, ...]) -> None:
+        self.args = args
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (_Opaque, (self.args,))
+
+
+def _call_batch(batch_fn: Callable[..., list[dict[str, Any]]], packed: _Opaque
+                ) -> list[dict[str, Any]]:
+    return batch_fn(*packed.args)
+
+
 def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in_flight: int,
               store_rows: Callable[[list[dict[str, Any]]], None],
               extra_columns: Sequence[str] = ()) -> None:
@@ -486,8 +504,9 @@ def _run_dask(client, batch_fn, batcher: Batcher, traj_dir, retries: int, max_in
         if b is None:
             return False
         args = (b,) if traj_dir is None else (b, traj_dir)
-        fut = client.submit(batch_fn, *args, key=f"rimless-batch-{tag}-{len(batcher.sizes)}",
-                            pure=False, retries=retries)
+        fut = client.submit(_call_batch, batch_fn, _Opaque(args),
+                            key=f"rimless-batch-{tag}-{len(batcher.sizes)}", pure=False,
+                            retries=retries)
         in_flight[fut.key] = (fut, b)
         ac.add(fut)
         return True

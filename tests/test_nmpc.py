@@ -338,3 +338,18 @@ def test_bound_and_shooting_settings_are_checked(sets, match):
 
     with pytest.raises(ParameterError, match=match):
         make_config("paper-2d", {"controller": "nmpc", **sets})
+
+
+def test_other_nmpc_controllers_refuse_or_honour_the_bound(model):
+    from rimless.params import ParameterError
+
+    for sets in ({"nmpc.u_max": 2.0}, {"nmpc.shooting": "multiple"}):
+        with pytest.raises(ParameterError, match="nmpc-hybrid"):
+            make_controller(make_config("paper-2d", {"controller": "nmpc-hybrid", **sets}),
+                            model)
+    # the IPOPT peer solves the same bounded problem and saturates the same way
+    cfg = make_config("paper-2d", {"controller": "nmpc-ipopt", "nmpc.u_max": 5.0,
+                                   "sim.steps": 2})
+    tr = simulate(cfg)
+    assert tr.status == "ok" and np.abs(tr.u).max() <= 5.0 + 1e-12
+    assert np.abs(tr.u).max() > 4.9

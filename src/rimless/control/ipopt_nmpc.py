@@ -46,7 +46,7 @@ class IpoptNMPCController:
         self.params = params
         self.period = params.dt
         self.n_u = 1
-        self.ocp = walker_ocp(model)
+        self.ocp = walker_ocp(model, params)  # with nmpc.u_max: the bounded problem
         self.p = ocp_parameters(params)
         self.horizon = horizon(params)
         self.reference = IpoptReference(self.ocp, N=params.N, horizon=self.horizon,

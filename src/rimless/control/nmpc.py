@@ -231,13 +231,13 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
 
 class U1Integrator:
     """The controller's copy of the hip torque u1, advanced by du1 as the plant is (paper notes
-    10), for controllers that solve in Python (the IPOPT reference); the C/GMRES controller has
-    the same rule in its generated :func:`sample_function`.
+    10), for controllers that solve in Python (the IPOPT reference): :func:`u1_rule`, the rule
+    the C/GMRES controller has in its generated :func:`sample_function`, evaluated here.
     """
 
     def __init__(self, params: NMPCParams) -> None:
-        self.dt = params.dt
-        self.ramp = params.input_mode == "ramp"
+        u1, du1 = ca.SX.sym("u1"), ca.SX.sym("du1")
+        self._rule = ca.Function("u1_rule", [u1, du1], list(u1_rule(params, u1, du1)))
         self.xa = np.zeros(5)  # [x, u1] buffer reused at every sample
         self.u1 = 0.0
 
@@ -249,13 +249,9 @@ class U1Integrator:
 
     def apply(self, du1: float) -> tuple[np.ndarray, np.ndarray]:
         """Plant input (u at the sample, its rate du) for the rate ``du1``; advance u1."""
-        if self.ramp:
-            u, du = np.array([self.u1]), np.array([du1])
-            self.u1 += self.dt * du1
-        else:
-            self.u1 += self.dt * du1
-            u, du = np.array([self.u1]), np.zeros(1)
-        return u, du
+        u, du, u1_next = (float(v) for v in self._rule(self.u1, du1))
+        self.u1 = u1_next
+        return np.array([u]), np.array([du])
 
 
 class SampledCGMRES:

@@ -44,7 +44,7 @@ from rimless.control.nmpc import (
     walker_ocp,
 )
 from rimless.control.ocp_hybrid import HybridWalkerProblem
-from rimless.params import Config, NMPCParams, section_code_key
+from rimless.params import Config, NMPCParams, ParameterError, section_code_key
 
 __all__ = ["HybridNMPCController", "hybrid_sample_function", "impact_correction_function"]
 
@@ -164,11 +164,11 @@ class HybridNMPCController(SampledCGMRES):
                  impact_newton: int = 0, impact_reset_dU: bool = False,
                  warm_start: bool = False) -> None:
         if params.cost_form != "continuous":
-            raise ValueError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
+            raise ParameterError("controller 'nmpc-hybrid': needs nmpc.cost_form = 'continuous'")
         if getattr(params, "apply", "current") != "current":
-            raise ValueError("controller 'nmpc-hybrid': needs nmpc.apply = 'current'")
+            raise ParameterError("controller 'nmpc-hybrid': needs nmpc.apply = 'current'")
         if params.u_max is not None or params.shooting != "single":
-            raise ValueError("controller 'nmpc-hybrid': supports neither nmpc.u_max nor "
+            raise ParameterError("controller 'nmpc-hybrid': supports neither nmpc.u_max nor "
                              "nmpc.shooting = 'multiple' (use controller 'nmpc')")
         solver, sample_sx, sample = _prototype(model, params, compile, int(impact_newton),
                                                bool(impact_reset_dU), bool(warm_start))

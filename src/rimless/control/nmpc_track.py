@@ -28,7 +28,7 @@ from rimless.control.base import register_controller
 from rimless.control.cgmres import CGMRESSolver
 from rimless.control.nmpc import SampledCGMRES, horizon, sample_function, solver_settings
 from rimless.control.ocp import OptimalControlProblem
-from rimless.params import Config, NMPCParams, section_code_key
+from rimless.params import Config, NMPCParams, ParameterError, section_code_key
 
 #: polynomial degree of the reference (code-shaping: the number of run-time coefficients)
 DEGREE = 6
@@ -101,6 +101,9 @@ class NMPCTrackController(SampledCGMRES):
              else np.asarray(coefficients, float).ravel())
         if c.size < 1 or not np.all(np.isfinite(c)):
             raise ValueError("nmpc-track: the reference needs finite coefficients")
+        if params.u_max is not None:
+            raise ParameterError("controller 'nmpc-track': does not support nmpc.u_max (use "
+                                 "controller 'nmpc')")
         self.degree = c.size - 1
         self.coefficients = c
         self.rate = rate

@@ -170,3 +170,20 @@ def test_cli_walk_on_rough_ground():
     ref = simulate(make_config("paper-2d", ROUGH)).summary()
     assert out["steps"] == 20
     assert out["specific_resistance"] == pytest.approx(ref["specific_resistance"], rel=1e-12)
+
+
+def test_the_animation_draws_the_ground_through_the_footholds():
+    """Terraces through every foothold: on flat ground (and a slope) the one ground line, on
+    rough ground each touchdown's foot on its own terrace."""
+    from rimless.viz.animate import ground_profile
+
+    for over in ({}, {"slope": 0.05}):
+        cfg = make_config("paper-2d", {"controller": "ozc", "sim.steps": 4, **over})
+        gx, gy = ground_profile(simulate(cfg), cfg.ground.slope, (-1.0, 3.0))
+        np.testing.assert_allclose(gy, -np.tan(cfg.ground.slope) * gx, atol=1e-12)
+    cfg = make_config("paper-2d", {"controller": "ozc", "sim.steps": 4, "ground.roughness": 0.01})
+    tr = simulate(cfg)
+    gx, gy = ground_profile(tr, cfg.ground.slope, (-1.0, 3.0))
+    for m in tr.impacts:
+        assert np.interp(m.foot[0], gx, gy) == pytest.approx(m.foot[1], abs=1e-12)
+    assert np.ptp(gy) > 1e-3

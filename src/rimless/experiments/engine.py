@@ -387,8 +387,9 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
         Also save each trajectory to ``out/traj/ID.npz`` (a path the workers must be able to
         write: local, or a shared file system for a remote cluster).
     on_progress : callable, optional
-        Called as ``on_progress(done, total, failed)`` after every stored batch (tests use it to
-        kill a worker mid-sweep).
+        Called as ``on_progress(done, total, failed)`` after every write of rows (every batch,
+        or every FLUSH_S seconds of a parallel sweep with automatic batch sizes; tests use it
+        to kill a worker mid-sweep).
     client : distributed.Client, optional
         Use this client (not closed here) instead of ``workers``/``scheduler``: a pipeline of
         several sweeps (reproductions, calibration) then starts its cluster once.
@@ -435,8 +436,21 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     n_workers = 1
     batcher = Batcher(pending, workers=1, fixed=batch_size, target_s=task_s)
 
-    def store_rows(rows: list[dict[str, Any]]) -> None:
-        nonlocal last_merge
+    # Rows from a cluster arrive in many small batches; each part file costs an atomic write
+    # with fsync on the client, which shares the cores with the workers.  So with automatic
+    # batch sizes they are stored together at most every FLUSH_S seconds (a batch's rows are
+    # "done" once written: a crash loses at most that much work, which a resume runs again);
+    # serial sweeps and a fixed --batch-size store every batch as it comes.
+    buffered: list[dict[str, Any]] = []
+    last_flush = t0
+
+    def flush() -> None:
+        nonlocal last_merge, last_flush
+        last_flush = time.perf_counter()
+        if not buffered:
+            return
+        rows = buffered.copy()
+        buffered.clear()
         store.add(rows)
         bar.update(rows)
         if on_progress is not None:
@@ -444,6 +458,12 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
         if time.perf_counter() - last_merge > consolidate_every_s:
             store.consolidate()
             last_merge = time.perf_counter()
+
+    def store_rows(rows: list[dict[str, Any]]) -> None:
+        buffered.extend(rows)
+        if (executor == "serial" or batch_size is not None or len(buffered) >= FLUSH_ROWS
+                or time.perf_counter() - last_flush >= FLUSH_S):
+            flush()
 
     try:
         if executor == "serial" or not pending:
@@ -459,6 +479,7 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
                 _run_dask(cl, batch_fn, batcher, traj_dir, retries, 3 * n_workers,
                           store_rows, tuple(extra_columns))
     finally:
+        flush()
         bar.close()
         store.consolidate()
     wall = time.perf_counter() - t0
@@ -470,6 +491,11 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
                          n_batches=len(batcher.sizes))
     _write_json({**asdict(result), "path": str(result.path)}, out / "sweep.json")
     return result
+
+
+#: a parallel sweep stores the rows it received at most this often [s] or every this many rows
+FLUSH_S = 0.5
+FLUSH_ROWS = 4096
 
 
 class _Opaque:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any, Literal
 
 import casadi as ca
@@ -52,9 +53,9 @@ from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings
 from rimless.control.ocp import OptimalControlProblem, residual
 from rimless.params import Config, NMPCParams, section_code_key
 
-__all__ = ["BARRIER_RELAX", "NMPCController", "SampledCGMRES", "U1Integrator", "horizon",
-           "ocp_parameters",
-           "sample_function", "solver_settings", "u1_rule", "walker_ocp"]
+__all__ = ["BARRIER_RELAX", "NMPCController", "Prototype", "SampledCGMRES", "U1Integrator",
+           "cached_prototype", "horizon", "ocp_parameters", "sample_function", "solver_settings",
+           "u1_rule", "walker_ocp"]
 
 
 #: The bound's barrier is exact for s = u_max^2 - g^2 >= BARRIER_RELAX u_max^2 (|g| <= 0.9995
@@ -205,21 +206,29 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
 # process.
 _clock = time.perf_counter
 
-_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
-_MAX_PROTOTYPES = 32
+Prototype = tuple[CGMRESSolver, ca.Function, CompiledFunction]
+_PROTOTYPES: dict[tuple[Any, ...], Prototype] = {}
+_MAX_PROTOTYPES = 48
 
 
-def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
-               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
+def cached_prototype(model: Any, params: NMPCParams, variant: tuple[Any, ...],
+                     build: Callable[[], tuple[CGMRESSolver, ca.Function]], *, compile: bool,
+                     native_flags: bool = True) -> Prototype:
+    """The solver and generated sample of a C/GMRES controller, built once per process.
+
+    Keyed by everything the generated code depends on: the model's and the ``[nmpc]``
+    section's code-shaping fields, ``variant`` (the controller's own code-shaping choices) and
+    ``compile``.  ``build()`` makes (solver, sample) on a miss; the sample is compiled as the
+    native walk compiles it (``native_flags``: :func:`rimless.codegen.cpu_flags`, the same
+    numbers on both paths).  Returns a clone of the solver (its own state on the shared code,
+    with the run-time tolerance of ``params``), the sample and its compiled function."""
     key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
-           section_code_key(params), apply, compile)
+           section_code_key(params), variant, compile)
     hit = _PROTOTYPES.get(key)
     if hit is None:
-        solver = CGMRESSolver(walker_ocp(model, params), N=params.N, horizon=horizon(params),
-                              settings=solver_settings(params), compile=compile)
-        fn = sample_function(solver, params, apply)
-        # compiled as the native walk compiles it (cpu_flags: same numbers, faster code)
-        hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=cpu_flags()))
+        solver, fn = build()
+        flags = cpu_flags() if native_flags else ()
+        hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=flags))
         if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
             _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
         _PROTOTYPES[key] = hit
@@ -227,6 +236,15 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool
     # the run-time setting of the solver (only its Newton initialisation reads it)
     solver.settings = dataclasses.replace(solver.settings, tolerance=params.tolerance)
     return solver, hit[1], hit[2]
+
+
+def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool) -> Prototype:
+    def build() -> tuple[CGMRESSolver, ca.Function]:
+        solver = CGMRESSolver(walker_ocp(model, params), N=params.N, horizon=horizon(params),
+                              settings=solver_settings(params), compile=compile)
+        return solver, sample_function(solver, params, apply)
+
+    return cached_prototype(model, params, ("nmpc", apply), build, compile=compile)
 
 
 class U1Integrator:

@@ -22,13 +22,11 @@ native walk embeds it, so both paths give the same walk.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Any
 
 import casadi as ca
 
-from rimless.codegen import CompiledFunction, cpu_flags
 from rimless.control.base import (
     SAMPLE_INPUTS,
     SAMPLE_OUTPUTS,
@@ -36,7 +34,9 @@ from rimless.control.base import (
 )
 from rimless.control.cgmres import CGMRESSolver, _gmres, _SXOps
 from rimless.control.nmpc import (
+    Prototype,
     SampledCGMRES,
+    cached_prototype,
     horizon,
     ocp_parameters,
     solver_settings,
@@ -44,7 +44,7 @@ from rimless.control.nmpc import (
     walker_ocp,
 )
 from rimless.control.ocp_hybrid import HybridWalkerProblem
-from rimless.params import Config, NMPCParams, ParameterError, section_code_key
+from rimless.params import Config, NMPCParams, ParameterError
 
 __all__ = ["HybridNMPCController", "hybrid_sample_function", "impact_correction_function"]
 
@@ -110,31 +110,21 @@ def hybrid_sample_function(solver: CGMRESSolver, params: NMPCParams, *, impact_n
                        SAMPLE_INPUTS, SAMPLE_OUTPUTS, {"cse": True})
 
 
-_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
-_MAX_PROTOTYPES = 16
-
-
 def _prototype(model: Any, params: NMPCParams, compile: bool, impact_newton: int,
-               impact_reset_dU: bool, warm_start: bool
-               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
-    key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
-           section_code_key(params), compile, impact_newton, impact_reset_dU, warm_start)
-    hit = _PROTOTYPES.get(key)
-    if hit is None:
+               impact_reset_dU: bool, warm_start: bool) -> Prototype:
+    def build() -> tuple[CGMRESSolver, ca.Function]:
         problem = HybridWalkerProblem(walker_ocp(model), model, params.N)
         solver = CGMRESSolver(problem.ocp, N=params.N, horizon=horizon(params),
                               settings=solver_settings(params), compile=compile,
                               residual_function=problem.residual)
         solver.problem = problem  # type: ignore[attr-defined]
-        fn = hybrid_sample_function(solver, params, impact_newton=impact_newton,
-                                    impact_reset_dU=impact_reset_dU, warm_start=warm_start)
-        hit = (solver, fn, CompiledFunction(fn, compile=compile, extra_flags=cpu_flags()))
-        if len(_PROTOTYPES) >= _MAX_PROTOTYPES:
-            _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
-        _PROTOTYPES[key] = hit
-    solver = hit[0].clone()
-    solver.settings = dataclasses.replace(solver.settings, tolerance=params.tolerance)
-    return solver, hit[1], hit[2]
+        return solver, hybrid_sample_function(solver, params, impact_newton=impact_newton,
+                                              impact_reset_dU=impact_reset_dU,
+                                              warm_start=warm_start)
+
+    return cached_prototype(model, params,
+                            ("nmpc-hybrid", impact_newton, impact_reset_dU, warm_start), build,
+                            compile=compile)
 
 
 class HybridNMPCController(SampledCGMRES):

@@ -23,12 +23,18 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from rimless.codegen import CompiledFunction
 from rimless.control.base import register_controller
 from rimless.control.cgmres import CGMRESSolver
-from rimless.control.nmpc import SampledCGMRES, horizon, sample_function, solver_settings
+from rimless.control.nmpc import (
+    Prototype,
+    SampledCGMRES,
+    cached_prototype,
+    horizon,
+    sample_function,
+    solver_settings,
+)
 from rimless.control.ocp import OptimalControlProblem
-from rimless.params import Config, NMPCParams, ParameterError, section_code_key
+from rimless.params import Config, NMPCParams, ParameterError
 
 #: polynomial degree of the reference (code-shaping: the number of run-time coefficients)
 DEGREE = 6
@@ -66,24 +72,16 @@ def constant_reference(theta2d: float, degree: int = DEGREE) -> np.ndarray:
     return c
 
 
-_PROTOTYPES: dict[tuple[Any, ...], tuple[CGMRESSolver, ca.Function, CompiledFunction]] = {}
-
-
 def _prototype(model: Any, params: NMPCParams, degree: int, rate: bool, compile: bool
-               ) -> tuple[CGMRESSolver, ca.Function, CompiledFunction]:
-    key = (type(model), model.name, section_code_key(model.robot), section_code_key(model.ground),
-           section_code_key(params), degree, rate, compile)
-    hit = _PROTOTYPES.get(key)
-    if hit is None:
+               ) -> Prototype:
+    def build() -> tuple[CGMRESSolver, ca.Function]:
         solver = CGMRESSolver(tracking_ocp(model, degree, rate), N=params.N,
                               horizon=horizon(params), settings=solver_settings(params),
                               compile=compile)
-        fn = sample_function(solver, params, "current")
-        hit = (solver, fn, CompiledFunction(fn, compile=compile))
-        if len(_PROTOTYPES) >= 8:
-            _PROTOTYPES.pop(next(iter(_PROTOTYPES)))
-        _PROTOTYPES[key] = hit
-    return hit[0].clone(), hit[1], hit[2]
+        return solver, sample_function(solver, params, "current")
+
+    return cached_prototype(model, params, ("nmpc-track", degree, rate), build, compile=compile,
+                            native_flags=False)
 
 
 class NMPCTrackController(SampledCGMRES):

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from numerics import central_gradient
+from numerics import central_gradient, recorded_walk
 from rimless.control import make_controller
 from rimless.control.ipopt_ref import IpoptReference
 from rimless.control.nmpc import NMPCController, ocp_parameters, walker_ocp
@@ -148,15 +148,7 @@ def test_cgmres_follows_the_ipopt_optimum_along_the_walk(model, capsys, variant)
     the condensed OCP the controller solves)."""
     params = dataclasses.replace(PAPER.nmpc, **variant)
     ctrl = NMPCController(model, params)
-    samples = []
-    update = ctrl.update
-
-    def recording_update(t, x, *, impact=False):
-        samples.append((t, np.concatenate([x, [ctrl.u1]]), ctrl.U, impact))
-        return update(t, x, impact=impact)
-
-    ctrl.update = recording_update
-    walk = simulate(dataclasses.replace(PAPER, nmpc=params), controller=ctrl)
+    walk, samples = recorded_walk(dataclasses.replace(PAPER, nmpc=params), ctrl)
     assert walk.status == "ok"
     ref = IpoptReference(ctrl.ocp, N=PAPER.nmpc.N, horizon=ctrl.solver.horizon)
     ref.reset(0.0)

@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from numerics import central_gradient
+from numerics import central_gradient, recorded_walk
 from rimless.control import make_controller
 from rimless.control.nmpc import ocp_parameters, walker_ocp
 from rimless.control.nmpc_hybrid import HybridNMPCController
@@ -129,15 +129,7 @@ def test_the_optimum_is_continuous_through_a_real_impact(model, problem, smooth_
 @pytest.fixture(scope="module")
 def recorded(model):
     ctrl = HybridNMPCController(model, PAPER.nmpc)
-    samples = []
-    update = ctrl.update
-
-    def recording_update(t, x, *, impact=False):
-        samples.append((t, np.concatenate([x, [ctrl.u1]]), ctrl.U, impact))
-        return update(t, x, impact=impact)
-
-    ctrl.update = recording_update
-    walk = simulate(PAPER, controller=ctrl)
+    walk, samples = recorded_walk(PAPER, ctrl)
     return ctrl, walk, samples
 
 

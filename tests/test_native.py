@@ -186,7 +186,7 @@ def test_export_c_rejects_unexportable(tmp_path):
     from rimless.native.export import export_c
     from rimless.params import ParameterError
 
-    with pytest.raises(ParameterError, match="--controller"):
+    with pytest.raises(ParameterError, match="controller: .nmpc-ipopt. does not run on the C export"):
         export_c(make_config("paper-2d", {"controller": "nmpc-ipopt"}), tmp_path / "x")
     assert not (tmp_path / "x").exists()
 
@@ -198,7 +198,7 @@ def test_cli_export_c_and_bench_errors(tmp_path):
 
     for args, needle in [
         (["export-c", "--controller", "nmpc-ipopt", "--out", str(tmp_path / "a")],
-         "--controller"),
+         "controller: 'nmpc-ipopt'"),
         (["export-c", "--out", str(tmp_path / "b"), "--set", "R=-1"], "nmpc.R"),
         (["bench", "--mc-runs", "-1"], "--mc-runs"),
     ]:

@@ -145,9 +145,7 @@ def test_store_never_loses_or_duplicates_on_a_crash_between_merge_and_cleanup(tm
 
 
 def test_common_random_numbers_same_disturbance_for_both_controllers(tmp_path):
-    from rimless.experiments.spec import _known_controllers
-
-    other = "nmpc" if "nmpc" in _known_controllers() else "none"
+    other = "nmpc"
     seed, sigma = 7, 1.5
     over = {"sim.steps": 3, "disturbance_std": sigma}
     runs = runs_from_overrides([{**over, "controller": "ozc"}, {**over, "controller": other}],
@@ -266,11 +264,8 @@ def test_a_registered_simulator_runs_through_the_engine(monkeypatch, tmp_path):
 
 # ------------------------------------------------------------------------------ executors
 def test_serial_and_two_worker_local_cluster_give_the_same_rows(tmp_path):
-    from rimless.experiments.spec import _known_controllers
-
     pts = [{**SHORT, "kp": kp} for kp in (4000.0, 5000.0)]
-    if "nmpc" in _known_controllers():
-        pts.append({**SHORT, "controller": "nmpc"})
+    pts.append({**SHORT, "controller": "nmpc"})
     runs = runs_from_overrides(pts, [1, 2, 3, 4])
     a = run_sweep(runs, tmp_path / "serial", workers=1, progress=False)
     b = run_sweep(runs, tmp_path / "dask", workers=2, batch_size=2, progress=False)
@@ -374,3 +369,22 @@ def test_paired_tests_see_a_consistent_shift():
     assert p.diff.hi < 0 and p.t_pvalue < 1e-4
     q = paired([1.0, None, 3.0], [2.0, 5.0, None])  # unpaired seeds are dropped
     assert q.n == 1
+
+
+@pytest.mark.parametrize("controller", ["nmpc-hybrid", "nmpc-track"])
+def test_a_sweep_over_a_run_time_field_runs_each_value(tmp_path, controller):
+    """The native batch builds one controller per value of the field (its cache keys on the
+    controller's declared settings, not on its name): each row is its own single walk."""
+    from rimless.sim import simulate
+
+    spec = parse_spec({"name": "r", "seeds": [1],
+                       "base": {"preset": "paper-2d", "controller": controller,
+                                "sim": {"steps": 4}},
+                       "grid": {"nmpc.R": [0.01, 0.2]}})
+    run_sweep(expand(spec), tmp_path, workers=1, progress=False)
+    rows = {r["nmpc.R"]: r["specific_resistance"] for r in read_runs(tmp_path)}
+    assert rows[0.01] != rows[0.2]
+    for R, sr in rows.items():
+        cfg = make_config("paper-2d", {"controller": controller, "sim.steps": 4, "seed": 1,
+                                       "nmpc.R": R})
+        assert sr == simulate(cfg).summary()["specific_resistance"]

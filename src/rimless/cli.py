@@ -87,12 +87,18 @@ ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML config f
 Json = Annotated[bool, typer.Option("--json", help="print one JSON object on stdout")]
 
 
+def _controllers_help(path: str) -> str:
+    """The registered controllers that run on ``path`` (the registry, not a list here)."""
+    from rimless.control import CONTROLLERS
+
+    return "one of " + ", ".join(n for n in sorted(CONTROLLERS) if path in CONTROLLERS[n].paths)
+
+
 @app.command()
 def walk(
     preset: Preset = "paper-2d",
     model: Annotated[str | None, typer.Option(help="rimless-torso or rimless")] = None,
-    controller: Annotated[str | None, typer.Option(
-        help="ozc, nmpc, nmpc-hybrid, nmpc-ipopt or none")] = None,
+    controller: Annotated[str | None, typer.Option(help=_controllers_help("python"))] = None,
     steps: Annotated[int | None, typer.Option(help="stop after N impacts")] = None,
     duration: Annotated[float | None, typer.Option(help="stop after S simulated seconds")] = None,
     slope: Annotated[float | None, typer.Option(help="ground slope [rad], + downhill")] = None,
@@ -135,11 +141,11 @@ def walk(
         fail(str(e))
         return
     emit(traj.summary(), json_)
-    section = cfg.nmpc if cfg.controller.startswith("nmpc") else cfg.ozc
     if plot is not None:
+        from rimless.control import controller_info
         from rimless.viz import plot_walk
 
-        plot_walk(traj, plot, theta2d=section.theta2d,
+        plot_walk(traj, plot, theta2d=controller_info(cfg.controller).target(cfg),
                   title=f"{cfg.controller}, {traj.steps} steps")
     if animate is not None:
         from rimless.viz import animate_walk
@@ -155,7 +161,7 @@ def walk3d(
     preset: Preset = "paper-3d",
     terrain: Annotated[str | None, typer.Option(help="flat, 1, 2, 3 or seed:K")] = None,
     roughness: Annotated[float | None, typer.Option(help="terrain RMS height [m]")] = None,
-    controller: Annotated[str | None, typer.Option(help="ozc, nmpc, nmpc-ipopt or none")] = None,
+    controller: Annotated[str | None, typer.Option(help=_controllers_help("walk3d"))] = None,
     duration: Annotated[float | None, typer.Option(help="simulated seconds (default 20)")
                         ] = None,
     set_: Sets = None,
@@ -197,10 +203,10 @@ def walk3d(
         return
     emit(traj.summary(), json_)
     if plot is not None:
+        from rimless.control import controller_info
         from rimless.viz import plot_walk
 
-        section = cfg.nmpc if cfg.controller.startswith("nmpc") else cfg.ozc
-        plot_walk(traj, plot, theta2d=section.theta2d,
+        plot_walk(traj, plot, theta2d=controller_info(cfg.controller).target(cfg),
                   title=f"3D {cfg.controller}, terrain {cfg.mujoco.terrain}, {traj.status}")
     if save is not None:
         traj.save(save)

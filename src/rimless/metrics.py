@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rimless.control import CONTROLLERS
+
 
 @dataclass(frozen=True)
 class GaitMetrics:
@@ -33,6 +35,15 @@ def specific_resistance(mean_power: float, total_mass: float, g: float, speed: f
     return mean_power / (total_mass * g * speed)
 
 
+def controller_target(params: dict) -> float | None:
+    """The torso target of the run's controller (its declaration, from the run's parameters:
+    ``theta2d`` of the section it reads; None for a controller without one)."""
+    info = CONTROLLERS.get(params.get("controller"))
+    if info is None or not info.sections:
+        return None
+    return params.get(info.sections[0], {}).get("theta2d")
+
+
 def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = None,
                  theta2d: float | None = None) -> GaitMetrics:
     """Metrics of a :class:`~rimless.sim.Trajectory` (mass, g and theta2d default to the run's
@@ -44,8 +55,7 @@ def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = Non
     if g is None:
         g = float(robot.get("g", 9.8))
     if theta2d is None:
-        section = "nmpc" if str(traj.metadata.get("controller", "")).startswith("nmpc") else "ozc"
-        theta2d = params.get(section, {}).get("theta2d")
+        theta2d = controller_target(params)
     T = traj.duration
     speed = float((traj.hub[-1, 0] - traj.hub[0, 0]) / T) if T > 0 else float("nan")
     power = float((traj.work[-1] - traj.work[0]) / T) if T > 0 else float("nan")

@@ -16,6 +16,9 @@ A :class:`Simulator` is
     read leaves its run ids as they were.
 ``preset``
     the preset its runs start from when their overrides name none.
+``path``
+    the controller path it runs (:data:`rimless.control.PATHS`): a spec whose controller does
+    not declare it is refused before any run starts.
 
 Built in: ``"2d"`` (the event-driven hybrid simulator, natively where it applies,
 :mod:`rimless.native.batch`) and ``"3d"`` (MuJoCo, :mod:`rimless.sim3d.batch`).  Register your
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+from rimless.control import CONTROLLER_SECTIONS, PATHS
 from rimless.native.batch import run_batch2d
 from rimless.params import PRESETS, SECTIONS, ParameterError
 from rimless.rows import COLUMN_KINDS, METRIC_COLUMNS
@@ -41,7 +45,7 @@ from rimless.sim3d.batch import run_batch3d
 BatchFn = Callable[..., list[dict[str, Any]]]
 
 #: The sections of the 2D model and its controllers.
-SECTIONS_2D = ("robot", "ground", "sim", "ozc", "nmpc")
+SECTIONS_2D = ("robot", "ground", "sim", *CONTROLLER_SECTIONS)
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ class Simulator:
     extra_columns: Mapping[str, str]
     sections: tuple[str, ...]
     preset: str
+    path: str = "python"
 
     def settings(self, config: Any) -> dict[str, Any]:
         """The flattened settings of ``config`` this simulator reads (a run's settings)."""
@@ -63,7 +68,8 @@ SIMULATORS: dict[str, Simulator] = {}
 
 
 def register_simulator(name: str, batch: BatchFn, *, sections: Iterable[str], preset: str,
-                       extra_columns: Mapping[str, str] | None = None) -> Simulator:
+                       extra_columns: Mapping[str, str] | None = None,
+                       path: str = "python") -> Simulator:
     """Register (or replace) the simulator ``name``; return its entry.
 
     Raises :class:`ParameterError` for an unknown section or preset, an extra column of an
@@ -79,6 +85,9 @@ def register_simulator(name: str, batch: BatchFn, *, sections: Iterable[str], pr
     if preset not in PRESETS:
         raise ParameterError(f"simulator {name}: preset {preset!r} is not one of "
                              f"{', '.join(map(repr, PRESETS))}")
+    if path not in PATHS:
+        raise ParameterError(f"simulator {name}: path {path!r} is not one of "
+                             f"{', '.join(map(repr, PATHS))}")
     extra = dict(extra_columns or {})
     for col, kind in extra.items():
         if col in METRIC_COLUMNS or col in ("id", "seed") or "." in col:
@@ -88,7 +97,8 @@ def register_simulator(name: str, batch: BatchFn, *, sections: Iterable[str], pr
             raise ParameterError(f"simulator {name}: extra column {col}: kind {kind!r} is not "
                                  f"one of {', '.join(map(repr, COLUMN_KINDS))}")
     entry = Simulator(name=name, batch=batch, extra_columns=MappingProxyType(extra),
-                      sections=tuple(s for s in SECTIONS if s in secs), preset=preset)
+                      sections=tuple(s for s in SECTIONS if s in secs), preset=preset,
+                      path=path)
     SIMULATORS[name] = entry
     return entry
 
@@ -110,7 +120,7 @@ def available_simulators() -> list[str]:
 
 register_simulator("2d", run_batch2d, sections=SECTIONS_2D, preset="paper-2d")
 register_simulator("3d", run_batch3d, sections=(*SECTIONS_2D, "mujoco"), preset="paper-3d",
-                   extra_columns=EXTRA_COLUMNS_3D)
+                   extra_columns=EXTRA_COLUMNS_3D, path="walk3d")
 
 __all__ = ["SECTIONS_2D", "SIMULATORS", "Simulator", "available_simulators", "get_simulator",
            "register_simulator"]

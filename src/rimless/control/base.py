@@ -9,7 +9,6 @@ integrator state, so its plant input ramps, paper notes 10).
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
@@ -128,43 +127,138 @@ class RecordingController:
 
 
 ControllerFactory = Callable[["Config", Any], Controller]
-CONTROLLERS: dict[str, ControllerFactory] = {}
+
+#: The paths a walk can take, by name.  A controller declares the ones it supports
+#: (:class:`ControllerInfo`); a path asks :func:`require_path` and refuses the others with a
+#: one-line :class:`~rimless.params.ParameterError`, never a silent fallback.
+#:
+#: ``python``: :func:`rimless.sim.simulate` (and the sweep engine, serial or on Dask, for a run
+#: that has no native walk); ``native``: the compiled whole walk (:mod:`rimless.native`: one
+#: walk, a batch of seeds, the sweep engine's native rows); ``env``: the controller as the
+#: policy of ``rimless/Walk2D-v0`` or ``rimless/Walk3D-v0``; ``vec-env``: one policy per walk of
+#: the vector environment; ``service``: ``rimless serve`` and ``--controller-url``;
+#: ``export-c``: dependency-free C (``rimless export-c``); ``walk3d``: the MuJoCo walk;
+#: ``gait``: return maps, Floquet multipliers, basins and MFPT (needs the native sample).
+PATHS = ("python", "native", "env", "vec-env", "service", "export-c", "walk3d", "gait")
+
+#: The config sections a controller may read (its own settings).
+CONTROLLER_SECTIONS = ("ozc", "nmpc")
 
 
-def register_controller(name: str) -> Callable[[ControllerFactory], ControllerFactory]:
-    """Decorator: register ``factory(config, model) -> Controller`` under ``name``."""
+@dataclass(frozen=True)
+class ControllerInfo:
+    """What a registered controller declares about itself, once, in its own module.
+
+    ``sections``: the config sections it reads (its settings); every cache of built controllers
+    keys on their values (:meth:`settings_key`), every cache of generated code on their
+    code-shaping fields (:meth:`code_sections`), never on the name alone.  ``paths``: the
+    entries of :data:`PATHS` it supports.  ``period``: its control period [s] from a config
+    (default: the ``dt`` of its first section).  ``ramps``: whether its plant input ramps
+    within a period (du != 0, paper notes 10) for a config (default never).  ``target``: the
+    torso angle it regulates to [rad] (metrics' tracking error; default the ``theta2d`` of
+    its first section, None without one).
+    """
+
+    name: str
+    factory: ControllerFactory = field(compare=False)
+    sections: tuple[str, ...]
+    paths: frozenset[str]
+    summary: str = ""
+    period: Callable[[Config], float] | None = field(default=None, compare=False)
+    ramps: Callable[[Config], bool] | None = field(default=None, compare=False)
+
+    def control_period(self, config: Config) -> float:
+        """The control period [s] of this controller under ``config``."""
+        if self.period is not None:
+            return float(self.period(config))
+        return float(getattr(config, self.sections[0]).dt)
+
+    def input_ramps(self, config: Config) -> bool:
+        """True when the plant input ramps within a period under ``config``."""
+        return bool(self.ramps(config)) if self.ramps is not None else False
+
+    def target(self, config: Config) -> float | None:
+        """The torso target theta2d [rad] under ``config`` (None: the controller has none)."""
+        if not self.sections:
+            return None
+        return getattr(getattr(config, self.sections[0]), "theta2d", None)
+
+    def settings_key(self, config: Config) -> tuple:
+        """Hashable: the name and every value of the sections it reads (a built controller is
+        reused only for equal settings)."""
+        return (self.name, *((s, getattr(config, s)) for s in self.sections))
+
+    def supports(self, path: str) -> bool:
+        if path not in PATHS:
+            raise ValueError(f"path: {path!r} is not one of {', '.join(PATHS)}")
+        return path in self.paths
+
+
+CONTROLLERS: dict[str, ControllerInfo] = {}
+
+
+def register_controller(name: str, *, sections: tuple[str, ...] | None = None,
+                        paths: tuple[str, ...] | frozenset[str] = ("python", "env", "service"),
+                        summary: str = "", period: Callable[[Config], float] | None = None,
+                        ramps: Callable[[Config], bool] | None = None,
+                        ) -> Callable[[ControllerFactory], ControllerFactory]:
+    """Decorator: register ``factory(config, model) -> Controller`` under ``name`` with its
+    declaration (:class:`ControllerInfo`).
+
+    ``sections`` default: every controller section (:data:`CONTROLLER_SECTIONS`; a cache then
+    keys on all of them, safe for a controller that does not say what it reads).  ``paths``
+    default: the paths that need nothing but :meth:`Controller.update`.
+    """
+    secs = CONTROLLER_SECTIONS if sections is None else tuple(sections)
+    for s in secs:
+        if s not in CONTROLLER_SECTIONS:
+            raise ParameterError(f"controller {name}: section {s!r} is not one of "
+                                 f"{', '.join(CONTROLLER_SECTIONS)}")
+    bad = sorted(set(paths) - set(PATHS))
+    if bad:
+        raise ParameterError(f"controller {name}: path {bad[0]!r} is not one of "
+                             f"{', '.join(PATHS)}")
+    if not secs and period is None:
+        raise ParameterError(f"controller {name}: without a section it needs a period")
 
     def deco(factory: ControllerFactory) -> ControllerFactory:
-        CONTROLLERS[name] = factory
+        CONTROLLERS[name] = ControllerInfo(name=name, factory=factory, sections=secs,
+                                           paths=frozenset(paths), summary=summary,
+                                           period=period, ramps=ramps)
         return factory
 
     return deco
 
 
+def controller_info(name: str) -> ControllerInfo:
+    """The declaration of the registered controller ``name``; else a one-line
+    :class:`ParameterError` naming ``controller`` and the registered names."""
+    try:
+        return CONTROLLERS[name]
+    except (KeyError, TypeError):
+        raise ParameterError(f"controller: {name!r} is not one of "
+                             f"{', '.join(sorted(CONTROLLERS))}") from None
+
+
+def require_path(config: Config, path: str, what: str | None = None) -> ControllerInfo:
+    """The declaration of ``config.controller`` if it supports ``path``; else a one-line
+    :class:`ParameterError` naming the controller, the path and the controllers that do."""
+    info = controller_info(config.controller)
+    if not info.supports(path):
+        able = sorted(n for n, i in CONTROLLERS.items() if path in i.paths)
+        raise ParameterError(f"controller: {config.controller!r} does not run on "
+                             f"{what or 'the ' + path + ' path'} (it runs on: "
+                             f"{', '.join(sorted(info.paths))}); controllers that do: "
+                             f"{', '.join(able)}")
+    return info
+
+
 def make_controller(config: Config, model: Any) -> Controller:
     """Build the controller named by ``config.controller`` for ``model``."""
-    _load_builtin()
-    try:
-        factory = CONTROLLERS[config.controller]
-    except KeyError:
-        raise ParameterError(
-            f"controller: {config.controller!r} is not one of "
-            f"{', '.join(sorted(CONTROLLERS))}") from None
-    return factory(config, model)
+    return controller_info(config.controller).factory(config, model)
 
 
 def available_controllers() -> list[str]:
-    """Names in the registry, the built-in controllers included (their modules are imported)."""
-    _load_builtin()
+    """Names in the registry (every built-in controller is registered by importing
+    :mod:`rimless.control`)."""
     return sorted(CONTROLLERS)
-
-
-def _load_builtin() -> None:
-    # Importing the modules registers their controllers.
-    for mod in ("rimless.control.passive", "rimless.control.ozc", "rimless.control.nmpc",
-                "rimless.control.ipopt_nmpc", "rimless.control.nmpc_hybrid"):
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name != mod:
-                raise

@@ -18,7 +18,13 @@ import numpy as np
 from rimless.codegen import CompiledFunction
 from rimless.control.base import ControlAction, register_controller
 from rimless.control.ipopt_ref import IpoptReference
-from rimless.control.nmpc import U1Integrator, horizon, ocp_parameters, walker_ocp
+from rimless.control.nmpc import (
+    U1Integrator,
+    horizon,
+    nmpc_input_ramps,
+    ocp_parameters,
+    walker_ocp,
+)
 from rimless.control.ocp import residual
 from rimless.params import Config, NMPCParams
 
@@ -85,6 +91,8 @@ class IpoptNMPCController:
                                    "ipopt_iterations": info["iterations"]})
 
 
-@register_controller("nmpc-ipopt")
+@register_controller("nmpc-ipopt", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     paths=("python", "env", "vec-env", "service", "walk3d"),
+                     summary="the same NMPC solved exactly by IPOPT at every sample")
 def _make_ipopt_nmpc(config: Config, model: Any) -> IpoptNMPCController:
     return IpoptNMPCController(model, config.nmpc)

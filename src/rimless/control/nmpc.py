@@ -43,6 +43,7 @@ import numpy as np
 
 from rimless.codegen import CompiledFunction, cpu_flags
 from rimless.control.base import (
+    PATHS,
     SAMPLE_INPUTS,
     SAMPLE_OUTPUTS,
     ControlAction,
@@ -54,8 +55,8 @@ from rimless.control.ocp import OptimalControlProblem, residual
 from rimless.params import Config, NMPCParams, section_code_key
 
 __all__ = ["BARRIER_RELAX", "NMPCController", "Prototype", "SampledCGMRES", "U1Integrator",
-           "cached_prototype", "horizon", "ocp_parameters", "sample_function", "solver_settings",
-           "u1_rule", "walker_ocp"]
+           "cached_prototype", "horizon", "nmpc_input_ramps", "ocp_parameters", "sample_function",
+           "solver_settings", "u1_rule", "walker_ocp"]
 
 
 #: The bound's barrier is exact for s = u_max^2 - g^2 >= BARRIER_RELAX u_max^2 (|g| <= 0.9995
@@ -392,7 +393,14 @@ class NMPCController(SampledCGMRES):
         self._setup(params, solver, sample_sx, sample, ocp_parameters(params))
 
 
-@register_controller("nmpc")
+def nmpc_input_ramps(config: Config) -> bool:
+    """True when the plant's u1 ramps within a period (``nmpc.input_mode = "ramp"``, paper
+    notes 10): the declaration of every controller of this family."""
+    return config.nmpc.input_mode == "ramp"
+
+
+@register_controller("nmpc", sections=("nmpc",), paths=PATHS, ramps=nmpc_input_ramps,
+                     summary="the paper's NMPC solved by C/GMRES (eqs 19-26)")
 def _make_nmpc(config: Config, model: Any) -> NMPCController:
     # `nmpc.apply` is optional in the parameters; the default is Ohtsuka's ordering.
     return NMPCController(model, config.nmpc, apply=getattr(config.nmpc, "apply", "current"))

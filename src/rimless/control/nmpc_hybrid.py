@@ -38,6 +38,7 @@ from rimless.control.nmpc import (
     SampledCGMRES,
     cached_prototype,
     horizon,
+    nmpc_input_ramps,
     ocp_parameters,
     solver_settings,
     u1_rule,
@@ -168,6 +169,8 @@ class HybridNMPCController(SampledCGMRES):
         self.impact_reset_dU = bool(impact_reset_dU)
 
 
-@register_controller("nmpc-hybrid")
+@register_controller("nmpc-hybrid", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     paths=("python", "native", "env", "vec-env", "service", "walk3d", "gait"),
+                     summary="impact-aware C/GMRES NMPC (predicts through the touchdown)")
 def _make_nmpc_hybrid(config: Config, model: Any) -> HybridNMPCController:
     return HybridNMPCController(model, config.nmpc)

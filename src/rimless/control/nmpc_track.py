@@ -30,6 +30,7 @@ from rimless.control.nmpc import (
     SampledCGMRES,
     cached_prototype,
     horizon,
+    nmpc_input_ramps,
     sample_function,
     solver_settings,
 )
@@ -110,7 +111,9 @@ class NMPCTrackController(SampledCGMRES):
         self._setup(params, solver, sample_sx, sample, p)
 
 
-@register_controller("nmpc-track")
+@register_controller("nmpc-track", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     paths=("python", "native", "env", "vec-env", "service", "walk3d", "gait"),
+                     summary="C/GMRES NMPC tracking a torso reference theta2_ref(theta1)")
 def _make_nmpc_track(config: Config, model: Any) -> NMPCTrackController:
     # the registry's variant tracks the constant theta2d (no reference in the config); a fitted
     # reference is passed as `simulate(config, controller=NMPCTrackController(...))`

@@ -18,6 +18,7 @@ import numpy as np
 
 from rimless.codegen import CompiledFunction
 from rimless.control.base import (
+    PATHS,
     ControlAction,
     NativeSpec,
     native_sample_function,
@@ -77,6 +78,7 @@ class OutputZeroingController:
         return NativeSpec(sample=self._sample_sx, memory=np.zeros(0), params=np.zeros(0))
 
 
-@register_controller("ozc")
+@register_controller("ozc", sections=("ozc",), paths=PATHS,
+                     summary="output-zeroing control (eqs 27-32), held")
 def _make_ozc(config: Config, model) -> OutputZeroingController:
     return OutputZeroingController(model, config.ozc)

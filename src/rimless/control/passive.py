@@ -37,6 +37,9 @@ class ZeroController:
                           memory=np.zeros(0), params=np.zeros(0), timed=False)
 
 
-@register_controller("none")
+@register_controller(
+    "none", sections=(), period=lambda config: config.sim.disturbance_dt,
+    paths=("python", "native", "env", "vec-env", "service", "walk3d", "gait"),
+    summary="no control: the hip is free (u = 0)")
 def _make_none(config: Config, model) -> ZeroController:
     return ZeroController(model.n_u, config.sim.disturbance_dt, model.n_x)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rimless.codegen import CompiledFunction
+from rimless.control import controller_info
 from rimless.hybrid import WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, ParameterError, section_code_key
@@ -42,10 +43,10 @@ _LOCK = threading.Lock()
 
 
 def control_period(config: Config, period: float | None = None) -> float:
-    """The environment's step: ``period`` or the config's controller period (``ozc.dt`` for
-    OZC and every other controller, ``nmpc.dt`` for NMPC)."""
+    """The environment's step: ``period`` or the control period of the config's controller
+    (its declaration, :meth:`rimless.control.ControllerInfo.control_period`)."""
     if period is None:
-        period = config.nmpc.dt if config.controller == "nmpc" else config.ozc.dt
+        period = controller_info(config.controller).control_period(config)
     period = float(period)
     if not (math.isfinite(period) and period > 0):
         raise ParameterError(f"control_period: must be a positive number [s], got {period}")

@@ -29,7 +29,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from rimless.control import make_controller
+from rimless.control import make_controller, require_path
 from rimless.params import ParameterError
 
 __all__ = ["ControllerPolicy", "LinearPolicy", "MLPPolicy", "OZCBatchPolicy", "controller_policy",
@@ -93,14 +93,16 @@ def controller_policy(env: Any, name: str | None = None,
     cfg = env.config if name is None else env.config.replace(controller=name)
     if overrides:
         cfg = cfg.replace(**overrides)
+    path = "vec-env" if hasattr(env, "num_envs") else "env"
+    info = require_path(cfg, path, "the vector environment" if path == "vec-env"
+                        else "an environment")
     ctrl = make_controller(cfg, env.controller_model)
     if abs(float(ctrl.period) - float(env.period)) > 1e-15:
         raise ParameterError(f"controller {cfg.controller!r}: its period {ctrl.period:g} s is "
                              f"not the environment's step {env.period:g} s (control_period)")
-    ramps = cfg.controller == "nmpc" and cfg.nmpc.input_mode == "ramp"
-    if ramps and env.action_mode != "ramp":
-        raise ParameterError("controller 'nmpc': its input ramps within a period (paper notes "
-                             "10); make the environment with action_mode='ramp'")
+    if info.input_ramps(cfg) and env.action_mode != "ramp":
+        raise ParameterError(f"controller {cfg.controller!r}: its input ramps within a period "
+                             f"(paper notes 10); make the environment with action_mode='ramp'")
     return ControllerPolicy(ctrl, action_mode=env.action_mode)
 
 

@@ -51,6 +51,7 @@ from rimless.experiments.paper3d import (
 )
 from rimless.experiments.report3d import render_report, table10_md, table_md
 from rimless.experiments.study import StudyRows, run_study
+from rimless.metrics import controller_target
 from rimless.outputs import atomic_write_text, prepare_output_dir, write_csv
 from rimless.params import ParameterError, make_config
 from rimless.sim.trajectory import Trajectory
@@ -159,10 +160,9 @@ def _figures(out: Path, a: Analysis3D, rows: StudyRows) -> tuple[list[str], list
              if p is not None}
     panels = []
     for (c, terrain), traj in walks.items():
-        section = "nmpc" if c.startswith("nmpc") else "ozc"
         panels.append({"controller": c, "terrain": terrain, "t": traj.t,
                        "theta2": traj.x[:, 1], "status": rows["walks"][(c, terrain)][0]["status"],
-                       "theta2d": traj.metadata["params"][section]["theta2d"]})
+                       "theta2d": controller_target(traj.metadata["params"])})
     if panels:
         f3.torso_grid(out / "fig15_16_18_19_torso.png", panels)
         written.append("fig15_16_18_19_torso.png")

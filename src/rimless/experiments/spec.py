@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rimless.control import available_controllers
+from rimless.control import require_path
 from rimless.params import SECTIONS, Config, ParameterError, field_names, make_config, read_toml
-from rimless.simulators import get_simulator
+from rimless.simulators import Simulator, get_simulator
 
 #: Spec-level shorthands expanded before :func:`make_config` sees the overrides.
 ALIASES: dict[str, tuple[str, ...]] = {
@@ -184,12 +184,6 @@ def load_spec(path: str | Path) -> SweepSpec:
     return parse_spec(read_toml(path, "spec"), str(path))
 
 
-def _known_controllers() -> set[str]:
-    # make_controller loads the built-in controllers lazily; a sweep must know them before any
-    # run starts, so load them the same way here.
-    return set(available_controllers())
-
-
 def _check_sections(over: dict[str, Any], simulator: str, sections: tuple[str, ...]) -> None:
     """Every override must set a field of a section the simulator reads (else it would vanish
     from the runs' settings without a trace)."""
@@ -203,13 +197,10 @@ def _check_sections(over: dict[str, Any], simulator: str, sections: tuple[str, .
                                  f"{secs[0]} (it reads {', '.join(sections)})")
 
 
-def _with_where(where: str, overrides: dict[str, Any], controllers: set[str],
-                preset: str = "paper-2d") -> Config:
+def _with_where(where: str, overrides: dict[str, Any], sim: Simulator) -> Config:
     try:
-        cfg = make_config(preset, overrides)
-        if cfg.controller not in controllers:
-            raise ParameterError(f"controller: {cfg.controller!r} is not one of "
-                                 f"{', '.join(map(repr, sorted(controllers)))}")
+        cfg = make_config(sim.preset, overrides)
+        require_path(cfg, sim.path, f"simulator {sim.name!r}")
         return cfg
     except ParameterError as e:
         raise ParameterError(f"{e} (in {where})" if where else str(e)) from None
@@ -227,7 +218,6 @@ def expand(spec: SweepSpec) -> list[Run]:
     list_points = spec.points or [{}]
     seed_axis = spec.seeds if spec.seeds is not None else [None]
     sim = get_simulator(spec.simulator)
-    controllers = _known_controllers()
     runs: list[Run] = []
     seen: set[str] = set()
     for li, lp in enumerate(list_points):
@@ -241,7 +231,7 @@ def expand(spec: SweepSpec) -> list[Run]:
                         raise ParameterError("seeds: given both as `seeds` and as a grid/list "
                                              "field sim.seed")
                     over["sim.seed"] = seed
-                cfg = _with_where(where, over, controllers, sim.preset)
+                cfg = _with_where(where, over, sim)
                 try:
                     _check_sections(over, sim.name, sim.sections)
                 except ParameterError as e:

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from rimless.codegen import CompiledFunction
-from rimless.control import make_controller
+from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, ParameterError
@@ -54,7 +54,7 @@ def analysis_config(config: Config) -> Config:
     """``config`` as gait analysis runs it: clocks restarted at every touchdown (paper notes
     28), and the NMPC horizon at full length from the start (paper notes 29)."""
     over: dict[str, object] = {"sim.sample_clock": "impact"}
-    if config.controller.startswith("nmpc"):
+    if "nmpc" in controller_info(config.controller).sections:
         over["nmpc.horizon_alpha"] = 0.0
     return config.replace(**over)
 
@@ -88,10 +88,8 @@ class ReturnMap:
         self.config = cfg
         model = build_model(cfg.model, cfg.robot, cfg.ground)
         system = WalkerHybridSystem(model)
+        require_path(cfg, "gait", "gait analysis (it needs the generated sample)")
         controller = make_controller(cfg, model)
-        if not callable(getattr(controller, "native_spec", None)):
-            raise ParameterError(f"controller: {cfg.controller!r} has no generated sample "
-                                 f"function; gait analysis runs 'ozc', 'nmpc' or 'none'")
         controller.reset(0.0, cfg.initial_state())
         spec = controller.native_spec()
         sample = spec.sample

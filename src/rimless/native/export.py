@@ -30,7 +30,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from rimless.control import RecordingController, make_controller
+from rimless.control import RecordingController, make_controller, require_path
 from rimless.control.nmpc import NMPCController
 from rimless.control.ocp import residual, shooting_residual
 from rimless.control.ozc import ozc_law
@@ -40,10 +40,8 @@ from rimless.outputs import prepare_output_dir
 from rimless.params import Config, ParameterError
 from rimless.sim import simulate
 
-__all__ = ["EXPORTABLE", "export_c", "record_states"]
+__all__ = ["WRITERS", "export_c", "record_states"]
 
-#: Controllers that can be exported.
-EXPORTABLE = ("nmpc", "ozc")
 _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "int", "casadi_real": "double"}
 
 
@@ -214,13 +212,18 @@ void rimless_ozc_update(const double x[RIMLESS_OZC_NX], double *u) {{
             "example_main.c": _c_source("export_example_ozc.c")}
 
 
+#: The C writer of each controller that declares the ``export-c`` path (the contract suite
+#: checks that the two agree).
+WRITERS: dict[str, Any] = {"nmpc": _nmpc_files, "ozc": _ozc_files}
+
+
 def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Path]:
     """Write the export of ``config.controller`` to the directory ``out``.
 
     Parameters
     ----------
     config : Config
-        Model and controller settings (``controller`` must be one of :data:`EXPORTABLE`).
+        Model and controller settings (the controller must declare the ``export-c`` path).
     out : path
         Directory (created if missing).
     samples : int
@@ -231,9 +234,7 @@ def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Pat
     list of Path
         The files written.
     """
-    if config.controller not in EXPORTABLE:
-        raise ParameterError(f"--controller: {config.controller!r} cannot be exported (one of "
-                             f"{', '.join(map(repr, EXPORTABLE))})")
+    require_path(config, "export-c", "the C export")
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise ParameterError(f"--samples: expected an integer >= 1, got {samples!r}")
     out = prepare_output_dir(out)
@@ -241,7 +242,7 @@ def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Pat
     if not model.has_torso:
         raise ParameterError(f"model: controller {config.controller!r} needs the model "
                              f"'rimless-torso'")
-    files = (_nmpc_files if config.controller == "nmpc" else _ozc_files)(config, model)
+    files = WRITERS[config.controller](config, model)
     states = record_states(config, samples)
     files["states.txt"] = "".join(" ".join(repr(float(v)) for v in row) + "\n"
                                   for row in states)

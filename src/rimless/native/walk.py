@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from rimless.codegen import compile_library, cpu_flags, find_compiler
-from rimless.control import make_controller
+from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
 from rimless.metrics import specific_resistance
 from rimless.model import build_model
@@ -86,26 +86,15 @@ class NativeUnsupportedError(ValueError):
 
 def unsupported_reason(config: Config) -> str | None:
     """Why ``config`` cannot run natively, or None when it can: the model must be a built-in
-    walker and the controller must have ``native_spec()`` (a generated sample)."""
+    walker, the controller must declare the ``native`` path (a generated sample,
+    :class:`~rimless.control.ControllerInfo`) and there must be a C compiler."""
     if config.model not in ("rimless-torso", "rimless"):
         return f"model {config.model!r} has no native implementation"
-    key = (config.model, config.controller)
-    if key not in _CONTROLLER_REASON:
-        _CONTROLLER_REASON[key] = _controller_reason(config)
-    return _CONTROLLER_REASON[key] or _compiler_reason()
-
-
-_CONTROLLER_REASON: dict[tuple[str, str], str | None] = {}
-
-
-def _controller_reason(config: Config) -> str | None:
     try:
-        ctrl = make_controller(config, build_model(config.model, config.robot, config.ground))
+        require_path(config, "native", "the native walk")
     except ParameterError as e:
-        return str(e)
-    if not callable(getattr(ctrl, "native_spec", None)):
-        return f"controller {config.controller!r} has no native_spec() (no generated sample)"
-    return None
+        return str(e).removeprefix("controller: ")
+    return _compiler_reason()
 
 
 _COMPILER: dict[tuple[str, ...], str | None] = {}
@@ -131,17 +120,15 @@ def native_supported(config: Config) -> bool:
     return unsupported_reason(config) is None
 
 
-#: The sections a native 2D walk reads; the program is keyed by their code-shaping fields (of
-#: the controller's own section for the built-in controllers).
+#: The sections a native 2D walk reads beside its controller's own (the program is keyed by
+#: their code-shaping fields).
 _SECTIONS = ("robot", "ground", "sim")
-_CONTROLLER_SECTIONS = {"none": (), "ozc": ("ozc",), "nmpc": ("nmpc",)}
 
 
 def _program_key(config: Config) -> tuple:
     """The settings that change the generated code (:func:`rimless.params.code_key`): run-time
     settings (seeds, disturbance, x0, stop rules, the NMPC weights...) share one program."""
-    own = _CONTROLLER_SECTIONS.get(config.controller, ("ozc", "nmpc"))
-    return code_key(config, _SECTIONS + own)
+    return code_key(config, _SECTIONS + controller_info(config.controller).sections)
 
 
 @dataclass(frozen=True)
@@ -287,7 +274,7 @@ class NativeProgram:
         seeds = [int(s) for s in seeds]
         plan = self._plan(config)
         params = config.to_dict() if trajectories else None
-        ctx = _metric_context(config, self.name)
+        ctx = _metric_context(config)
         n = len(seeds)
         n_first = min(plan.n_dist, _FIRST_DRAW)
         dt_d = float(config.sim.disturbance_dt)
@@ -540,14 +527,13 @@ def _outcome(rc: int, bufs: _Buffers, limit: float) -> tuple[Status, str, str]:
     return status, reason, detail
 
 
-def _metric_context(config: Config, controller_name: str) -> tuple[float, float, Any]:
+def _metric_context(config: Config) -> tuple[float, float, Any]:
     """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
     trajectory's metadata."""
     robot = dataclasses.asdict(config.robot)
     total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
     g = float(robot.get("g", 9.8))
-    section = "nmpc" if str(controller_name).startswith("nmpc") else "ozc"
-    theta2d = dataclasses.asdict(getattr(config, section)).get("theta2d")
+    theta2d = controller_info(config.controller).target(config)
     return total_mass, g, theta2d
 
 
@@ -634,9 +620,9 @@ def _helper_pool() -> Any:
 
 
 def _controller_key(config: Config) -> tuple:
-    """What a built-in controller is built from, beyond the program's own key."""
-    return (config.controller, config.ozc if config.controller == "ozc" else None,
-            config.nmpc if config.controller == "nmpc" else None)
+    """What a controller is built from, beyond the program's own key: every value of the
+    sections it declares (so a sweep over a run-time field builds one controller per value)."""
+    return controller_info(config.controller).settings_key(config)
 
 
 def _renamed(fn: ca.Function, name: str) -> ca.Function:

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 import mujoco
 import numpy as np
 
-from rimless.control import make_controller
+from rimless.control import make_controller, require_path
 from rimless.metrics import specific_resistance
 from rimless.model import build_model
 from rimless.params import Config, GroundParams, ParameterError
@@ -136,6 +136,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     wall0 = time.perf_counter()
     robot = build_robot(config) if robot is None else robot
     if controller is None:
+        require_path(config, "walk3d", "the MuJoCo walk")
         controller = make_controller(config, controller_model(config))
     mj, sim, r = config.mujoco, config.sim, config.robot
     model = robot.model

@@ -186,7 +186,7 @@ def test_export_c_rejects_unexportable(tmp_path):
     from rimless.native.export import export_c
     from rimless.params import ParameterError
 
-    with pytest.raises(ParameterError, match="controller: .nmpc-ipopt. does not run on the C export"):
+    with pytest.raises(ParameterError, match="does not run on the C export"):
         export_c(make_config("paper-2d", {"controller": "nmpc-ipopt"}), tmp_path / "x")
     assert not (tmp_path / "x").exists()
 

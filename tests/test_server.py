@@ -31,6 +31,8 @@ from rimless.params import make_config
 from rimless.server.client import ConnectError, ControllerClient, RemoteController, RemoteError
 from rimless.server.protocol import ERROR_CODES, decode_reply, encode, parse_json
 from rimless.sim import simulate
+from rimless.sim.loop import diverged_detail
+from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RESIDUAL, Status
 
 HAS_NMPC = importlib.util.find_spec("rimless.control.nmpc") is not None
 PY = sys.executable
@@ -182,6 +184,170 @@ def test_walk_cli_with_controller_url(server):
     assert bad.returncode == 2
     assert bad.stderr.count("\n") == 1 and "controller_url" in bad.stderr
     assert "Traceback" not in bad.stderr and bad.stdout == ""
+
+
+# ---------------------------------------------------------------------------------------------
+# A diverging controller ends the remote walk where it ends the in-process walk.
+needs_nmpc = pytest.mark.skipif(not HAS_NMPC, reason="rimless.control.nmpc not written yet")
+TRAJ_FIELDS = ("t", "x", "u", "w", "work", "hub", "foot", "sample_t", "residual")
+
+
+def assert_same_walk(far, local) -> None:
+    """Same end (status, reason, detail, steps), same arrays to the bit, same summary."""
+    assert (far.status, far.reason, far.steps) == (local.status, local.reason, local.steps)
+    assert far.metadata.get("detail") == local.metadata.get("detail")
+    for name in TRAJ_FIELDS:
+        a, b = getattr(far, name), getattr(local, name)
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
+    a, b = far.summary(), local.summary()
+    a.pop("controller_update_us", None)
+    b.pop("controller_update_us", None)
+    assert json.dumps(a) == json.dumps(b)
+
+
+@needs_nmpc
+@pytest.mark.parametrize("limit", [1e-6, 1.0], ids=["second-sample", "first-step"])
+def test_remote_walk_diverges_where_the_in_process_walk_does(server, limit):
+    cfg = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 3,
+                                   "nmpc.divergence_residual": limit})
+    local = simulate(cfg)
+    assert local.status == Status.SOLVER_DIVERGED and local.reason == DIVERGED_RESIDUAL
+    assert local.steps < cfg.sim.steps
+    with RemoteController.connect(server.url, cfg) as remote:
+        assert remote.divergence_residual == limit
+        far = simulate(cfg, controller=remote)
+    assert_same_walk(far, local)
+    assert far.metadata["detail"] == diverged_detail(far.residual[-1], limit)
+
+
+@needs_nmpc
+def test_step_reply_carries_the_sample_status(server):
+    """Replayed sample by sample, every reply is "ok" up to the sample that ends the
+    in-process walk; that one's reply says solver_diverged with the simulator's reason and
+    detail (and still carries the input)."""
+    limit = 1.0
+    cfg = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 2,
+                                   "nmpc.divergence_residual": limit})
+    rec = RecordingController(make_controller(cfg, build_model(cfg.model, cfg.robot,
+                                                               cfg.ground)))
+    rec.divergence_residual = limit  # the recorded walk stops where the walk does
+    local = simulate(cfg, controller=rec)
+    assert local.reason == DIVERGED_RESIDUAL and len(rec.samples) == len(local.sample_t) > 2
+    with ControllerClient("127.0.0.1", server.port, timeout=60) as c:
+        reset = c.reset("nmpc", settings=settings_of(cfg), t0=rec.t0, state=rec.x0,
+                        timeout=300)
+        assert reset["divergence_residual"] == limit
+        replies = [c.step(t, x, impact=impact) for t, x, impact, _, _ in rec.samples]
+    for reply, (_, _, _, u, du), res in zip(replies, rec.samples, local.residual, strict=True):
+        assert (reply["u"], reply["du"], reply["residual"]) == (u, du, res)
+    for reply in replies[:-1]:
+        assert reply["status"] == "ok" and "reason" not in reply and "detail" not in reply
+    last = replies[-1]
+    assert last["status"] == "solver_diverged" == local.status
+    assert last["reason"] == DIVERGED_RESIDUAL == local.reason
+    assert last["detail"] == local.metadata["detail"] == diverged_detail(last["residual"], limit)
+
+
+def test_ok_walk_replies_are_unchanged(server):
+    """Without a limit (ozc) or below it (nmpc by default): the reset reply gives the limit,
+    every step reply is "ok" with the fields it always had."""
+    cfg, rec = recorded_walk({"controller": "ozc", "sim.steps": 1})
+    with ControllerClient("127.0.0.1", server.port) as c:
+        reset = c.reset("ozc", settings=settings_of(cfg), t0=rec.t0, state=rec.x0)
+        assert "divergence_residual" in reset and reset["divergence_residual"] is None
+        for t, x, impact, u, du in rec.samples[:20]:
+            reply = c.step(t, x, impact=impact)
+            assert set(reply) == {"ok", "op", "u", "du", "residual", "update_us", "status"}
+            assert (reply["status"], reply["u"], reply["du"]) == ("ok", u, du)
+    with RemoteController.connect(server.url, cfg) as remote:
+        assert remote.divergence_residual is None
+    if HAS_NMPC:
+        nmpc = make_config("paper-2d", {"controller": "nmpc", "sim.steps": 1})
+        with RemoteController.connect(server.url, nmpc) as remote:
+            assert remote.divergence_residual == nmpc.nmpc.divergence_residual
+            far = simulate(nmpc, controller=remote)
+        assert far.status == "ok"
+        assert_same_walk(far, simulate(nmpc))
+
+
+@needs_nmpc
+def test_walk_cli_with_controller_url_stops_as_solver_diverged(server):
+    args = [PY, "-m", "rimless.cli", "walk", "--controller", "nmpc", "--steps", "3", "--json",
+            "--set", "divergence_residual=1"]
+    here = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    there = subprocess.run([*args, "--controller-url", server.url], capture_output=True,
+                           text=True, timeout=120)
+    assert here.returncode == there.returncode, there.stderr
+    a, b = json.loads(here.stdout), json.loads(there.stdout)
+    assert (a["status"], a["reason"]) == ("solver_diverged", DIVERGED_RESIDUAL)
+    assert a["steps"] < 3
+    a.pop("controller_update_us", None)
+    b.pop("controller_update_us", None)
+    assert a == b
+
+
+class _Diverging:
+    """Holds u = 0 and reports a residual of 0.5 under its limit 1.0, until the sample at
+    ``t >= 0.02``: there it returns a non-finite input, or the residual inf (sent as null)."""
+
+    name, period, n_u, divergence_residual = "test-diverging", 0.005, 1, 1.0
+
+    def __init__(self, how: str) -> None:
+        self.how = how
+
+    def reset(self, t0, x0):
+        pass
+
+    def update(self, t, x, *, impact=False):
+        from rimless.control.base import ControlAction
+
+        late = t >= 0.02 - 1e-12
+        u = np.array([math.nan if late and self.how == "nan-input" else 0.0])
+        res = math.inf if late and self.how == "inf-residual" else 0.5
+        return ControlAction(u=u, du=np.zeros(1), residual=res, update_s=1e-6)
+
+
+@pytest.mark.parametrize(("how", "reason"), [("nan-input", DIVERGED_NON_FINITE),
+                                             ("inf-residual", DIVERGED_RESIDUAL)])
+def test_remote_walk_ends_as_in_process_when_json_cannot_carry_the_number(how, reason):
+    """A non-finite input (an error reply with status and reason) and an infinite residual
+    (null on the wire, status solver_diverged) end the remote walk as they end the local one
+    (in-process server with a controller registered here)."""
+    import asyncio
+
+    from rimless.control import CONTROLLERS, register_controller
+    from rimless.server.server import ControllerServer, ServerSettings
+
+    name = f"test-diverging-{how}"
+    register_controller(name)(lambda config, model: _Diverging(how))
+    srv = ControllerServer(ServerSettings(port=0))
+    try:
+        asyncio.run(srv.start())
+        cfg = make_config("paper-2d", {"controller": name, "sim.steps": 1})
+        local = simulate(cfg, controller=_Diverging(how))
+        assert (local.status, local.reason) == ("solver_diverged", reason)
+        with ControllerClient("127.0.0.1", srv.address[1]) as c:
+            c.reset(name, settings=settings_of(cfg), state=cfg.sim.x0)
+            assert c.step(0.0, cfg.sim.x0)["status"] == "ok"
+            if how == "nan-input":
+                with pytest.raises(RemoteError) as err:
+                    c.step(0.02, cfg.sim.x0)
+                assert err.value.code == "controller_failed"
+                assert (err.value.reply["status"], err.value.reply["reason"],
+                        err.value.reply["residual"]) == ("solver_diverged", reason, 0.5)
+            else:
+                reply = c.step(0.02, cfg.sim.x0)
+                assert (reply["status"], reply["reason"], reply["residual"]) == \
+                    ("solver_diverged", reason, None)
+                assert reply["detail"] == diverged_detail(math.inf, 1.0)
+        with RemoteController.connect(srv.url, cfg) as remote:
+            assert remote.divergence_residual == 1.0
+            far = simulate(cfg, controller=remote)
+        assert len(far.sample_t) == 5
+        assert_same_walk(far, local)
+    finally:
+        srv.stop_sync()
+        CONTROLLERS.pop(name, None)
 
 
 # ---------------------------------------------------------------------------------------------

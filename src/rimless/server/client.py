@@ -25,6 +25,7 @@ import numpy as np
 from rimless.control.base import ControlAction
 from rimless.params import ParameterError
 from rimless.server.protocol import DEFAULT_MAX_MESSAGE_BYTES, ProtocolError, decode_reply, encode
+from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RESIDUAL
 
 if TYPE_CHECKING:
     from rimless.params import Config
@@ -35,13 +36,16 @@ TOKEN_ENV = "RIMLESS_TOKEN"
 
 class RemoteError(RuntimeError):
     """The server answered ``ok: false`` (``code``, ``message``, ``field`` from the reply) or
-    the connection failed (``code`` ``"connection"``)."""
+    the connection failed (``code`` ``"connection"``).  ``reply`` is the error reply (None when
+    there is none), with its other fields (a failed ``step``: ``status``, ``reason``)."""
 
-    def __init__(self, code: str, message: str, field: str | None = None) -> None:
+    def __init__(self, code: str, message: str, field: str | None = None, *,
+                 reply: dict[str, Any] | None = None) -> None:
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message
         self.field = field
+        self.reply = reply
 
 
 class ConnectError(ParameterError):
@@ -125,7 +129,7 @@ class ControllerClient:
             raise RemoteError("bad_reply", e.message) from None
         if not reply["ok"]:
             raise RemoteError(str(reply.get("code")), str(reply.get("message")),
-                              reply.get("field"))
+                              reply.get("field"), reply=reply)
         return reply
 
     # -- ops ---------------------------------------------------------------------------------
@@ -201,6 +205,12 @@ def _config_settings(config: Config) -> dict[str, Any]:
     return flat
 
 
+def _limit_of(reply: dict[str, Any]) -> float | None:
+    """The reset reply's ``divergence_residual`` (None: no limit, or a server without it)."""
+    lim = reply.get("divergence_residual")
+    return None if lim is None else float(lim)
+
+
 def _first_difference(a: Any, b: Any, path: str = "") -> str | None:
     if isinstance(a, dict) and isinstance(b, dict):
         for k in sorted(set(a) | set(b)):
@@ -220,6 +230,12 @@ class RemoteController:
     time of the request seen from here.  A failing request raises :class:`RemoteError`, which
     the simulator reports as status ``solver_diverged``, reason "controller raised", with the
     error in ``metadata["detail"]``.
+
+    ``divergence_residual`` is the server's controller's (from the reset reply; None: none), so
+    the simulator's sampler ends the walk where the in-process walk ends: a residual above it is
+    ``solver_diverged``, reason "optimality residual above the divergence limit", with the
+    same detail.  A step the server refuses because its controller returned a non-finite input
+    is handed to the sampler as a non-finite input (reason "non-finite input"), as in-process.
     """
 
     def __init__(self, client: ControllerClient, config: Config, reply: dict[str, Any]) -> None:
@@ -231,6 +247,7 @@ class RemoteController:
         self.n_x = int(reply["n_x"])
         self.server_config: dict[str, Any] = reply["config"]
         self._settings = _config_settings(config)
+        self.divergence_residual = _limit_of(reply)
 
     @classmethod
     def connect(cls, url: str, config: Config, *, token: str | None = None,
@@ -286,16 +303,27 @@ class RemoteController:
             The server refused or the link is down (the walk cannot start).
         """
         try:
-            self.client.reset(self.config.controller, settings=self._settings, t0=float(t0),
-                              state=x0)
+            reply = self.client.reset(self.config.controller, settings=self._settings,
+                                      t0=float(t0), state=x0)
         except RemoteError as e:
             raise ConnectError(f"controller_url: reset: {e.code}: {e.message}") from None
+        self.divergence_residual = _limit_of(reply)
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         t_start = time.perf_counter()
-        reply = self.client.step(t, x, impact=impact)
+        try:
+            reply = self.client.step(t, x, impact=impact)
+        except RemoteError as e:
+            if e.reply is None or e.reply.get("reason") != DIVERGED_NON_FINITE:
+                raise
+            # JSON cannot carry the non-finite input: hand the sampler a non-finite one, and
+            # it ends the walk with the in-process status and reason
+            nan = [math.nan] * self.n_u
+            reply = {"update_us": math.nan, **e.reply, "u": nan, "du": nan}
         round_trip = time.perf_counter() - t_start
         residual = reply.get("residual")
+        if residual is None and reply.get("reason") == DIVERGED_RESIDUAL:
+            residual = math.inf  # above the limit but not finite: sent as null
         return ControlAction(
             u=np.array(reply["u"], float), du=np.array(reply["du"], float),
             residual=None if residual is None else float(residual),

@@ -6,6 +6,10 @@ of ``hello``, ``reset``, ``step``, ``close``; every reply carries ``ok`` (true o
 line that names the bad field and what is allowed) and, when one field is at fault, ``field``.
 ``docs/protocol.md`` is the reference with a transcript.
 
+Versions: within one :data:`PROTOCOL_VERSION` replies may gain fields (a client ignores the
+fields it does not know; a reply field added later is optional for a client to read); the
+version changes when a request changes or a field's meaning does.
+
 Input is data only: JSON is parsed with the standard library (flat messages such as ``step`` by
 orjson under the same rules, :func:`parse_json`), numbers must be finite (``NaN``,
 ``Infinity`` and overflowing literals such as ``1e999`` are refused, integers must fit in 64
@@ -54,13 +58,17 @@ _MAX_LIST_ITEMS = 64
 
 
 class ProtocolError(Exception):
-    """A request the server refuses.  ``code`` is a key of :data:`ERROR_CODES`."""
+    """A request the server refuses.  ``code`` is a key of :data:`ERROR_CODES`; ``extra``
+    holds further fields of the error reply (a failed ``step``: the sample's ``status`` and
+    ``reason``)."""
 
-    def __init__(self, code: str, message: str, field: str | None = None) -> None:
+    def __init__(self, code: str, message: str, field: str | None = None, *,
+                 extra: dict[str, Any] | None = None) -> None:
         super().__init__(message)
         self.code = code
         self.message = message
         self.field = field
+        self.extra = extra
 
 
 def _reject_constant(name: str) -> Any:
@@ -236,6 +244,8 @@ def error_reply(err: ProtocolError, op: str | None = None,
     out: dict[str, Any] = {"ok": False, "op": op, "code": err.code, "message": err.message}
     if err.field is not None:
         out["field"] = err.field
+    if err.extra:
+        out.update(err.extra)
     if msg_id is not None:
         out["id"] = msg_id
     return out

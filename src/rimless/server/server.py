@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from rimless.control import available_controllers as _registered_controllers
-from rimless.control import make_controller
+from rimless.control import make_controller, require_path
 from rimless.model import build_model
 from rimless.params import PRESETS, Config, ParameterError, make_config
 from rimless.server.protocol import (
@@ -66,6 +66,8 @@ from rimless.server.protocol import (
     message_id,
     parse_request,
 )
+from rimless.sim.loop import diverged_detail, divergence_limit
+from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RAISED, DIVERGED_RESIDUAL, Status
 
 log = logging.getLogger("rimless.server")
 
@@ -206,6 +208,7 @@ class Session:
         self.started = False
         self.messages = 0
         self._n_u = 0
+        self._limit = math.inf  # the controller's divergence_limit (inf: none)
 
     def handle_line(self, line: bytes) -> tuple[dict[str, Any], bool]:
         """Reply to one line; the flag says whether to close the connection after it."""
@@ -253,6 +256,7 @@ class Session:
     def _reset(self, req: Reset) -> dict[str, Any]:
         try:
             config = make_config(req.preset, {**req.set, "controller": req.controller})
+            require_path(config, "service", "the controller service")
         except ParameterError as e:
             raise ProtocolError("bad_parameter", str(e), _field_of(str(e))) from None
         if config != self.config or self.controller is None:
@@ -282,10 +286,14 @@ class Session:
                 raise ProtocolError("controller_failed", f"reset: {type(e).__name__}: "
                                                          f"{' '.join(str(e).split())}") from None
             self.started = True
+        # the rule of the simulator's ControlSampler: read when the walk starts
+        self._limit = limit = divergence_limit(controller)
         return {"ok": True, "op": "reset", "controller": controller.name,
                 "period": float(controller.period), "n_x": int(model.n_x),
                 "n_u": int(controller.n_u), "state_names": list(model.state_names),
-                "started": self.started, "config": config.to_dict()}
+                "started": self.started,
+                "divergence_residual": limit if math.isfinite(limit) else None,
+                "config": config.to_dict()}
 
     def _state(self, state: list[float]) -> np.ndarray:
         n_x = self.model.n_x
@@ -313,18 +321,28 @@ class Session:
             u = u.astype(float, copy=False).tolist()
             du = du.astype(float, copy=False).tolist()
         except Exception as e:
-            raise ProtocolError("controller_failed", f"update at t={req.t!r}: "
-                                                     f"{type(e).__name__}: "
-                                                     f"{' '.join(str(e).split())}") from None
+            text = f"{type(e).__name__}: {' '.join(str(e).split())}"  # one line
+            raise ProtocolError("controller_failed", f"update at t={req.t!r}: {text}",
+                                extra={"status": Status.SOLVER_DIVERGED.value,
+                                       "reason": DIVERGED_RAISED, "detail": text}) from None
+        # The sample's status by the simulator's rules (rimless.sim.loop.ControlSampler), in
+        # its order: a non-finite input, then a residual above the divergence limit.
+        res = math.nan if act.residual is None else float(act.residual)
+        residual = res if math.isfinite(res) else None  # JSON has no NaN or inf
+        update_us = float(act.update_s if act.update_s is not None else wall) * 1e6
         if not all(map(math.isfinite, u + du)):
             raise ProtocolError("controller_failed", f"update at t={req.t!r}: the controller "
-                                                     f"returned a non-finite input")
-        residual = None if act.residual is None else float(act.residual)
-        if residual is not None and not math.isfinite(residual):
-            residual = None
-        update_s = act.update_s if act.update_s is not None else wall
-        return {"ok": True, "op": "step", "u": u, "du": du,
-                "residual": residual, "update_us": float(update_s) * 1e6}
+                                                     f"returned a non-finite input",
+                                extra={"status": Status.SOLVER_DIVERGED.value,
+                                       "reason": DIVERGED_NON_FINITE, "residual": residual,
+                                       "update_us": update_us})
+        limit = self._limit
+        if res > limit:
+            return {"ok": True, "op": "step", "u": u, "du": du, "residual": residual,
+                    "update_us": update_us, "status": Status.SOLVER_DIVERGED.value,
+                    "reason": DIVERGED_RESIDUAL, "detail": diverged_detail(res, limit)}
+        return {"ok": True, "op": "step", "u": u, "du": du, "residual": residual,
+                "update_us": update_us, "status": Status.OK.value}
 
 
 def _unauthorized() -> ProtocolError:

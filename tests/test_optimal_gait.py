@@ -17,6 +17,7 @@ import pytest
 from rimless.model import build_model
 from rimless.optimal import GaitSettings, optimal_gait, replay
 from rimless.optimal.check import gait_with_checks
+from rimless.optimal.collocation import torque_divergence
 from rimless.params import make_config
 from rimless.sim import simulate
 
@@ -135,6 +136,9 @@ def test_collocation_periodicity_and_bounds(level, model):
         <= s.torso_bounds[1] + 1e-9
     assert hist.converged and hist.rel_change < 5e-3 and sol.n_intervals >= 80
     assert hist.intervals == [20 * 2 ** k for k in range(len(hist.intervals))]
+    # the bound holds the peak on every mesh: the refinement's verdict is an optimum
+    assert hist.status == "ok" and hist.reason == ""
+    assert hist.max_torque[-1] == pytest.approx(s.torque_limit, rel=1e-3)
 
 
 def test_replay_in_the_hybrid_simulator_reproduces_the_orbit(level):
@@ -190,6 +194,39 @@ def test_infeasible_requests_are_reported_not_raised(cfg, level):
     assert free.ok and free.specific_resistance <= level.solution.specific_resistance
 
 
+def test_torque_divergence_criterion():
+    """The peak growth exponent over the last two refinements, on the measured numbers."""
+    h = [0.0209, 0.01045, 0.005225, 0.0026125]  # paper speed, 20/40/80/160 intervals
+    impulse = [14.05, 27.38, 38.41, 75.92]  # max|u1| [N m] without a bound
+    why = torque_divergence(h, impulse, None)
+    assert why.startswith("the torque peak max|u1| grew 27.4 -> 38.4 -> 75.9 N m")
+    assert "h^-0.74" in why and "no minimiser" in why and "--torque-limit" in why
+    # the same peaks under a 100 N m bound that they have not reached: not converged either
+    assert "below the 100 N m bound" in torque_divergence(h, impulse, 100.0)
+    # a bound held on the finest mesh, a settled peak, a single 1.4x step: no divergence
+    assert torque_divergence(h, [14.1, 27.4, 30.0, 30.0], 30.0) == ""
+    assert torque_divergence(h, [9.0, 9.8, 10.0, 10.02], None) == ""
+    assert torque_divergence(h[1:3], impulse[1:3], None) == ""
+    assert torque_divergence(h[:1], impulse[:1], None) == ""
+
+
+def test_without_a_torque_bound_the_refinement_reports_no_minimiser(cfg):
+    """Coarse meshes (10, 20, 40): without a bound the peak runs away with the mesh while SR
+    creeps; with the 10 N m bound on the same meshes the peak sits at the bound."""
+    kw = {"min_intervals": 40, "max_intervals": 40}
+    sol, hist = optimal_gait(cfg, GaitSettings(speed=SPEED, torque_limit=None, n_intervals=10),
+                             **kw)
+    assert sol.ok and hist.intervals == [10, 20, 40]
+    assert hist.status == "unbounded" and not hist.converged
+    assert hist.max_torque[-1] > 2 * hist.max_torque[0]  # h quartered, peak more than doubled
+    assert "torque peak" in hist.reason and "no minimiser" in hist.reason
+    assert hist.as_dict()["reason"] == hist.reason
+    sol, hist = optimal_gait(cfg, GaitSettings(speed=SPEED, torque_limit=10.0, n_intervals=10),
+                             **kw)
+    assert sol.ok and hist.status == "ok" and hist.reason == ""
+    assert hist.max_torque[-1] == pytest.approx(10.0, rel=1e-3)
+
+
 # ------------------------------------------------------------------------------ CLI
 def invoke(*args):
     import typer
@@ -211,7 +248,8 @@ def test_cli_json_contract(tmp_path):
                "--out", str(tmp_path))
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
-    assert out["status"] == "ok"
+    assert out["status"] == "ok" and out["reason"] is None
+    assert out["mesh"]["status"] == "ok" and out["mesh"]["converged"]
     assert out["speed_mps"] == pytest.approx(0.7, rel=1e-9)
     for key in ("specific_resistance", "period_s", "step_length_m"):
         assert out[key] > 0
@@ -232,6 +270,22 @@ def test_cli_infeasible_speed_exits_zero():
     out = json.loads(r.stdout)
     assert out["status"] == "infeasible" and out["solver_status"]
     assert out["specific_resistance"] is None
+
+
+def test_cli_without_a_torque_bound_is_not_an_optimum_exit_1():
+    """`--torque-limit 0` at the paper speed: SR changes by < 0.5% from 80 to 160 intervals, but
+    the torque peak doubles, so the run says "unbounded" and exits 1 (JSON still on stdout)."""
+    r = invoke("optimal-gait", "--torque-limit", "0", "--replay-steps", "0", "--json")
+    assert r.exit_code == 1, r.output
+    out = json.loads(r.stdout)
+    assert out["status"] == "unbounded" and out["torque_limit_nm"] is None
+    mesh = out["mesh"]
+    assert not mesh["converged"] and mesh["rel_change"] < 5e-3  # the SR test alone was fooled
+    peaks = [m["max_abs_torque_nm"] for m in mesh["history"]]
+    assert [m["intervals"] for m in mesh["history"]] == [20, 40, 80, 160]
+    assert peaks[-1] > 1.5 * peaks[-2] and peaks[-1] > 60
+    assert "torque peak" in out["reason"] and "no minimiser" in out["reason"]
+    assert out["reason"] in r.stderr and "Traceback" not in r.output
 
 
 @pytest.mark.parametrize("args,needle", [

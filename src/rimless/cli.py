@@ -694,11 +694,17 @@ def optimal_gait(
     else:
         rp = summary["replay"] or {}
         typer.echo(f"rimless optimal-gait: {summary['status']} ({summary['solver_status']}); "
-                   f"speed {summary['speed_mps']} m/s, SR_min "
+                   f"speed {summary['speed_mps']} m/s, "
+                   f"{'SR of the finest mesh' if summary['reason'] else 'SR_min'} "
                    f"{summary['specific_resistance']}, period {summary['period_s']} s, "
                    f"{summary['mesh']['intervals']} intervals; replay SR "
                    f"{rp.get('specific_resistance')}, periodicity error "
                    f"{rp.get('periodicity_error')}", err=True)
+    if summary["status"] in ("unbounded", "not_converged"):
+        # ran, but the result is not an optimum (infeasible requests keep exit status 0)
+        typer.echo(f"rimless optimal-gait: {summary['status']}, not an optimum: "
+                   f"{summary['reason']}", err=True)
+        raise typer.Exit(1)
 
 
 @optimal_app.command("frontier")

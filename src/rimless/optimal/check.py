@@ -82,11 +82,17 @@ class CheckedGait:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        """The JSON object of ``rimless optimal-gait --json``."""
+        """The JSON object of ``rimless optimal-gait --json``.
+
+        ``status``: the mesh refinement's verdict (:class:`MeshHistory`): "ok", "unbounded" or
+        "not_converged" (the torque peak diverges under refinement: the numbers are those of the
+        finest mesh, not an optimum; ``reason`` says what was observed), "infeasible" or
+        "failed" (``solver_status`` says why)."""
         sol = self.solution
         s = sol.summary()
         out: dict[str, Any] = {
-            "status": sol.status, "solver_status": sol.solver_status,
+            "status": self.mesh.status or sol.status,
+            "reason": self.mesh.reason or None, "solver_status": sol.solver_status,
             "speed_mps": s["speed_mps"] if sol.ok else sol.settings.speed,
             "speed_fixed": sol.settings.speed is not None,
             "specific_resistance": s["specific_resistance"] if sol.ok else None,
@@ -143,7 +149,7 @@ def gait_with_checks(config: Config, settings: GaitSettings, *, start: str = "oz
     if second_start is not None:
         sol2, hist2 = optimal_gait(config, settings, start=second_start, mesh_tol=mesh_tol,
                                    model=model)
-        out.second = {"start": second_start, "status": sol2.status,
+        out.second = {"start": second_start, "status": hist2.status or sol2.status,
                       "specific_resistance": _num(sol2.specific_resistance),
                       "intervals": sol2.n_intervals,
                       "sr_rel_diff": _num((sol2.specific_resistance - sol.specific_resistance)

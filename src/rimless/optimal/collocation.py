@@ -21,8 +21,10 @@ SR over the step, written smoothly for IPOPT.
 
 :func:`solve_gait` solves one mesh; :func:`optimal_gait` starts from a simulated limit cycle
 (OZC with the config's gains, or NMPC) and doubles N until SR changes by less than the mesh
-tolerance.  Neither raises for an infeasible request: the result has status "infeasible" and
-IPOPT's return status.
+tolerance, unless the torque peak keeps growing with the mesh (:func:`torque_divergence`: then
+the mesh history's status is "unbounded", or "not_converged" under a bound not yet reached).
+Neither raises for an infeasible request: the result has status "infeasible" and IPOPT's return
+status.
 """
 
 from __future__ import annotations
@@ -470,21 +472,92 @@ def _undisturbed(cfg: Config, steps: int) -> Config:
                                  "sim.disturbance_std_hip": 0.0})
 
 
+#: growth exponent p of the torque peak, max|u1| ~ h^-p under refinement, above which the peak
+#: diverges (0: a resolved torque profile; 1: an impulse of fixed area in one interval)
+PEAK_GROWTH_EXPONENT = 0.5
+#: peaks below this [N m] are not judged: an almost passive gait's torque is numerical noise
+PEAK_FLOOR_NM = 1.0
+#: a peak within this relative distance of the torque bound has the bound active
+BOUND_ACTIVE_RTOL = 1e-3
+
+
+def torque_divergence(interval_s: list[float], peaks: list[float],
+                      torque_limit: float | None) -> str:
+    """Why the torque peak diverges under mesh refinement, "" if it does not.
+
+    ``interval_s``: the interval length h [s] of each mesh, coarse to fine; ``peaks``: max|u1|
+    [N m] on each mesh.  On a mesh that resolves the optimal torque profile the peak converges
+    to a finite value: it grows like h^-p with p -> 0.  Without a torque bound the optimum is an
+    impulse after touchdown (at the paper speed about 0.30 N m s whatever the mesh) put into one
+    or two intervals, so the peak is ~ impulse / h, p = 1.  The peak diverges when p, measured
+    from the mesh two refinements back to the finest (h quartered; one refinement if only two
+    meshes were solved), exceeds 1/2: the peak more than doubles while h is quartered, halfway
+    between the two cases on a log scale.  Two refinements, not one, because the impulse can
+    move from one interval to two on a refinement, and the peak then grows by only 1.4 (40 -> 80
+    intervals at the paper speed).  SR's change alone cannot see this: SR depends on the impulse,
+    not on its width, and creeps down by less than the mesh tolerance.
+
+    With the bound active on the finest mesh (the peak at the bound) the peak cannot run away
+    and the SR test stands: a problem whose bound is active is never judged here.  A bound
+    that the peak has not reached yet while it still grows like this means the mesh cannot
+    resolve the bang-off profile (a bang narrower than an interval)."""
+    if len(peaks) < 2:
+        return ""
+    k = max(0, len(peaks) - 3)
+    h0, h1, u0, u1 = interval_s[k], interval_s[-1], peaks[k], peaks[-1]
+    if not all(math.isfinite(v) and v > 0 for v in (h0, h1, u0, u1)) or h1 >= h0:
+        return ""
+    if torque_limit is not None and u1 >= (1 - BOUND_ACTIVE_RTOL) * torque_limit:
+        return ""
+    p = math.log(u1 / u0) / math.log(h0 / h1)
+    if u1 < PEAK_FLOOR_NM or p <= PEAK_GROWTH_EXPONENT:
+        return ""
+    grew = (f"the torque peak max|u1| grew {' -> '.join(f'{u:.1f}' for u in peaks[k:])} N m "
+            f"as the interval shrank {' -> '.join(f'{h * 1e3:.1f}' for h in interval_s[k:])} ms "
+            f"(like h^-{p:.2f}): an impulse the mesh cannot resolve")
+    if torque_limit is None:
+        return (f"{grew}; without a torque bound the problem has no minimiser, set a torque "
+                f"limit (--torque-limit)")
+    return (f"{grew}, below the {torque_limit:g} N m bound; the mesh is too coarse for the bang, "
+            f"start from more intervals (--intervals)")
+
+
 @dataclass
 class MeshHistory:
-    """The meshes solved by :func:`optimal_gait` (N and SR of each) and the final change."""
+    """The meshes solved by :func:`optimal_gait` (N, SR, torque peak and interval length of
+    each) and the final change.
+
+    ``status``: the refinement's verdict, "ok" (the last mesh solved and the torque peak does
+    not diverge; ``converged`` says whether SR settled before ``max_intervals``), "unbounded"
+    (the peak diverges and there is no torque bound: no minimiser), "not_converged" (the peak
+    diverges below the bound), or the last solve's status ("infeasible", "failed");
+    ``reason``: one line on what was observed, "" when ok."""
 
     intervals: list[int] = field(default_factory=list)
     sr: list[float] = field(default_factory=list)
+    max_torque: list[float] = field(default_factory=list)
+    interval_s: list[float] = field(default_factory=list)
     rel_change: float = float("nan")
     converged: bool = False
     start: str = ""  # where the first mesh's initial guess came from
+    status: str = ""
+    reason: str = ""
+
+    def add(self, sol: GaitSolution) -> None:
+        ok = sol.ok
+        self.intervals.append(sol.n_intervals)
+        self.sr.append(sol.specific_resistance if ok else float("nan"))
+        self.max_torque.append(float(np.max(np.abs(sol.u))) if ok else float("nan"))
+        self.interval_s.append(sol.period / sol.n_intervals if ok else float("nan"))
 
     def as_dict(self) -> dict[str, Any]:
         return {"intervals": self.intervals[-1] if self.intervals else None,
-                "history": [{"intervals": n, "specific_resistance": _num(v)}
-                            for n, v in zip(self.intervals, self.sr, strict=True)],
+                "history": [{"intervals": n, "specific_resistance": _num(v),
+                             "max_abs_torque_nm": _num(u), "interval_s": _num(h)}
+                            for n, v, u, h in zip(self.intervals, self.sr, self.max_torque,
+                                                  self.interval_s, strict=True)],
                 "rel_change": _num(self.rel_change), "converged": self.converged,
+                "status": self.status, "reason": self.reason,
                 "initial_guess": self.start}
 
 
@@ -499,7 +572,10 @@ def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
     ("ozc" or "nmpc"), solves on ``settings.n_intervals`` intervals, then doubles the
     intervals (each mesh started from the previous solution) until the relative change of SR
     is below ``mesh_tol`` (on a mesh of at least ``min_intervals``: a change between two coarse
-    meshes can be small by chance) or ``max_intervals`` is reached."""
+    meshes can be small by chance) or ``max_intervals`` is reached.  A small SR change does not
+    count as convergence while the torque peak diverges (:func:`torque_divergence`): then
+    ``converged`` is False and the history's status is "unbounded" (no torque bound) or
+    "not_converged", with the reason; ``sol`` is the finest mesh's solution, not an optimum."""
     s = settings or GaitSettings()
     s.check()
     if config.model != "rimless-torso":
@@ -515,15 +591,13 @@ def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
         guess = guess_from_walk(config, start)
     hist = MeshHistory(start=guess.source)
     sol = solve_gait(model, s, guess)
-    hist.intervals.append(s.n_intervals)
-    hist.sr.append(sol.specific_resistance if sol.ok else float("nan"))
+    hist.add(sol)
     n = s.n_intervals
     while sol.ok and 2 * n <= max_intervals:
         n *= 2
         s2 = _with(s, n_intervals=n)
         nxt = solve_gait(model, s2, guess_from_solution(sol))
-        hist.intervals.append(n)
-        hist.sr.append(nxt.specific_resistance if nxt.ok else float("nan"))
+        hist.add(nxt)
         if not nxt.ok:
             sol = nxt
             break
@@ -533,6 +607,12 @@ def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
         if hist.rel_change < mesh_tol and n >= min_intervals:
             hist.converged = True
             break
+    if sol.ok:
+        hist.reason = torque_divergence(hist.interval_s, hist.max_torque, s.torque_limit)
+        if hist.reason:
+            hist.converged = False
+    hist.status = (sol.status if not sol.ok else "ok" if not hist.reason
+                   else "unbounded" if s.torque_limit is None else "not_converged")
     return sol, hist
 
 
@@ -543,4 +623,4 @@ def _with(s: GaitSettings, **kw: Any) -> GaitSettings:
 
 
 __all__ = ["GaitSettings", "GaitSolution", "Guess", "MeshHistory", "guess_from_solution",
-           "guess_from_walk", "optimal_gait", "reset_state", "solve_gait"]
+           "guess_from_walk", "optimal_gait", "reset_state", "solve_gait", "torque_divergence"]

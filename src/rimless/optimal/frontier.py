@@ -249,7 +249,8 @@ class TorquePoint:
 def torque_sweep(config: Config, speed: float, limits: Sequence[float | None],
                  settings: GaitSettings, *, guess: Guess | None = None,
                  model: WalkerModel | None = None) -> list[TorquePoint]:
-    """SR_min at ``speed`` for each torque limit (None: unbounded)."""
+    """SR_min at ``speed`` for each torque limit (None: unbounded; its status is the mesh
+    refinement's, "unbounded", and its SR that of the finest mesh, not a minimum)."""
     from dataclasses import replace
 
     out = []
@@ -257,7 +258,8 @@ def torque_sweep(config: Config, speed: float, limits: Sequence[float | None],
         sol, hist = optimal_gait(config, replace(settings, speed=float(speed), torque_limit=U),
                                  guess=guess, model=model)
         out.append(TorquePoint(torque_limit=U, sr_min=sol.specific_resistance if sol.ok
-                               else math.nan, status=sol.status, intervals=sol.n_intervals,
+                               else math.nan, status=hist.status or sol.status,
+                               intervals=sol.n_intervals,
                                converged=hist.converged,
                                max_torque=float(np.max(np.abs(sol.u))) if sol.ok
                                else math.nan))

@@ -68,9 +68,9 @@ def main() -> None:
 
     from distributed import Client, LocalCluster
 
-    from rimless.experiments.spec import _known_controllers
+    from rimless.control import available_controllers
 
-    known = _known_controllers()
+    known = available_controllers()
     results: dict[str, dict[str, dict[str, float]]] = {}
     starts: dict[str, float] = {}
     load0 = os.getloadavg()[0]

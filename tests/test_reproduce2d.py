@@ -8,11 +8,11 @@ import sys
 
 import pytest
 
+from rimless.control import available_controllers
 from rimless.experiments.calibrate import calibrate
 from rimless.experiments.paper2d import grid_edges
 from rimless.experiments.report2d import grid_position_text
 from rimless.experiments.reproduce2d import reproduce_2d
-from rimless.experiments.spec import _known_controllers
 
 PY = sys.executable
 
@@ -36,7 +36,7 @@ def test_reproduce_2d_tiny_writes_every_file(tmp_path):
     out = tmp_path / "rep"
     res = reproduce_2d(out=out, seeds=2, steps=3, sigma=1.0, r_grid=(0.045, 0.1),
                        kp_grid=(1000.0, 5000.0), kd_grid=(90.0,), progress=False)
-    has_nmpc = "nmpc" in _known_controllers()
+    has_nmpc = "nmpc" in available_controllers()
     assert res.nmpc == has_nmpc and res.sigma == 1.0
     figs = ["fig02_ozc_torso", "fig03_ozc_torso_disturbed", "fig_gain_sweep"]
     if has_nmpc:

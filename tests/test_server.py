@@ -11,7 +11,6 @@ import importlib.util
 import json
 import math
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -25,6 +24,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from processes import Server
 from rimless.control import RecordingController, make_controller
 from rimless.model import build_model
 from rimless.params import make_config
@@ -40,46 +40,6 @@ MAX_BYTES = 65536
 TOKEN = "s3cret-token-0123456789abcdef"
 
 pytestmark = pytest.mark.timeout(120)
-
-
-# ---------------------------------------------------------------------------------------------
-class Server:
-    """``rimless serve`` in a child process; ``stop()`` sends a signal and returns the status."""
-
-    def __init__(self, tmp: Path, *args: str) -> None:
-        self.log = tmp / f"server-{time.monotonic_ns()}.log"
-        self._err = self.log.open("w")
-        self.proc = subprocess.Popen([PY, "-m", "rimless.cli", "serve", "--port", "0", *args],
-                                     stdout=subprocess.DEVNULL, stderr=self._err)
-        deadline = time.monotonic() + 60
-        while True:
-            m = re.search(r"listening on tcp://127\.0\.0\.1:(\d+)", self.stderr)
-            if m:
-                self.port = int(m.group(1))
-                self.url = f"tcp://127.0.0.1:{self.port}"
-                return
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.kill()
-                raise RuntimeError(f"server did not start: {self.stderr}")
-            time.sleep(0.05)
-
-    @property
-    def stderr(self) -> str:
-        return self.log.read_text()
-
-    def stop(self, sig: int = signal.SIGTERM) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(15)
-        finally:
-            self.kill()
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(10)
-        self._err.close()
 
 
 @pytest.fixture(scope="module")

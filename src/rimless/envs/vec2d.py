@@ -192,7 +192,8 @@ class Walk2DVectorEnv(VectorEnv):
         self._reset_masked(mask)
         self._autoreset[mask] = False
         self._ready = True
-        return self._obs.copy(), self._infos(np.zeros(n, bool))
+        # as Walk2DEnv.reset: no walk has an impact at its first sample
+        return self._obs.copy(), {**self._infos(np.zeros(n, bool)), "impact": np.zeros(n, bool)}
 
     def _prepare(self, i: int, seed: int | None, x0: Any) -> None:
         """The disturbance and initial state of walk ``i``'s next episode (Walk2DEnv.reset)."""

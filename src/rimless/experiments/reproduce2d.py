@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rimless.control import available_controllers
 from rimless.experiments.calibrate import (
     CALIBRATION_SEED0,
     SIGMA_GRID,
@@ -51,7 +52,6 @@ from rimless.experiments.paper2d import (
     study_2d,
 )
 from rimless.experiments.report2d import render_report, table4_markdown
-from rimless.experiments.spec import _known_controllers
 from rimless.experiments.study import StudyRows, run_study
 from rimless.outputs import atomic_write_text, prepare_output_dir, write_csv, write_json
 from rimless.params import ParameterError
@@ -130,7 +130,7 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
     out = Path(out)
     _check(seeds, sigma, steps, sigma_ratio, workers)
     prepare_output_dir(out)
-    has_nmpc = "nmpc" in _known_controllers()
+    has_nmpc = "nmpc" in available_controllers()
     controllers = ["ozc", "nmpc"] if has_nmpc else ["ozc"]
     timings: dict[str, float] = {}
     if client is not None:

@@ -80,7 +80,7 @@ def native_flags() -> tuple[str, ...]:
     return cpu_flags()
 
 
-class NativeUnsupportedError(ValueError):
+class NativeUnsupportedError(ParameterError):
     """The configuration has no native implementation (use :func:`rimless.sim.simulate`)."""
 
 

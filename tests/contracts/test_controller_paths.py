@@ -54,10 +54,10 @@ def _one_line(err: Exception, name: str) -> None:
 # ------------------------------------------------------------------------------ the registry
 def test_every_built_in_controller_is_registered_in_a_fresh_interpreter():
     """No import-order dependence: importing ``rimless.control`` registers them all."""
-    out = subprocess.run([PY, "-c", "import rimless.control as c; "
-                                    "print(' '.join(c.available_controllers()))"],
-                         capture_output=True, text=True, check=True).stdout.split()
-    assert out == BUILT_IN
+    for code in ("import rimless.control as c", "import rimless; c = rimless.control"):
+        out = subprocess.run([PY, "-c", f"{code}; print(' '.join(c.available_controllers()))"],
+                             capture_output=True, text=True, check=True).stdout.split()
+        assert out == BUILT_IN, code
     assert set(BUILT_IN) <= set(available_controllers())
 
 

@@ -1,13 +1,17 @@
-"""Processes the tests start: ``rimless serve`` in a child process."""
+"""Processes the tests start: ``rimless serve`` in a child process, an exported controller
+compiled and run on its recorded states."""
 
 from __future__ import annotations
 
 import re
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 PY = sys.executable
 
@@ -49,3 +53,15 @@ class Server:
             self.proc.kill()
             self.proc.wait(10)
         self._err.close()
+
+
+def run_export(out: Path, name: str) -> np.ndarray:
+    """Compile the export in ``out`` (``rimless_NAME.c`` and its example) and run it on its
+    ``states.txt``: the printed rows [t, u, du, ...]."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    exe = out / "example"
+    subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), str(out / "example_main.c"),
+                    str(out / f"rimless_{name}.c"), "-lm"], check=True, capture_output=True)
+    printed = subprocess.run([str(exe), str(out / "states.txt")], check=True,
+                             capture_output=True, text=True).stdout
+    return np.array([[float(v) for v in line.split()] for line in printed.splitlines()])

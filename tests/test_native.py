@@ -11,6 +11,7 @@ import subprocess
 import numpy as np
 import pytest
 
+from processes import run_export
 from rimless.params import make_config
 from rimless.sim import simulate
 
@@ -160,13 +161,7 @@ def test_export_c_matches_python_controller(overrides, tmp_path):
     source = (out / f"{name}.c").read_text()
     includes = {line.split()[1] for line in source.splitlines() if line.startswith("#include")}
     assert includes <= {"<math.h>", f'"{name}.h"'}  # dependency-free
-    cc = shutil.which("cc") or shutil.which("gcc")
-    exe = out / "example"
-    subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), str(out / "example_main.c"),
-                    str(out / f"{name}.c"), "-lm"], check=True, capture_output=True)
-    printed = subprocess.run([str(exe), str(out / "states.txt")], check=True,
-                             capture_output=True, text=True).stdout
-    got = np.array([[float(v) for v in line.split()] for line in printed.splitlines()])
+    got = run_export(out, cfg.controller)
     states = np.loadtxt(out / "states.txt")
     assert got.shape[0] == states.shape[0] == 300
     model = build_model(cfg.model, cfg.robot, cfg.ground)

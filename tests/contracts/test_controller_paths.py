@@ -30,6 +30,7 @@ from conftest import (
     summary_of,
     walk_hash,
 )
+from processes import run_export
 from rimless.control import CONTROLLERS, PATHS, available_controllers, make_controller
 from rimless.params import ParameterError
 
@@ -271,15 +272,7 @@ def _exported_inputs(cfg, out):
     from rimless.native.export import export_c
 
     export_c(cfg, out, samples=120)
-    name = f"rimless_{cfg.controller}"
-    cc = shutil.which("cc") or shutil.which("gcc")
-    exe = out / "example"
-    subprocess.run([cc, "-std=c99", "-O2", "-o", str(exe), str(out / "example_main.c"),
-                    str(out / f"{name}.c"), "-lm"], check=True, capture_output=True)
-    printed = subprocess.run([str(exe), str(out / "states.txt")], check=True,
-                             capture_output=True, text=True).stdout
-    return np.loadtxt(out / "states.txt"), np.array([[float(v) for v in line.split()]
-                                                    for line in printed.splitlines()])
+    return np.loadtxt(out / "states.txt"), run_export(out, cfg.controller)
 
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")

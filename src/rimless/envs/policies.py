@@ -93,9 +93,8 @@ def controller_policy(env: Any, name: str | None = None,
     cfg = env.config if name is None else env.config.replace(controller=name)
     if overrides:
         cfg = cfg.replace(**overrides)
-    path = "vec-env" if hasattr(env, "num_envs") else "env"
-    info = require_path(cfg, path, "the vector environment" if path == "vec-env"
-                        else "an environment")
+    for path in getattr(env, "controller_paths", ("env",)):
+        info = require_path(cfg, path, f"{type(env).__name__} (path {path!r})")
     ctrl = make_controller(cfg, env.controller_model)
     if abs(float(ctrl.period) - float(env.period)) > 1e-15:
         raise ParameterError(f"controller {cfg.controller!r}: its period {ctrl.period:g} s is "

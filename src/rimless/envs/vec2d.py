@@ -106,6 +106,8 @@ class Walk2DVectorEnv(VectorEnv):
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    #: the controller paths a controller policy of this environment needs
+    controller_paths = ("env", "vec-env")
 
     def __init__(self, num_envs: int = 64, **kwargs: Any) -> None:
         if not (isinstance(num_envs, int) and num_envs >= 1):

@@ -180,6 +180,8 @@ class Walk2DEnv(gym.Env):
     """
 
     metadata = {"render_modes": []}
+    #: the controller paths a controller policy of this environment needs
+    controller_paths = ("env",)
 
     def __init__(self, *, preset: str = "paper-2d", config: Config | None = None,
                  overrides: dict[str, Any] | None = None, sigma: float | None = None,

@@ -68,6 +68,8 @@ class Walk3DEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+    #: the controller paths a controller policy of this environment needs
+    controller_paths = ("env", "walk3d")
 
     def __init__(self, *, preset: str = "paper-3d", config: Config | None = None,
                  overrides: dict[str, Any] | None = None, control_period: float = 0.005,

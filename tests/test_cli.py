@@ -155,3 +155,25 @@ def test_help_keeps_square_brackets(command, needles):
     text = " ".join(r.stdout.split())  # a wrapped "[N m]" is still found
     for needle in needles:
         assert needle in text, (needle, r.stdout)
+
+
+def test_one_version_everywhere():
+    """``rimless --version``, ``rimless.__version__``, the installed metadata, CITATION.cff and
+    the changelog's newest entry name the same version."""
+    import re
+    from importlib import metadata
+    from pathlib import Path
+
+    import rimless
+
+    root = Path(__file__).resolve().parent.parent
+    v = rimless.__version__
+    assert re.fullmatch(r"\d+\.\d+\.\d+", v)
+    out = subprocess.run([sys.executable, "-m", "rimless.cli", "--version"], capture_output=True,
+                         text=True, check=True).stdout
+    assert out.strip() == f"rimless {v}"
+    assert metadata.version("rimless") == v
+    assert f'version: "{v}"' in (root / "CITATION.cff").read_text()
+    first = next(line for line in (root / "CHANGELOG.md").read_text().splitlines()
+                 if line.startswith("## "))
+    assert first.startswith(f"## {v} ")

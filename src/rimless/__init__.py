@@ -10,6 +10,10 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+#: The version of the package (the one source: the wheel's metadata and ``rimless --version``
+#: read it; CHANGELOG.md says what each version added).
+__version__ = "0.2.0"
+
 
 def __getattr__(name: str) -> Any:
     if name.startswith("_"):

@@ -24,8 +24,18 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                        "(Hanazawa et al. 2024).")
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from rimless import __version__
+
+        typer.echo(f"rimless {__version__}")
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _root() -> None:
+def _root(version: Annotated[bool, typer.Option(
+        "--version", callback=_print_version, is_eager=True,
+        help="print the version and exit")] = False) -> None:
     """rimless: limit-cycle walking of a rimless wheel with a torso (Hanazawa et al. 2024)."""
 
 
@@ -384,7 +394,7 @@ gait_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_m
                             "(clocks restarted at every touchdown, NMPC at full horizon; "
                             "paper notes 28, 29).")
 app.add_typer(gait_app, name="gait")
-Controller = Annotated[str | None, typer.Option(help="ozc, nmpc or none")]
+Controller = Annotated[str | None, typer.Option(help=_controllers_help("gait"))]
 Model = Annotated[str | None, typer.Option(help="rimless-torso or rimless")]
 Workers = Annotated[int, typer.Option(help="worker processes")]
 

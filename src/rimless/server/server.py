@@ -41,7 +41,6 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -160,10 +159,9 @@ def load_token(path: str | Path) -> str:
 
 
 def _version() -> str:
-    try:
-        return metadata.version("rimless")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    from rimless import __version__
+
+    return __version__
 
 
 def available_controllers() -> list[str]:

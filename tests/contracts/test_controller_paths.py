@@ -337,19 +337,19 @@ def test_return_map_steps_as_the_walk(name):
         ctrl = make_controller(acfg, build_model(acfg.model, acfg.robot, acfg.ground))
         sim = acfg.sim.__class__(**{**acfg.sim.__dict__, "steps": 3})
         walk = run(rmap.system, ctrl, x0=acfg.initial_state(), sim=sim)
-        if walk.status != "ok" or len(walk.impacts) < 3:
-            pytest.skip(f"{name}: the analysed walk ends {walk.status} before three steps")
+        assert walk.status == "ok" and len(walk.impacts) == 3, walk.status
         z3 = np.concatenate([walk.impacts[2].x_plus, ctrl.native_spec().memory])
-        images[probed] = res = rmap.evaluate(z2, jacobian=False)
+        # from the time of the walk's second touchdown: the walk's own clocks, to the bit
+        images[probed] = res = rmap.evaluate(z2, jacobian=False, t0=walk.impacts[1].t)
         assert res.status == "ok"
-        # the return map has its own event loop (not yet the simulator's), so it agrees with
-        # the walk to a tolerance, not to the bit.  Measured: 8e-15 (state) and 3e-12 (NMPC
-        # memory, relative) for nmpc; 1.9e-9 and 2.2e-8 for nmpc-hybrid, whose impact
-        # correction amplifies the difference in the located touchdown (the same with
-        # compiled functions)
-        n_x = rmap.n_x
-        np.testing.assert_allclose(res.z[:n_x], z3[:n_x], rtol=1e-8, atol=1e-12)
-        np.testing.assert_allclose(res.z[n_x:], z3[n_x:], rtol=1e-7, atol=1e-12)
+        assert np.array_equal(res.z, z3), np.max(np.abs(res.z - z3))
+        assert res.period == walk.impacts[2].t - walk.impacts[1].t
+        # from t = 0 (the map's default) the interval lengths round differently: equal to
+        # rounding, amplified in nmpc-hybrid once the touchdown is inside its horizon
+        # (measured: 2e-9 in the state, 2e-8 in dU; nmpc 8e-15 and 3e-12)
+        at0 = rmap.evaluate(z2, jacobian=False)
+        np.testing.assert_allclose(at0.z[:rmap.n_x], z3[:rmap.n_x], rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(at0.z[rmap.n_x:], z3[rmap.n_x:], rtol=1e-7, atol=1e-12)
     assert not np.array_equal(images[False].z, images[True].z)
 
 

@@ -156,9 +156,15 @@ class ReturnMap:
     def __call__(self, z: np.ndarray) -> np.ndarray:
         return self.evaluate(z, jacobian=False).z
 
-    def evaluate(self, z: np.ndarray, *, jacobian: bool = True) -> MapResult:
+    def evaluate(self, z: np.ndarray, *, jacobian: bool = True, t0: float = 0.0) -> MapResult:
         """One step from z = [x+, mem]; with ``jacobian`` also dP/dz (automatic differentiation
-        through the samples, the flow, the touchdown and the impact map)."""
+        through the samples, the flow, the touchdown and the impact map).
+
+        ``t0``: the time of the touchdown the step starts from [s].  The closed loop is time
+        invariant, so the map does not depend on it but for rounding: the sample and
+        disturbance clocks restart at ``t0`` as a walk's do (``sim.sample_clock = "impact"``),
+        so the step from the state after a walk's k-th touchdown at ``t0`` is that walk's next
+        step to the bit (from 0 it differs by rounding in the interval lengths)."""
         n_x, n_u, n_mem, n_z = self.n_x, self.n_u, self.n_mem, self.n_z
         x0, mem = self.split(z)
         xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
@@ -170,14 +176,15 @@ class ReturnMap:
         J_du = np.zeros((n_u, n_z))
         J_mem = np.zeros((n_mem, n_z))
         J_mem[:, n_x:] = np.eye(n_mem)
-        clock, redraw = SampleClock(0.0, self.period), SampleClock(0.0, self.dt_d)
-        t, first = 0.0, True
+        t0 = float(t0)
+        clock, redraw = SampleClock(t0, self.period), SampleClock(t0, self.dt_d)
+        t, first = t0, True
         g_now = float(self.system.guard(xs[:n_x]))
-        t_stop = MAX_STEP_TIME
+        t_stop = t0 + MAX_STEP_TIME
         one = np.ones(1)
 
         def ended(stop: Stop) -> MapResult:
-            return MapResult(stop.status, stop.reason, np.full(n_z, np.nan), None, t, xs[-1],
+            return MapResult(stop.status, stop.reason, np.full(n_z, np.nan), None, t - t0, xs[-1],
                              math.nan, xs[:n_x].copy())
 
         while True:
@@ -238,7 +245,7 @@ class ReturnMap:
                     J_end = dz[:n_x] + dh[:n_x] @ ds
                     J = np.vstack([R.reshape(n_x, n_x, order="F") @ J_end, J_mem])
                 z_next = np.concatenate([x_plus.reshape(n_x), mem])
-                return MapResult(Status.OK, "", z_next, J, t + s_ev, float(xs_ev[-1]),
+                return MapResult(Status.OK, "", z_next, J, t + s_ev - t0, float(xs_ev[-1]),
                                  float(shift.reshape(-1)[0]), x_minus)
             if jacobian:
                 Jst = self._step_jacobian(xs, du, w, h)

@@ -66,6 +66,14 @@ def reference(name: str, probed: bool = False, seed: int | None = None) -> Traje
     return simulate(config_of(name, probed, seed))
 
 
+@functools.cache
+def reference_3d(name: str, probed: bool = False) -> dict:
+    """The summary of a case's MuJoCo walk (:func:`rimless.sim3d.run_walk3d`)."""
+    from rimless.sim3d import run_walk3d
+
+    return run_walk3d(config_3d(name, probed)).summary()
+
+
 _ARRAYS = ("t", "x", "u", "w", "work", "hub", "foot", "sample_t", "residual")
 
 

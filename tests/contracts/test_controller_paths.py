@@ -21,11 +21,13 @@ import numpy as np
 import pytest
 
 from conftest import (
+    BASE_3D,
     cases,
     config_3d,
     config_of,
     probe_of,
     reference,
+    reference_3d,
     refusals,
     summary_of,
     walk_hash,
@@ -302,18 +304,41 @@ def test_exported_c_computes_the_python_controller(name, out_dir):
 def test_walk3d_env_with_the_controller_as_policy_walks_as_walk3d(name):
     from rimless.envs.policies import controller_policy
     from rimless.envs.walk3d import Walk3DEnv
-    from rimless.sim3d import run_walk3d
 
     refs = {}
     for probed in (False, True):
         cfg = config_3d(name, probed)
-        ref = refs[probed] = run_walk3d(cfg).summary()
+        ref = refs[probed] = reference_3d(name, probed)
         info = CONTROLLERS[name]
         env = Walk3DEnv(config=cfg, control_period=info.control_period(cfg),
                         action_mode="ramp" if info.input_ramps(cfg) else "hold")
         walk = _episode(env, controller_policy(env), 0)
         assert {k: walk[k] for k in _ENV_KEYS} == {k: ref[k] for k in _ENV_KEYS}, probed
     _probe_changes(refs[False], refs[True])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", cases("walk3d"))
+def test_3d_sweep_rows_equal_their_single_walks(name, out_dir):
+    """The sweep engine's "3d" simulator: each row is its walk3d, the probe changes it."""
+    from rimless.experiments import expand, parse_spec, read_runs, run_sweep
+
+    field, value = probe_of(name)
+    section, key = field.split(".")
+    base = config_3d(name)
+    values = [getattr(getattr(base, section), key), value]
+    spec = parse_spec({"name": "contract3d", "simulator": "3d",
+                       "base": {"preset": "paper-3d", "controller": name, **BASE_3D},
+                       "grid": {field: [list(v) if isinstance(v, tuple) else v
+                                        for v in values]}})
+    run_sweep(expand(spec), out_dir, progress=False, workers=1)
+    rows = {_hashable(r[field]) != _hashable(values[0]): r for r in read_runs(out_dir)}
+    assert len(rows) == 2
+    for probed, row in rows.items():
+        ref = reference_3d(name, probed)
+        for k in _ENV_KEYS:
+            assert row[k] == ref[k], (name, probed, k)
+    _probe_changes(rows[False], rows[True])
 
 
 # ------------------------------------------------------------------------------ gait

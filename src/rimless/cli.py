@@ -152,10 +152,10 @@ def walk(
         return
     emit(traj.summary(), json_)
     if plot is not None:
-        from rimless.control import controller_info
+        from rimless.metrics import controller_target
         from rimless.viz import plot_walk
 
-        plot_walk(traj, plot, theta2d=controller_info(cfg.controller).target(cfg),
+        plot_walk(traj, plot, theta2d=controller_target(cfg.to_dict()),
                   title=f"{cfg.controller}, {traj.steps} steps")
     if animate is not None:
         from rimless.viz import animate_walk
@@ -213,10 +213,10 @@ def walk3d(
         return
     emit(traj.summary(), json_)
     if plot is not None:
-        from rimless.control import controller_info
+        from rimless.metrics import controller_target
         from rimless.viz import plot_walk
 
-        plot_walk(traj, plot, theta2d=controller_info(cfg.controller).target(cfg),
+        plot_walk(traj, plot, theta2d=controller_target(cfg.to_dict()),
                   title=f"3D {cfg.controller}, terrain {cfg.mujoco.terrain}, {traj.status}")
     if save is not None:
         traj.save(save)

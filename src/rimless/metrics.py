@@ -36,8 +36,9 @@ def specific_resistance(mean_power: float, total_mass: float, g: float, speed: f
 
 
 def controller_target(params: dict) -> float | None:
-    """The torso target of the run's controller (its declaration, from the run's parameters:
-    ``theta2d`` of the section it reads; None for a controller without one)."""
+    """The torso target theta2d [rad] of a run's controller, from the run's parameters
+    (``Config.to_dict()``, a trajectory's ``metadata["params"]``): the ``theta2d`` of the first
+    section its declaration reads; None for a controller without one."""
     info = CONTROLLERS.get(params.get("controller"))
     if info is None or not info.sections:
         return None

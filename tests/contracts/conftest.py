@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,8 +124,3 @@ def cluster():
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as lc:
         yield lc.scheduler_address
-
-
-@pytest.fixture
-def out_dir(tmp_path) -> Path:
-    return tmp_path

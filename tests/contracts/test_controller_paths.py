@@ -12,6 +12,7 @@ come from the registry: a newly registered controller joins every path it declar
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import (
+    BASE,
     BASE_3D,
     cases,
     config_3d,
@@ -98,7 +100,7 @@ def test_walk_help_and_the_sweep_list_every_controller():
 def test_python_walk_reads_the_probed_setting(name):
     a, b = reference(name), reference(name, probed=True)
     _probe_changes(summary_of(a), summary_of(b))
-    assert walk_hash(a) == walk_hash(reference(name)) and a is reference(name)
+    assert walk_hash(a) != walk_hash(b)
     # the same settings walked again give the same walk (no state kept between walks)
     from rimless.sim import simulate
 
@@ -134,7 +136,8 @@ def _sweep_rows(name, out, **engine):
     section, key = field.split(".")
     values = [getattr(getattr(base, section), key), value]
     spec = parse_spec({"name": "contract", "seeds": [base.sim.seed, base.sim.seed + 1],
-                       "base": {"preset": "paper-2d", "controller": name, **_base_settings()},
+                       "base": {"preset": "paper-2d", "controller": name,
+                                **{k: v for k, v in BASE.items() if k != "sim.seed"}},
                        "grid": {field: [list(v) if isinstance(v, tuple) else v
                                         for v in values]}})
     run_sweep(expand(spec), out, progress=False, **engine)
@@ -146,12 +149,6 @@ def _hashable(v):
     if isinstance(v, str) and v.startswith("["):
         v = json.loads(v)
     return tuple(v) if isinstance(v, list | tuple) else v
-
-
-def _base_settings():
-    from conftest import BASE
-
-    return {k: v for k, v in BASE.items() if k != "sim.seed"}
 
 
 def _check_rows(name, rows, field):
@@ -171,15 +168,15 @@ def _check_rows(name, rows, field):
 
 
 @pytest.mark.parametrize("name", cases("python"))
-def test_serial_sweep_rows_equal_their_single_walks(name, out_dir):
-    rows, field = _sweep_rows(name, out_dir, workers=1)
+def test_serial_sweep_rows_equal_their_single_walks(name, tmp_path):
+    rows, field = _sweep_rows(name, tmp_path, workers=1)
     _check_rows(name, rows, field)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", cases("python"))
-def test_cluster_sweep_rows_equal_their_single_walks(name, out_dir, cluster):
-    rows, field = _sweep_rows(name, out_dir, scheduler=cluster, batch_size=1)
+def test_cluster_sweep_rows_equal_their_single_walks(name, tmp_path, cluster):
+    rows, field = _sweep_rows(name, tmp_path, scheduler=cluster, batch_size=1)
     _check_rows(name, rows, field)
 
 
@@ -279,13 +276,13 @@ def _exported_inputs(cfg, out):
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")
 @pytest.mark.parametrize("name", cases("export-c"))
-def test_exported_c_computes_the_python_controller(name, out_dir):
+def test_exported_c_computes_the_python_controller(name, tmp_path):
     from rimless.model import build_model
 
     got = {}
     for probed in (False, True):
         cfg = config_of(name, probed)
-        states, printed = _exported_inputs(cfg, out_dir / f"p{int(probed)}")
+        states, printed = _exported_inputs(cfg, tmp_path / f"p{int(probed)}")
         ctrl = make_controller(cfg, build_model(cfg.model, cfg.robot, cfg.ground))
         ctrl.reset(states[0, 0], states[0, 1:].copy())
         want = np.array([[a.u[0], a.du[0]] for a in
@@ -319,7 +316,7 @@ def test_walk3d_env_with_the_controller_as_policy_walks_as_walk3d(name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", cases("walk3d"))
-def test_3d_sweep_rows_equal_their_single_walks(name, out_dir):
+def test_3d_sweep_rows_equal_their_single_walks(name, tmp_path):
     """The sweep engine's "3d" simulator: each row is its walk3d, the probe changes it."""
     from rimless.experiments import expand, parse_spec, read_runs, run_sweep
 
@@ -331,8 +328,8 @@ def test_3d_sweep_rows_equal_their_single_walks(name, out_dir):
                        "base": {"preset": "paper-3d", "controller": name, **BASE_3D},
                        "grid": {field: [list(v) if isinstance(v, tuple) else v
                                         for v in values]}})
-    run_sweep(expand(spec), out_dir, progress=False, workers=1)
-    rows = {_hashable(r[field]) != _hashable(values[0]): r for r in read_runs(out_dir)}
+    run_sweep(expand(spec), tmp_path, progress=False, workers=1)
+    rows = {_hashable(r[field]) != _hashable(values[0]): r for r in read_runs(tmp_path)}
     assert len(rows) == 2
     for probed, row in rows.items():
         ref = reference_3d(name, probed)
@@ -360,8 +357,8 @@ def test_return_map_steps_as_the_walk(name):
         z2 = rmap.settled_state(steps=2)
         acfg = analysis_config(cfg)
         ctrl = make_controller(acfg, build_model(acfg.model, acfg.robot, acfg.ground))
-        sim = acfg.sim.__class__(**{**acfg.sim.__dict__, "steps": 3})
-        walk = run(rmap.system, ctrl, x0=acfg.initial_state(), sim=sim)
+        walk = run(rmap.system, ctrl, x0=acfg.initial_state(),
+                   sim=dataclasses.replace(acfg.sim, steps=3))
         assert walk.status == "ok" and len(walk.impacts) == 3, walk.status
         z3 = np.concatenate([walk.impacts[2].x_plus, ctrl.native_spec().memory])
         # from the time of the walk's second touchdown: the walk's own clocks, to the bit

@@ -154,9 +154,8 @@ class ControllerInfo:
     code-shaping fields (:meth:`code_sections`), never on the name alone.  ``paths``: the
     entries of :data:`PATHS` it supports.  ``period``: its control period [s] from a config
     (default: the ``dt`` of its first section).  ``ramps``: whether its plant input ramps
-    within a period (du != 0, paper notes 10) for a config (default never).  ``target``: the
-    torso angle it regulates to [rad] (metrics' tracking error; default the ``theta2d`` of
-    its first section, None without one).
+    within a period (du != 0, paper notes 10) for a config (default never).  Its torso target
+    is the ``theta2d`` of its first section (:func:`rimless.metrics.controller_target`).
     """
 
     name: str
@@ -176,12 +175,6 @@ class ControllerInfo:
     def input_ramps(self, config: Config) -> bool:
         """True when the plant input ramps within a period under ``config``."""
         return bool(self.ramps(config)) if self.ramps is not None else False
-
-    def target(self, config: Config) -> float | None:
-        """The torso target theta2d [rad] under ``config`` (None: the controller has none)."""
-        if not self.sections:
-            return None
-        return getattr(getattr(config, self.sections[0]), "theta2d", None)
 
     def settings_key(self, config: Config) -> tuple:
         """Hashable: the name and every value of the sections it reads (a built controller is

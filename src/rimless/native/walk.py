@@ -24,7 +24,6 @@ controller's sample (``clock_gettime``), so it is the cost of the update inside 
 from __future__ import annotations
 
 import ctypes
-import dataclasses
 import math
 import os
 import threading
@@ -40,7 +39,7 @@ import numpy as np
 from rimless.codegen import compile_library, cpu_flags, find_compiler
 from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
-from rimless.metrics import specific_resistance
+from rimless.metrics import controller_target, specific_resistance
 from rimless.model import build_model
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
@@ -530,11 +529,11 @@ def _outcome(rc: int, bufs: _Buffers, limit: float) -> tuple[Status, str, str]:
 def _metric_context(config: Config) -> tuple[float, float, Any]:
     """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
     trajectory's metadata."""
-    robot = dataclasses.asdict(config.robot)
+    params = config.to_dict()
+    robot = params["robot"]
     total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
     g = float(robot.get("g", 9.8))
-    theta2d = controller_info(config.controller).target(config)
-    return total_mass, g, theta2d
+    return total_mass, g, controller_target(params)
 
 
 def _num(v: Any) -> float | None:

@@ -105,7 +105,7 @@ def test_seeded_resets_are_reproducible_and_draw_the_walk_sequence():
             out.append(obs)
             if term or trunc:
                 break
-        return np.array(out), env._dist.copy()
+        return np.array(out), env.disturbance.copy()
 
     a, da = rollout(11)
     b, db = rollout(11)

@@ -69,6 +69,25 @@ CONVERGED = TerminalRule(Status.OK, "reached the fixed point")
 OUT_OF_TIME = TerminalRule(Status.TIME_LIMIT, "sim.max_duration reached before sim.steps impacts")
 
 
+class LoopTolerances(NamedTuple):
+    """The tolerances of the hybrid loop (:class:`rimless.sim.hybrid_loop.HybridLoop` and its C
+    twin ``rimless/native/loop.c``): the one place they are written."""
+
+    #: a time within this of a sample's (or the end's) time is that time [s]
+    time: float = 1e-12
+    #: |guard| at Brent's root above this: the bracket's end is the better root
+    guard: float = 1e-10
+    #: Brent's method (scipy's ``brentq``): absolute and relative tolerance on the crossing
+    #: time [s], and the iteration limit
+    brent_xtol: float = 1e-15
+    brent_rtol: float = 4 * 2.220446049250313e-16  # 4 machine epsilons, scipy's floor
+    brent_maxiter: int = 200
+
+
+#: The hybrid loop's tolerances (:class:`LoopTolerances`).
+LOOP = LoopTolerances()
+
+
 @dataclass(frozen=True)
 class Stop:
     """Why the loop stopped: a status, one reason, and optional details (numbers)."""
@@ -90,14 +109,18 @@ def torso_beyond_horizontal(theta2: float) -> bool:
 def time_stop(t: float, t_stop: float, has_duration: bool) -> Stop | None:
     """The stop rule on time: ``ok`` at the end of a fixed duration, ``time_limit`` when a walk
     of ``sim.steps`` impacts reaches ``sim.max_duration`` first."""
-    if t >= t_stop - 1e-12:
+    if t >= t_stop - LOOP.time:
         return Stop.of(COMPLETED if has_duration else OUT_OF_TIME)
     return None
 
 
 def c_defines() -> dict[str, int | str]:
-    """The status codes and the walker's rule table as C macros (for the native walk)."""
+    """The status codes, the walker's rule table and the loop's tolerances as C macros (for
+    the native loop)."""
     out: dict[str, int | str] = {f"NW_{s.name}": s.code for s in Status}
+    for name, value in LOOP._asdict().items():
+        out[f"NW_{name.upper()}_TOL" if name in ("time", "guard") else f"NW_{name.upper()}"] = \
+            repr(value)
     out["NW_N_RULES"] = len(WALKER_RULES)
     out["NW_RULE_STATUS_TABLE"] = "{" + ", ".join(str(r.status.code) for r in WALKER_RULES) + "}"
     for i, _ in enumerate(DIVERGENCE_REASONS):
@@ -105,5 +128,5 @@ def c_defines() -> dict[str, int | str]:
     return out
 
 
-__all__ = ["CONVERGED", "DIVERGENCE_REASONS", "WALKER_RULES", "Status", "Stop", "TerminalRule",
-           "c_defines", "time_stop", "torso_beyond_horizontal"]
+__all__ = ["CONVERGED", "DIVERGENCE_REASONS", "LOOP", "WALKER_RULES", "LoopTolerances",
+           "Status", "Stop", "TerminalRule", "c_defines", "time_stop", "torso_beyond_horizontal"]

@@ -2,7 +2,8 @@
 
 Every sub-environment is a :class:`~rimless.envs.walk2d.Walk2DEnv` (same options, spaces,
 reward and episode ends); one :meth:`~Walk2DVectorEnv.step` advances all of them by one control
-period in one call of ``vec2d.c``, which is ``Walk2DEnv.step`` in C with the same floating-point
+period in one call of ``vec2d.c``, which is ``Walk2DEnv.step`` in C on the one C hybrid loop
+(``rimless/native/loop.c``, the twin of the loop ``Walk2DEnv`` runs) with the same floating-point
 operations on the same generated functions (the simulator's RK4 interval, guard, terminal
 checks and impact map, compiled by :func:`rimless.codegen.compile_library` with the native
 walk's flags), so walk ``i`` equals the single environment's walk of the same seed and actions
@@ -35,13 +36,11 @@ from rimless.envs.walk2d import Walk2DEnv, walk_summary
 from rimless.native.walk import native_flags
 from rimless.params import ParameterError
 from rimless.sim.disturbance import disturbance_sequence
-from rimless.sim.simulator import GUARD_TOL
 from rimless.status import OUT_OF_TIME, WALKER_RULES, Status
 from rimless.status import c_defines as status_defines
 
 __all__ = ["Walk2DVectorEnv"]
 
-ND_FIXED, NI = 9, 8  # vec2d.c: VE_S_XS and VE_NI
 _ERRORS = {-4: "NaN guard in Brent's method", -5: "Brent's method did not converge",
            -6: "f(a) and f(b) must have different signs", -7: "out of memory",
            -8: "non-finite action or failed evaluation"}
@@ -49,6 +48,11 @@ _ERRORS = {-4: "NaN guard in Brent's method", -5: "Brent's method did not conver
 #: as many (a seeded sequence's first rows do not depend on its length)
 _FIRST_DRAW = 512
 _LIBS: dict[tuple, Any] = {}
+#: The offsets of a walk's state that Python reads, in the order rl_vec_layout writes them: the
+#: sizes of the double and integer state, then time, hub, hub at the reset, work (doubles) and
+#: disturbance row, touchdowns, environment steps, status, rule (integers).
+_LAYOUT = ("nd", "ni", "t", "hub", "hub0", "work", "row", "steps", "env_steps", "status",
+           "rule")
 _LOCK = threading.Lock()
 
 
@@ -71,20 +75,24 @@ def _library(env: Walk2DEnv) -> Any:
     q, dq = x[:n_q], x[n_q:]
     dqa_plus, impulse = model.impact_map(q, dq)
     q_new = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, n_q)))
-    impact = ca.Function("ve_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,
+    impact = ca.Function("nw_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,
                                             model.front_foot(q)],
                          ["x"], ["x_plus", "impulse", "foot_shift"])
-    fns = [_renamed(p.stepper.fn, "ve_step"), _renamed(system.guard, "ve_guard"),
-           _renamed(system.checks, "ve_checks"), impact]
-    defines = {"VE_NX": n_x, "VE_NU": system.n_u, "VE_NW": system.n_w,
-               "VE_GUARD_TOL": repr(GUARD_TOL), **status_defines()}
+    fns = [_renamed(p.stepper.fn, "nw_step"), _renamed(system.guard, "nw_guard"),
+           _renamed(system.checks, "nw_checks"), impact]
+    defines = {"NW_NX": n_x, "NW_NU": system.n_u, "NW_NW": system.n_w, **status_defines()}
     head = "".join(f"#define {k} {v}\n" for k, v in defines.items())
-    source = (resources.files("rimless.native").joinpath("brentq.c").read_text()
+    native = resources.files("rimless.native")
+    source = (native.joinpath("brentq.c").read_text() + native.joinpath("loop.c").read_text()
               + resources.files("rimless.envs").joinpath("vec2d.c").read_text())
     lib = compile_library(fns, extra_source="\n" + head + source, extra_flags=native_flags())
-    for name in ("rl_vec_reset", "rl_vec_step"):
+    for name in ("rl_vec_reset", "rl_vec_step", "rl_vec_layout"):
         getattr(lib, name).restype = ctypes.c_int
         getattr(lib, name).argtypes = None
+    out = np.zeros(len(_LAYOUT), np.int64)
+    if lib.rl_vec_layout(_ptr(out)) != len(_LAYOUT):
+        raise RuntimeError("vec2d.c: its state layout does not match rimless.envs.vec2d")
+    lib.layout = dict(zip(_LAYOUT, out.tolist(), strict=True))
     with _LOCK:
         _LIBS.setdefault(key, (p, lib))  # the plant kept alive with its library's key
         return _LIBS[key][1]
@@ -125,28 +133,28 @@ class Walk2DVectorEnv(VectorEnv):
         self.action_space = batch_space(env.action_space, n)
         self.render_mode = None
         self._lib = _library(env)
+        self._at = at = self._lib.layout
         sys = env.system
         self._n_x, self._n_w = sys.n_x, sys.n_w
-        self._i_work = ND_FIXED + sys.n_x + sys.n_u  # E, the last entry of [x, u, E]
-        self._nd = ND_FIXED + (sys.n_x + sys.n_u + 1) + sys.n_u + sys.n_w
+        self._nd = at["nd"]
         self._n_obs = env.observation_space.shape[0]
         self._n_act = env.action_space.shape[0]
         L = np.inf if env.torque_limit is None else env.torque_limit
         # t_stop = t0 + span, every walk starting at t0 = 0 (Walk2DEnv.reset)
         self._cfg_d = np.concatenate([[env.period, env._dt_d, 0.0 + env._span, L,
                                        env.energy_weight, env._mg, env.reward_scale,
-                                       env.fall_penalty, 1e-15, 4 * np.finfo(float).eps],
+                                       env.fall_penalty],
                                       env._offs])  # rough ground: the terrain offsets
         self._cfg_i = np.array([-1 if env._steps_limit is None else env._steps_limit,
                                 int(env._has_duration), int(env._resync), int(env._exact),
-                                int(env.action_mode == "ramp"), env._n_dist, 200,
+                                int(env.action_mode == "ramp"), env._n_dist,
                                 int(env.observe_impact), int(env.observe_time),
                                 -1 if env.max_episode_steps is None else env.max_episode_steps,
                                 len(env._offs)],
                                np.int64)
         self._n_rows = env._n_dist
         self._st = np.zeros((n, self._nd))
-        self._si = np.zeros((n, NI), np.int64)
+        self._si = np.zeros((n, at["ni"]), np.int64)
         self._dist = np.zeros((n, self._n_rows, self._n_w))
         self._obs = np.zeros((n, self._n_obs))
         self._rew = np.zeros(n)
@@ -233,7 +241,7 @@ class Walk2DVectorEnv(VectorEnv):
             for i in np.flatnonzero(again):
                 self._prepare(i, None, None)
             self._reset_masked(again)
-        short = self._si[:, 2] + self._margin > self._avail
+        short = self._si[:, self._at["row"]] + self._margin > self._avail
         if short.any():
             for i in np.flatnonzero(short & ~again):
                 self._draw(i, min(self._n_rows, 2 * int(self._avail[i])))
@@ -262,8 +270,8 @@ class Walk2DVectorEnv(VectorEnv):
 
     # ------------------------------------------------------------------------------------
     def _infos(self, ended: np.ndarray) -> dict[str, Any]:
-        st, si = self._st, self._si
-        infos: dict[str, Any] = {"t": st[:, 0].copy(), "steps": si[:, 3].copy()}
+        st, si, at = self._st, self._si, self._at
+        infos: dict[str, Any] = {"t": st[:, at["t"]].copy(), "steps": si[:, at["steps"]].copy()}
         if ended.any():
             rows = [self.summary(i) if e else None for i, e in enumerate(ended)]
             keys = ("speed_mps", "specific_resistance", "duration_s", "mean_power_w", "steps")
@@ -275,17 +283,18 @@ class Walk2DVectorEnv(VectorEnv):
 
     def summary(self, i: int) -> dict[str, Any]:
         """Walk ``i``'s summary now (:func:`~rimless.envs.walk2d.walk_summary`)."""
-        s, q = self._st[i], self._si[i]
-        code, rule = int(q[6]), int(q[7])
+        s, q, at = self._st[i], self._si[i], self._at
+        code, rule = int(q[at["status"]]), int(q[at["rule"]])
         status = None if code < 0 else Status.from_code(code)
         reason = ""
         if status is not None and rule >= 0:
             reason = WALKER_RULES[rule].reason
         elif status == Status.TIME_LIMIT:
             reason = OUT_OF_TIME.reason
-        return walk_summary(t=float(s[0]), t0=0.0, hub_x=float(s[7]), hub0=float(s[8]),
-                            work=float(s[self._i_work]), steps=int(q[3]),
-                            status=status, reason=reason, env_steps=int(q[4]),
+        return walk_summary(t=float(s[at["t"]]), t0=0.0, hub_x=float(s[at["hub"]]),
+                            hub0=float(s[at["hub0"]]), work=float(s[at["work"]]),
+                            steps=int(q[at["steps"]]), status=status, reason=reason,
+                            env_steps=int(q[at["env_steps"]]),
                             total_mass=self.env.plant.total_mass, g=self.env.plant.g)
 
     def close_extras(self, **kwargs: Any) -> None:

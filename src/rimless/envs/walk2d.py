@@ -60,22 +60,21 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from scipy.optimize import brentq
 
 from rimless.envs._plant import control_period as _control_period
 from rimless.envs._plant import plant
 from rimless.metrics import specific_resistance
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim.disturbance import disturbance_sequence
+from rimless.sim.hybrid_loop import HybridLoop
 from rimless.sim.loop import SampleClock
-from rimless.sim.simulator import GUARD_TOL, disturbance_rows, terrain_offsets
-from rimless.status import COMPLETED, NOT_FINITE, OUT_OF_TIME, WALKER_RULES, Status, Stop
+from rimless.sim.simulator import disturbance_rows, terrain_offsets
+from rimless.status import Status, Stop
 
 __all__ = ["REWARDS", "Walk2DEnv", "env_config", "walk_summary"]
 
 REWARDS = ("progress_energy", "progress")
 ACTION_MODES = ("hold", "ramp")
-_BRENT_RTOL = 4 * np.finfo(float).eps
 #: Disturbance rows drawn at a reset (20 s at 5 ms); a longer walk draws the whole sequence.
 _FIRST_DRAW = 4096
 
@@ -242,34 +241,16 @@ class Walk2DEnv(gym.Env):
         self._mg = p.total_mass * p.g
         #: guard offsets of rough ground (empty: flat); touchdown k reads (k - 1) mod n
         self._offs = terrain_offsets(cfg.ground, sim.steps)
-        self._c = 0.0
 
         self.observation_space, self.action_space = walker_spaces(
             self.observe_impact, self.observe_time, self.torque_limit, _period, action_mode)
 
-        # buffers of the compiled RK4 interval: one binding for the cuts, one for brentq
-        n_x, n_u = self.system.n_x, self.system.n_u
-        self._n_x = n_x
-        self._xs = np.zeros(n_x + n_u + 1)
-        self._du = np.zeros(n_u)
-        self._w = np.zeros(self.system.n_w)
-        self._h = np.zeros(1)
-        self._xs_next = np.zeros_like(self._xs)
-        self._g = np.zeros(1)
-        self._hb = np.zeros(1)
-        self._xs_b = np.zeros_like(self._xs)
-        self._g_b = np.zeros(1)
-        stepper = p.stepper.clone()  # own work arrays: environments may share the plant
-        self._stepper = stepper
-        self._run = stepper.bind([self._xs, self._du, self._w, self._h], [self._xs_next, self._g])
-        self._run_b = stepper.bind([self._xs, self._du, self._w, self._hb],
-                                   [self._xs_b, self._g_b])
-        checks = p.checks.clone()
-        self._checks = checks
-        self._cx = np.zeros(n_x)
-        self._rule = np.zeros(1)
-        self._hub = np.zeros(2)
-        self._run_checks = checks.bind([self._cx], [self._rule, self._hub])
+        # the one hybrid loop (cuts, touchdowns, clocks), on the plant's RK4 interval
+        self._n_x = self.system.n_x
+        self._loop = HybridLoop(self.system, p.stepper, dt_d=self._dt_d,
+                                clock=SampleClock(0.0, _period), exact=self._exact,
+                                resync=self._resync)
+        self._xs = self._loop.xs
         self._ready = False
 
     # ------------------------------------------------------------------------------------
@@ -291,22 +272,16 @@ class Walk2DEnv(gym.Env):
         if x0.shape != (self._n_x,):
             raise ParameterError(f"options.x0: expected {self._n_x} values, got {x0.shape}")
         self.disturbance_seed = dseed
-        self._dist = self._draw(min(self._n_dist, _FIRST_DRAW))
-        self._xs[:] = 0.0
-        self._xs[:self._n_x] = x0
-        self._du[:] = 0.0
-        self._w[:] = 0.0
-        self.t0 = self.t = 0.0
-        self._t_stop = self.t0 + self._span
-        self._ctrl = SampleClock(self.t0, self.period)
-        self._redraw = SampleClock(self.t0, self._dt_d)
-        self._row = 0
-        self._foot = np.zeros(2)
+        self.t0 = 0.0
+        self._loop.start(x0, t0=self.t0, t_stop=self.t0 + self._span,
+                         has_duration=self._has_duration, steps_limit=self._steps_limit,
+                         disturbance=self._draw(min(self._n_dist, _FIRST_DRAW)),
+                         n_dist=self._n_dist, extend=lambda: self._draw(self._n_dist),
+                         terrain=self._offs)
         self.steps = 0  # touchdowns
         self.n_steps = 0  # environment steps
         self._impact_flag = False
         self._t_impact = self.t0
-        self._g_now = float(self.system.guard(self._xs[:self._n_x]))
         self._stop: Stop | None = None
         self._hub_x = self._arrive()
         self.hub0 = self._hub_x
@@ -328,32 +303,23 @@ class Walk2DEnv(gym.Env):
             extra.append(self.t - self._t_impact)
         return np.concatenate([x, extra])
 
+    @property
+    def t(self) -> float:
+        """The time now [s]."""
+        return self._loop.t
+
     def _arrive(self) -> float:
         """The top of the simulator's loop at a new time: the disturbance redraw, then the
         terminal rules and the time rule (which do not depend on the input a sample sets).
         Returns the hub's x [m]; sets ``_stop`` when the walk ends here."""
-        t = self.t
-        if self._redraw.due(t):
-            k = min(self._row, self._n_dist - 1)
-            if k >= len(self._dist):  # a walk longer than the first draw
-                self._dist = self._draw(self._n_dist)
-            self._w[:] = self._dist[k]
-            self._row += 1
-            self._redraw.advance()
-        x = self._xs[:self._n_x]
-        hub_x = self._checks_at(x)
-        if not np.all(np.isfinite(x)):
-            self._stop = Stop.of(NOT_FINITE)
-        elif self._rule[0] >= 0:
-            self._stop = Stop.of(WALKER_RULES[int(self._rule[0])])
-        elif t >= self._t_stop - 1e-12:
-            self._stop = Stop.of(COMPLETED if self._has_duration else OUT_OF_TIME)
-        return hub_x
+        loop = self._loop
+        loop.redraw()
+        self._stop = loop.check()
+        return self._hub()
 
-    def _checks_at(self, x: np.ndarray) -> float:
-        self._cx[:] = x
-        self._run_checks()
-        return float(self._foot[0] + self._hub[0])
+    def _hub(self) -> float:
+        loop = self._loop
+        return float(self.system.base_position(loop.xs[:self._n_x], loop.foot)[0])
 
     def _action(self, action: Any) -> tuple[float, float]:
         a = np.asarray(action, dtype=float).reshape(-1)
@@ -377,15 +343,12 @@ class Walk2DEnv(gym.Env):
         if not self._ready:
             raise RuntimeError("Walk2DEnv.step: call reset() first (or after the episode end)")
         u, du = self._action(action)
-        n_x = self._n_x
         xs = self._xs
         hub_before, work_before = self._hub_x, float(xs[-1])
         impacts = 0
         if self._stop is None:
             # the control sample (ControlSampler.sample): u from the sample on, ramping by du
-            xs[n_x] = u
-            self._du[0] = du
-            self._ctrl.advance()
+            self._loop.hold(u, du)
             self._impact_flag = False
             impacts = self._advance()
         self.n_steps += 1
@@ -401,66 +364,22 @@ class Walk2DEnv(gym.Env):
     def _advance(self) -> int:
         """Integrate from the sample to the next sample (or the end of the walk), as
         :func:`rimless.sim.simulator.run` does.  Returns the number of touchdowns."""
-        system, n_x = self.system, self._n_x
-        xs, xs_next, h_buf = self._xs, self._xs_next, self._h
+        loop = self._loop
         impacts = 0
         while True:
-            t = self.t
-            t_next = min(self._ctrl.next_time, self._redraw.next_time, self._t_stop)
-            h = t_next - t
-            h_buf[0] = h
-            self._run()
-            g_next = float(self._g[0])
-            g_now = self._g_now
-            n_off = len(self._offs)
-            c = self._c = float(self._offs[self.steps % n_off]) if n_off else 0.0
-            fired = False
-            if g_now - c > 0.0 and g_next - c <= 0.0 and self._exact:
-                s_ev = brentq(self._guard_at, 0.0, h, xtol=1e-15, rtol=_BRENT_RTOL,
-                               maxiter=200)
-                self._hb[0] = s_ev
-                self._run_b()
-                if abs(self._g_b[0] - c) > GUARD_TOL:  # the bracket end is the better root
-                    s_ev = h
-                    xs[:] = xs_next
-                else:
-                    xs[:] = self._xs_b
-                self.t = t + s_ev
-                fired = True
-            elif g_next - c <= 0.0 and g_now - c > 0.0 and not self._exact:
-                xs[:] = xs_next
-                self.t = t_next
-                fired = True
-            else:
-                xs[:] = xs_next
-                self.t = t_next
-                self._g_now = g_next
-            if fired:
-                rs = system.reset(xs[:n_x].copy(), self._foot)
-                self._foot = rs.foot
-                xs[:n_x] = rs.x
-                self._g_now = float(system.guard(xs[:n_x]))
+            if loop.advance():
+                loop.touchdown()
                 impacts += 1
                 self.steps += 1
                 self._impact_flag = True
-                self._t_impact = self.t
-                if self._resync:
-                    self._ctrl = SampleClock(self.t, self.period)
-                    self._redraw = SampleClock(self.t, self._dt_d)
-                if self._steps_limit is not None and self.steps >= self._steps_limit:
-                    self._hub_x = self._checks_at(xs[:n_x])
+                self._t_impact = loop.t
+                if loop.complete:
+                    self._hub_x = self._hub()
                     self._stop = Stop(Status.OK)
                     return impacts
             self._hub_x = self._arrive()
-            if self._stop is not None or self._ctrl.due(self.t):
+            if self._stop is not None or loop.clock.due(loop.t):
                 return impacts
-
-    def _guard_at(self, s: float) -> float:
-        """The guard minus the step's terrain offset after ``s`` seconds of the current
-        interval (brentq's function)."""
-        self._hb[0] = s
-        self._run_b()
-        return float(self._g_b[0]) - self._c
 
     # ------------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -476,6 +395,16 @@ class Walk2DEnv(gym.Env):
     def state(self) -> np.ndarray:
         """The state x = [theta1, theta2, dtheta1, dtheta2] now (a copy)."""
         return self._xs[:self._n_x].copy()
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        """The disturbance rows of the episode drawn so far [N m] (a view)."""
+        return self._loop.disturbance
+
+    @property
+    def foot(self) -> np.ndarray:
+        """The stance foot's position [m] now (a copy)."""
+        return self._loop.foot.copy()
 
     @property
     def sample_time(self) -> float:

@@ -12,9 +12,10 @@ growing horizon of the paper's walks makes the closed loop time-varying, and the
 a controller whose sample does not depend on the time.
 
 **Values** come from the same compiled functions as the simulator's: the RK4 interval of
-:func:`rimless.sim.integrator.build_stepper`, the controller's generated sample, the guard
-located by Brent's method, the impact map; the loop is that of :func:`rimless.sim.simulator.run`
-with w = 0, so P(z) is what a walk started at z gives.
+:func:`rimless.sim.integrator.build_stepper`, the controller's generated sample, the impact map;
+the cuts and the touchdown are the simulator's own loop
+(:class:`rimless.sim.hybrid_loop.HybridLoop`) with w = 0, so P(z) is what a walk started at z
+gives.
 
 **Jacobian** by automatic differentiation: CasADi Jacobians of the RK4 interval (with respect
 to [x, u, E], the input rate and the interval length) and of the controller's sample (with
@@ -32,17 +33,17 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from rimless.codegen import CompiledFunction
 from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, ParameterError
+from rimless.sim.hybrid_loop import HybridLoop
 from rimless.sim.integrator import build_stepper
 from rimless.sim.loop import SampleClock, divergence_limit
-from rimless.sim.simulator import GUARD_TOL, run
-from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RESIDUAL, OUT_OF_TIME, Status, Stop
+from rimless.sim.simulator import run
+from rimless.status import DIVERGED_NON_FINITE, DIVERGED_RESIDUAL, Status, Stop
 
 __all__ = ["MapResult", "ReturnMap", "analysis_config"]
 
@@ -113,7 +114,10 @@ class ReturnMap:
         self.memory0 = np.array(spec.memory, float)
 
         step_fn, _ = build_stepper(system, min(self.period, self.dt_d), cfg.sim.substep)
-        self._step = step_fn  # the simulator's own interval (values)
+        # the simulator's own loop on its own interval (values); one step from the section,
+        # so the clocks' restart at the touchdown never happens here
+        self._loop = HybridLoop(system, step_fn, dt_d=self.dt_d,
+                                clock=SampleClock(0.0, self.period), exact=True, resync=True)
         xs, du, w, h = step_fn.fn.sx_in()
         xs1, g1 = step_fn.fn.call([xs, du, w, h])
         out = ca.vertcat(xs1, g1)
@@ -167,9 +171,6 @@ class ReturnMap:
         step to the bit (from 0 it differs by rounding in the interval lengths)."""
         n_x, n_u, n_mem, n_z = self.n_x, self.n_u, self.n_mem, self.n_z
         x0, mem = self.split(z)
-        xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
-        w = np.zeros(self.n_w)
-        du = np.zeros(n_u)
         # derivatives of [x, u, E], du and mem with respect to z
         J_xs = np.zeros((n_x + n_u + 1, n_z))
         J_xs[:n_x, :n_x] = np.eye(n_x)
@@ -177,22 +178,22 @@ class ReturnMap:
         J_mem = np.zeros((n_mem, n_z))
         J_mem[:, n_x:] = np.eye(n_mem)
         t0 = float(t0)
-        clock, redraw = SampleClock(t0, self.period), SampleClock(t0, self.dt_d)
-        t, first = t0, True
-        g_now = float(self.system.guard(xs[:n_x]))
-        t_stop = t0 + MAX_STEP_TIME
+        loop = self._loop
+        loop.start(x0, t0=t0, t_stop=t0 + MAX_STEP_TIME)  # w = 0
+        xs, w, clock = loop.xs, loop.w, loop.clock
+        first = True
         one = np.ones(1)
+        nxs = n_x + n_u + 1
 
         def ended(stop: Stop) -> MapResult:
-            return MapResult(stop.status, stop.reason, np.full(n_z, np.nan), None, t - t0, xs[-1],
-                             math.nan, xs[:n_x].copy())
+            return MapResult(stop.status, stop.reason, np.full(n_z, np.nan), None,
+                             loop.t - t0, float(xs[-1]), math.nan, xs[:n_x].copy())
 
         while True:
-            if redraw.due(t):
-                redraw.advance()
-            if clock.due(t):
-                args = (np.array([t]), np.ascontiguousarray(xs[:n_x]), one if first else 0 * one,
-                        mem, self.p)
+            loop.redraw()
+            if clock.due(loop.t):
+                args = (np.array([loop.t]), np.ascontiguousarray(xs[:n_x]),
+                        one if first else 0 * one, mem, self.p)
                 u, du_new, mem_new, res = (np.array(a, float) for a in self._sample.call_into(args))
                 if jacobian:
                     Js = np.array(self._sample_jac.call_into(args)[0], float).reshape(
@@ -207,53 +208,32 @@ class ReturnMap:
                     return ended(Stop(Status.SOLVER_DIVERGED, DIVERGED_NON_FINITE))
                 if float(res[0]) > self.limit:
                     return ended(Stop(Status.SOLVER_DIVERGED, DIVERGED_RESIDUAL))
-                xs[n_x:n_x + n_u] = u.reshape(n_u)
-                du = du_new.reshape(n_u)
+                loop.hold(u.reshape(n_u), du_new.reshape(n_u))
                 mem = mem_new.reshape(n_mem)
-                clock.advance()
-            stop = self.system.terminal(xs[:n_x], np.zeros(2))
+            stop = loop.check()
             if stop is not None:
                 return ended(stop)
-            if t >= t_stop - 1e-12:
-                return ended(Stop.of(OUT_OF_TIME))
-            t_next = min(clock.next_time, redraw.next_time, t_stop)
-            h = t_next - t
-            xs_next, g_next = self._step.call_into((xs, du, w, np.array([h])))
-            g_next = float(g_next[0])
-            if g_now > 0.0 and g_next <= 0.0:
-                xs_end = np.array(xs_next)  # brentq's calls overwrite the step's buffers
-
-                def gfun(s: float, xs=xs, du=du) -> float:
-                    return float(self._step.call_into((xs, du, w, np.array([s])))[1][0])
-
-                s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps,
-                              maxiter=200)
-                xs_ev, g_ev = self._step.call_into((xs, du, w, np.array([s_ev])))
-                if abs(g_ev[0]) > GUARD_TOL:
-                    s_ev, xs_ev = h, xs_end
-                xs_ev = np.array(xs_ev, float)
-                x_minus = xs_ev[:n_x].copy()
+            if jacobian:  # the interval's start, for its Jacobian
+                xs0, du0 = xs.copy(), loop.du.copy()
+            if loop.advance():  # the touchdown (the pre-impact state)
+                s_ev = loop.last_h
+                x_minus = xs[:n_x].copy()
                 x_plus, R, shift = (np.array(a, float)
                                     for a in self._reset.call_into((x_minus,)))
                 J = None
                 if jacobian:
-                    Jst = self._step_jacobian(xs, du, w, s_ev)
-                    nxs = n_x + n_u + 1
+                    Jst = self._step_jacobian(xs0, du0, w, s_ev)
                     dz = Jst[:, :nxs] @ J_xs + Jst[:, nxs:nxs + n_u] @ J_du  # at fixed s
                     dh = Jst[:, -1:]
                     ds = -dz[-1:] / dh[-1, 0]  # the touchdown: g(x(s)) = 0
                     J_end = dz[:n_x] + dh[:n_x] @ ds
                     J = np.vstack([R.reshape(n_x, n_x, order="F") @ J_end, J_mem])
                 z_next = np.concatenate([x_plus.reshape(n_x), mem])
-                return MapResult(Status.OK, "", z_next, J, t + s_ev - t0, float(xs_ev[-1]),
+                return MapResult(Status.OK, "", z_next, J, loop.t - t0, float(xs[-1]),
                                  float(shift.reshape(-1)[0]), x_minus)
             if jacobian:
-                Jst = self._step_jacobian(xs, du, w, h)
-                nxs = n_x + n_u + 1
+                Jst = self._step_jacobian(xs0, du0, w, loop.last_h)
                 J_xs = Jst[:nxs, :nxs] @ J_xs + Jst[:nxs, nxs:nxs + n_u] @ J_du
-            xs = np.array(xs_next, float)
-            t = t_next
-            g_now = g_next
 
     def _step_jacobian(self, xs: np.ndarray, du: np.ndarray, w: np.ndarray, h: float
                        ) -> np.ndarray:

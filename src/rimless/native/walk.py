@@ -6,11 +6,12 @@ the walker's terminal checks (:attr:`rimless.hybrid.WalkerHybridSystem.checks`, 
 the Python path calls), the impact map with relabelling and foot advance (eqs 2-5, paper notes
 4) and the controller's own generated sample (:meth:`Controller.native_spec
 <rimless.control.NativeSpec>`: output-zeroing law, eqs 27-32; or the whole C/GMRES sample,
-eqs 18-26 with the u1 integrator), and ``driver.c``, the loop of
-:func:`rimless.sim.simulator.run` in C: time cut at every control sample and disturbance redraw
-(the rules of :mod:`rimless.sim.loop`), impacts located by a C port of scipy's ``brentq``
-(paper notes 11), rows recorded as the Python path does.  Status codes and the terminal rule
-table are written into the C from :mod:`rimless.status`.  The disturbance comes from
+eqs 18-26 with the u1 integrator), ``loop.c``, the one C hybrid loop (the twin of
+:class:`rimless.sim.hybrid_loop.HybridLoop`: time cut at every control sample and disturbance
+redraw, impacts located by a C port of scipy's ``brentq``, paper notes 11), and ``driver.c``,
+what :func:`rimless.sim.simulator.run` adds to it (the control samples, the rows recorded as the
+Python path records them).  Status codes, the terminal rule table and the loop's tolerances are
+written into the C from :mod:`rimless.status`.  The disturbance comes from
 :func:`rimless.sim.disturbance_sequence` in Python (paper notes 13), so the two paths see the
 same numbers.  Buffers are preallocated here; the C returns the row, impact and sample counts.
 
@@ -45,7 +46,7 @@ from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
 from rimless.sim.loop import diverged_detail, divergence_limit
-from rimless.sim.simulator import GUARD_TOL, disturbance_rows, terrain_offsets
+from rimless.sim.simulator import disturbance_rows, terrain_offsets
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.status import (
     CONVERGED,
@@ -65,9 +66,6 @@ _ERRORS = {-1: "row buffer full", -2: "impact buffer full", -3: "sample buffer f
            -4: "NaN guard in Brent's method", -5: "Brent's method did not converge",
            -6: "f(a) and f(b) must have different signs", -7: "out of memory",
            -8: "evaluation failed", -9: "disturbance rows exhausted"}
-_BRENT_XTOL = 1e-15
-_BRENT_RTOL = 4 * float(np.finfo(float).eps)
-_BRENT_MAXITER = 200
 _CACHE_SIZE = 16
 #: Disturbance rows drawn first (20 s at the paper's 5 ms redraw period).
 _FIRST_DRAW = 4096
@@ -177,8 +175,7 @@ class NativeProgram:
         sample = spec.sample
         defines: dict[str, Any] = dict(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
                                        NW_NMEM=self.layout.n_mem, NW_NP=self.layout.n_p,
-                                       NW_TIMED=int(spec.timed),
-                                       NW_GUARD_TOL=repr(GUARD_TOL), **status_defines())
+                                       NW_TIMED=int(spec.timed), **status_defines())
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
@@ -197,7 +194,7 @@ class NativeProgram:
                 head = "".join(f"#define {k} {v}\n" for k, v in self._defines[exact].items())
                 lib = compile_library(self._functions,
                                       extra_source="\n" + head + _c_source("brentq.c")
-                                      + _c_source("driver.c"),
+                                      + _c_source("loop.c") + _c_source("driver.c"),
                                       extra_flags=native_flags())
                 fn = lib.rl_native_walk
                 fn.restype = ctypes.c_int
@@ -386,12 +383,11 @@ class NativeProgram:
         limit = divergence_limit(controller)
         target, tol = (np.zeros(n_x), 0.0) if converge is None else converge
         offs = terrain_offsets(config.ground, sim.steps)  # rough ground (empty: flat)
-        cfg_d = np.concatenate([[t0, t_stop, dt_c, dt_d, _BRENT_XTOL, _BRENT_RTOL,
+        cfg_d = np.concatenate([[t0, t_stop, dt_c, dt_d,
                                  t0 if memory is not None else spec.t0, limit, float(tol)],
                                 np.asarray(target, float).reshape(n_x), offs])
-        cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist,
-                          _BRENT_MAXITER, 0, int(resync == 2), len(offs)],
-                         np.int64)
+        cfg_i = np.array([int(sim.duration is not None), steps_limit, n_dist, 0,
+                          int(resync == 2), len(offs)], np.int64)
         return _Plan(sim=sim, x0=x0, cfg_d=cfg_d, cfg_i=cfg_i, n_dist=n_dist,
                      n_samples=n_samples, n_redraws=n_redraws, imp_cap=imp_cap, lib=lib,
                      mem0=mem0, p_buf=p if p.size else np.zeros(1), limit=limit)
@@ -405,7 +401,7 @@ class NativeProgram:
             cap = plan.n_samples + plan.n_redraws + 2 * plan.imp_cap + 8
             if bufs is None or bufs.cap != cap or bufs.imp_cap != plan.imp_cap:
                 bufs = _Buffers(lay, cap, plan.imp_cap, plan.n_samples + 2)
-            plan.cfg_i[4] = len(dist)
+            plan.cfg_i[3] = len(dist)
             bufs.mem[:lay.n_mem] = plan.mem0  # one spare entry: never a zero-size buffer
             bufs.mem[lay.n_mem:] = 0.0
             rc = plan.lib.rl_native_walk(

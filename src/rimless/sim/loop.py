@@ -28,6 +28,7 @@ from rimless.status import (
     DIVERGED_NON_FINITE,
     DIVERGED_RAISED,
     DIVERGED_RESIDUAL,
+    LOOP,
     Status,
     Stop,
 )
@@ -35,8 +36,8 @@ from rimless.status import (
 if TYPE_CHECKING:
     from rimless.control import Controller
 
-#: A time within this of a sample's time is that sample [s].
-TIME_TOL = 1e-12
+#: A time within this of a sample's time is that sample [s] (:data:`rimless.status.LOOP`).
+TIME_TOL = LOOP.time
 
 
 class SampleClock:
@@ -57,6 +58,10 @@ class SampleClock:
 
     def advance(self) -> None:
         self.k += 1
+
+    def restart(self, t: float) -> None:
+        """Restart the clock at ``t`` (a sample is due at once), in place."""
+        self.t0, self.k = float(t), 0
 
 
 def divergence_limit(controller: Controller) -> float:
@@ -102,7 +107,7 @@ class ControlSampler:
     def restart(self, t: float) -> None:
         """Restart the sample clock at ``t`` (a sample is due at once): the clock that restarts
         at every touchdown (``sim.sample_clock = "impact"``)."""
-        self.clock = SampleClock(t, self.clock.period)
+        self.clock.restart(t)
 
     def note_impact(self) -> None:
         """A leg switch happened: the next sample is told ``impact=True``."""

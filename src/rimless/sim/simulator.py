@@ -4,11 +4,13 @@ The time axis is cut at every control sample (period of the controller) and ever
 redraw (``sim.disturbance_dt``).  Between cuts the input ramps as the controller asked (zero-order
 hold when du = 0), the disturbance is constant, and one compiled RK4 call integrates
 [x, u, E].  When the guard crosses zero from above inside an interval the crossing time is
-located by Brent's method on the same integrator (|g| < 1e-10), the reset is applied, and the
-interval is finished from the event (paper notes 11).  ``impact_detection="next_sample"``
-applies the reset at the first cut where the guard is not positive instead.
-``sample_clock="impact"`` restarts the control and disturbance clocks at every touchdown (a
-sample at the touchdown instant; paper notes 28).
+located by Brent's method on the same integrator, the reset is applied, and the interval is
+finished from the event (paper notes 11).  ``impact_detection="next_sample"`` applies the reset
+at the first cut where the guard is not positive instead.  ``sample_clock="impact"`` restarts
+the control and disturbance clocks at every touchdown (a sample at the touchdown instant; paper
+notes 28).  The cuts, the touchdowns and the clocks are :class:`rimless.sim.hybrid_loop.HybridLoop`
+(shared with the Gymnasium environment and the return map); :func:`run` adds the control
+samples and the recorded rows.
 
 A control sample (when it is due, the impact flag, what ends the walk, the diagnostics) is
 :class:`rimless.sim.loop.ControlSampler`, the one definition the MuJoCo loop uses as well; the
@@ -22,22 +24,21 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.optimize import brentq
 
 from rimless.control import make_controller
 from rimless.hybrid import HybridSystem, WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, GroundParams, SimParams
 from rimless.sim.disturbance import disturbance_sequence
+from rimless.sim.hybrid_loop import HybridLoop
 from rimless.sim.integrator import build_stepper
-from rimless.sim.loop import ControlSampler, SampleClock
+from rimless.sim.loop import ControlSampler
 from rimless.sim.trajectory import Impact, Trajectory
-from rimless.status import Status, Stop, time_stop
+from rimless.status import Status, Stop
 
 if TYPE_CHECKING:
     from rimless.control import Controller
 
-GUARD_TOL = 1e-10
 #: Footholds of a drawn terrain; a walk with more touchdowns meets them again (periodic).
 TERRAIN_STEPS = 4096
 _STEPPERS: dict[tuple, tuple] = {}
@@ -121,101 +122,57 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     dt_d = float(sim.disturbance_dt)
     t_stop = t0 + (sim.duration if sim.duration is not None else sim.max_duration)
     resync = sim.sample_clock == "impact"
-    n_dist = disturbance_rows(t_stop - t0, dt_d, resync)
     if disturbance is None:
-        disturbance = disturbance_sequence(sim.seed, n_dist, sim.disturbance_std_contact,
+        disturbance = disturbance_sequence(sim.seed, disturbance_rows(t_stop - t0, dt_d, resync),
+                                           sim.disturbance_std_contact,
                                            sim.disturbance_std_hip)
     if disturbance.shape[1] != n_w:
         disturbance = disturbance[:, :n_w]
     sampler = ControlSampler(controller, t0=t0, n_u=n_u)
-    redraw = SampleClock(t0, dt_d)
-    step = _stepper(system, min(sampler.clock.period, dt_d), sim.substep)
-    exact = sim.impact_detection == "exact"
+    loop = HybridLoop(system, _stepper(system, min(sampler.clock.period, dt_d), sim.substep),
+                      dt_d=dt_d, clock=sampler.clock, exact=sim.impact_detection == "exact",
+                      resync=resync)
     has_duration = sim.duration is not None
-    steps_limit = sim.steps if (sim.steps is not None and not has_duration) else None
-
-    foot = np.zeros(2) if foot0 is None else np.asarray(foot0, float)
-    xs = np.concatenate([x0, np.zeros(n_u), [0.0]])
-    t = t0
-    w = np.zeros(n_w)
-    row = 0  # the next disturbance row (the redraw count: one clock or one per step)
+    loop.start(x0, t0=t0, t_stop=t_stop, has_duration=has_duration,
+               steps_limit=sim.steps if (sim.steps is not None and not has_duration) else None,
+               foot0=foot0, disturbance=disturbance, terrain=terrain)
+    xs, w = loop.xs, loop.w
     T, X, U, Wl, E, H, F = [], [], [], [], [], [], []
     impacts: list[Impact] = []
-    offs = np.zeros(0) if terrain is None else np.asarray(terrain, float).reshape(-1)
-    n_off = len(offs)
-    c = float(offs[0]) if n_off else 0.0  # the offset of the step under way
 
     def record() -> None:
         x = xs[:n_x]
-        T.append(t)
+        T.append(loop.t)
         X.append(x.copy())
         U.append(xs[n_x:n_x + n_u].copy())
         Wl.append(w.copy())
         E.append(xs[-1])
-        F.append(foot.copy())
-        H.append(system.base_position(x, foot))
+        F.append(loop.foot.copy())
+        H.append(system.base_position(x, loop.foot))
 
     sampler.reset(t0, x0)
-    g_now = float(system.guard(xs[:n_x]))
     while True:
-        if redraw.due(t):
-            w = disturbance[min(row, len(disturbance) - 1)]
-            row += 1
-            redraw.advance()
-        if sampler.due(t):
-            stop = sampler.sample(t, xs[:n_x].copy())
+        loop.redraw()
+        if sampler.due(loop.t):
+            stop = sampler.sample(loop.t, xs[:n_x].copy())
             if stop is not None:
                 record()
                 break
             xs[n_x:n_x + n_u] = sampler.u
+            loop.du[:] = sampler.du
         record()
-        stop = system.terminal(xs[:n_x], foot) or time_stop(t, t_stop, has_duration)
+        stop = loop.check()
         if stop is not None:
             break
-        t_next = min(sampler.clock.next_time, redraw.next_time, t_stop)
-        h = t_next - t
-        du = sampler.du
-        xs_next, g_next = step.call_into((xs, du, w, np.array([h])))
-        g_next = float(g_next[0])
-        fired = False
-        if g_now - c > 0.0 and g_next - c <= 0.0 and exact:
-            xs_end = np.array(xs_next)  # the step's buffers are overwritten by brentq's calls
-
-            def gfun(s: float, xs=xs, du=du, w=w, c=c) -> float:
-                return float(step.call_into((xs, du, w, np.array([s])))[1][0]) - c
-
-            s_ev = brentq(gfun, 0.0, h, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=200)
-            xs_ev, g_ev = step.call_into((xs, du, w, np.array([s_ev])))
-            if abs(g_ev[0] - c) > GUARD_TOL:  # the bracket end is the better root
-                s_ev = h
-                xs_ev, g_ev = xs_end, np.array([g_next])
-            xs = np.array(xs_ev)
-            t = t + s_ev
-            fired = True
-        elif g_next - c <= 0.0 and g_now - c > 0.0 and not exact:
-            xs = np.array(xs_next)
-            t = t_next
-            fired = True
-        else:
-            xs = np.array(xs_next)
-            t = t_next
-            g_now = g_next
-        if fired:
+        if loop.advance():
             record()  # pre-impact row
-            x_minus = xs[:n_x].copy()
-            rs = system.reset(x_minus, foot)
-            foot = rs.foot
-            xs[:n_x] = rs.x
-            impacts.append(Impact(t=t, index=len(T) - 1, x_minus=x_minus, x_plus=rs.x.copy(),
+            x_minus, rs = loop.touchdown()
+            impacts.append(Impact(t=loop.t, index=len(T) - 1, x_minus=x_minus,
+                                  x_plus=rs.x.copy(),
                                   impulse=np.asarray(rs.info.get("impulse", np.zeros(2))),
-                                  foot=foot.copy()))
-            g_now = float(system.guard(xs[:n_x]))
-            c = float(offs[len(impacts) % n_off]) if n_off else 0.0
+                                  foot=loop.foot.copy()))
             sampler.note_impact()
-            if resync:
-                sampler.restart(t)
-                redraw = SampleClock(t, dt_d)
-            if steps_limit is not None and len(impacts) >= steps_limit:
+            if loop.complete:
                 record()
                 stop = Stop(Status.OK)
                 break

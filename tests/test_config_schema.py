@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from rimless.model import MODELS, build_model
+from rimless.model import ROBOTS, build_model
 from rimless.params import (
     CODE,
     MODEL_STATES,
@@ -64,9 +64,10 @@ def test_code_key_ignores_run_time_fields_only():
 
 
 def test_model_states_are_the_models_state_names():
-    assert set(MODEL_STATES) == set(MODELS)
+    make_config("paper-2d")  # the built-in robots register on first use
+    assert set(MODEL_STATES) == set(ROBOTS) >= {"rimless-torso", "rimless", "simplest-walker"}
     robot = make_config("paper-2d").robot
-    for name in MODELS:
+    for name in ROBOTS:
         assert build_model(name, robot).state_names == MODEL_STATES[name]
 
 

@@ -161,3 +161,25 @@ def test_clock_restarted_at_touchdown_samples_at_each_impact_on_both_paths(contr
     free = simulate(make_config("paper-2d", over))
     assert not any(i.t in set(free.sample_t) for i in free.impacts)
     assert a.summary()["specific_resistance"] != free.summary()["specific_resistance"]
+
+
+def test_exactly_one_python_module_and_one_c_file_locate_events():
+    """The event loop is written once in Python (rimless.sim.hybrid_loop) and once in C
+    (rimless/native/loop.c): no other source calls Brent's method on the guard, and no
+    tolerance of the loop is written outside its table (rimless.status.LOOP)."""
+    from pathlib import Path
+
+    import rimless
+
+    root = Path(rimless.__file__).parent
+    py = sorted(str(p.relative_to(root)) for p in root.rglob("*.py")
+                if "brentq(" in p.read_text())
+    c = sorted(str(p.relative_to(root)) for p in root.rglob("*.c")
+               if "rl_brentq(" in p.read_text().replace("static double rl_brentq(", ""))
+    assert py == ["sim/hybrid_loop.py"], py
+    assert c == ["native/loop.c"], c
+    for p in [*root.rglob("*.c"), root / "sim" / "hybrid_loop.py", root / "envs" / "walk2d.py",
+              root / "gait" / "returnmap.py", root / "sim" / "simulator.py"]:
+        text = p.read_text()
+        for literal in ("1e-12", "1e-10", "1e-15", "maxiter=200"):
+            assert literal not in text, (p.name, literal)

@@ -91,7 +91,8 @@ def emit(summary: dict[str, Any], as_json: bool) -> None:
     Console(stderr=True).print(table)
 
 
-Preset = Annotated[str, typer.Option("--preset", help="paper-2d or paper-3d")]
+Preset = Annotated[str, typer.Option(
+    "--preset", help="paper-2d, paper-3d or a robot's preset (`rimless models` lists them)")]
 Sets = Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE override (repeat)")]
 ConfigFile = Annotated[Path | None, typer.Option("--config", help="TOML config file")]
 Json = Annotated[bool, typer.Option("--json", help="print one JSON object on stdout")]
@@ -107,7 +108,8 @@ def _controllers_help(path: str) -> str:
 @app.command()
 def walk(
     preset: Preset = "paper-2d",
-    model: Annotated[str | None, typer.Option(help="rimless-torso or rimless")] = None,
+    model: Annotated[str | None, typer.Option(
+        help="a registered robot (`rimless models`)")] = None,
     controller: Annotated[str | None, typer.Option(help=_controllers_help("python"))] = None,
     steps: Annotated[int | None, typer.Option(help="stop after N impacts")] = None,
     duration: Annotated[float | None, typer.Option(help="stop after S simulated seconds")] = None,
@@ -365,6 +367,24 @@ def bench(
         typer.echo(format_report(res), err=True)
 
 
+@app.command()
+def models(json_: Json = False) -> None:
+    """The registered robots (``--model NAME``): their states (the order of ``sim.x0``), their
+    presets (``--preset NAME``) and what they are."""
+    from rimless.model import ROBOTS
+    from rimless.params import discover_robots
+
+    discover_robots()
+    out = {name: {"states": list(r.states), "presets": sorted(r.presets),
+                  "actuated": r.actuated, "summary": r.summary} for name, r in ROBOTS.items()}
+    if json_:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return
+    for name, r in out.items():
+        presets = f"; presets {', '.join(r['presets'])}" if r["presets"] else ""
+        typer.echo(f"{name}: [{', '.join(r['states'])}]{presets}\n    {r['summary']}")
+
+
 @app.command("export-c")
 def export_c(
     out: Annotated[Path, typer.Option(help="output directory (created)")],
@@ -395,7 +415,7 @@ gait_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_m
                             "paper notes 28, 29).")
 app.add_typer(gait_app, name="gait")
 Controller = Annotated[str | None, typer.Option(help=_controllers_help("gait"))]
-Model = Annotated[str | None, typer.Option(help="rimless-torso or rimless")]
+Model = Annotated[str | None, typer.Option(help="a registered robot (`rimless models`)")]
 Workers = Annotated[int, typer.Option(help="worker processes")]
 
 
@@ -446,6 +466,38 @@ def gait_fixed_point(
         fail(str(e))
         return
     _print_json(fp.to_json(), json_, drop=("memory",))
+
+
+@gait_app.command("continuation")
+def gait_continuation(
+    preset: Preset = "paper-2d", model: Model = None, controller: Controller = None,
+    param: Annotated[str, typer.Option(help="the setting followed, e.g. slope, kp")] = "slope",
+    from_: Annotated[float, typer.Option("--from", help="first value")] = 0.0,
+    to: Annotated[float, typer.Option("--to", help="last value")] = 0.0,
+    steps: Annotated[int, typer.Option(help="equal steps from --from to --to")] = 10,
+    bisections: Annotated[int, typer.Option(help="halvings locating a bifurcation")] = 8,
+    plot: Annotated[Path | None, typer.Option(help="figure (.png or .pdf)")] = None,
+    set_: Sets = None, config: ConfigFile = None, json_: Json = False,
+) -> None:
+    """Follow the period-one gait as --param moves from --from to --to (predictor-corrector
+    Newton, stable or not): the multipliers along the branch, where one crosses the unit
+    circle (flip, fold, neimark-sacker), and the period-two orbit beyond a flip."""
+    try:
+        check_output(plot, (".png", ".pdf"), "--plot")
+        cfg = _gait_config(preset, model, controller, None, config, set_)
+        from rimless.gait.continuation import continue_gait
+
+        branch = continue_gait(cfg, param=param, start=from_, stop=to, steps=steps,
+                               bisections=bisections)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    out = branch.to_json()
+    if plot is not None:
+        from rimless.viz.gait_figs import plot_continuation
+
+        plot_continuation(out, plot)
+    _print_json(out, json_)
 
 
 @gait_app.command("basin")

@@ -2,8 +2,8 @@
 
 The simulator (:mod:`rimless.sim`) knows only the :class:`HybridSystem` protocol.  A walker is a
 hybrid system with a continuous state x and a discrete state, the stance foot position ``foot``
-(which the reset advances).  :class:`WalkerHybridSystem` makes one from a
-:class:`~rimless.model.WalkerModel`.
+(which the reset advances).  :class:`WalkerHybridSystem` makes one from any registered robot's
+model (:class:`rimless.model.RobotModel`).
 """
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ import casadi as ca
 import numpy as np
 
 from rimless.codegen import CompiledFunction
-from rimless.model import WalkerModel
-from rimless.status import NOT_FINITE, WALKER_RULES, Stop
+from rimless.status import Stop
 
 
 @dataclass(frozen=True)
@@ -57,36 +56,29 @@ class HybridSystem(Protocol):
 
 
 class WalkerHybridSystem:
-    """A rimless wheel as a hybrid system (Section 2).
+    """A registered robot's model (:class:`rimless.model.RobotModel`) as a hybrid system.
 
-    * guard: height of the front foot above the ground line through the stance foot, measured
-      along the ground normal; positive before touchdown.
-    * reset: impact map (eqs 2-5) with leg relabelling and foot advance (paper notes 4).
-    * terminal rules (:data:`rimless.status.WALKER_RULES`, in order): "fell" when the state
-      is not finite, the torso is at or below horizontal or the hub reaches the ground;
-      "stalled" when the wheel rolls back onto its rear leg.  The geometric rules are one
-      generated function, :attr:`checks`, which the native walk calls as well.
+    * guard, terminal checks and reset: the model's functions (for the rimless wheel of Section
+      2: the front foot's height above the ground line; the impact map of eqs 2-5 with leg
+      relabelling and foot advance, paper notes 4).
+    * terminal rules (the model's ``rules``, in order; for the walkers
+      :data:`rimless.status.WALKER_RULES`): "fell" when the state is not finite (checked here),
+      then the geometric rules of the model's generated ``checks``, which the native walk calls
+      as well.
     """
 
-    def __init__(self, model: WalkerModel) -> None:
+    def __init__(self, model: Any) -> None:
         self.model = model
         self.n_x, self.n_u, self.n_w = model.n_x, model.n_u, model.n_w
         self.state_names = model.state_names
         self.flow = model.flow
         self.power = model.actuator_power
-        x = ca.SX.sym("x", model.n_x)
-        q = x[: model.n_q]
-        n = ca.DM(model.ground_normal())
-        self.guard = ca.Function("guard", [x], [ca.dot(n, model.front_foot(q))], ["x"], ["g"])
-        #: index into WALKER_RULES of the first geometric terminal rule that holds (-1: none),
+        self.guard = model.guard
+        #: the index into ``rules`` of the first geometric terminal rule that holds (-1: none),
         #: and the hub offset from the stance foot: what terminal() and base_position() need,
         #: in one function that the Python loop and the native walk both call
-        hub_h, back_h = ca.dot(n, model.hub(q)), ca.dot(n, model.back_foot(q))
-        nq = model.n_q
-        rule = ca.if_else(hub_h <= 0.0, 2, ca.if_else((x[nq] < 0.0) * (back_h <= 0.0), 3, -1))
-        if model.has_torso:
-            rule = ca.if_else(ca.fabs(x[1]) >= 0.5 * np.pi, 1, rule)
-        self.checks = ca.Function("checks", [x], [rule, model.hub(q)], ["x"], ["rule", "hub"])
+        self.checks = model.checks
+        self.rules = tuple(model.rules)
         # called at every recorded row: compiled, as a CasADi call from Python costs ~15 us
         self._checks = CompiledFunction(self.checks)
 
@@ -98,9 +90,9 @@ class WalkerHybridSystem:
 
     def terminal(self, x: np.ndarray, foot: np.ndarray) -> Stop | None:
         if not np.all(np.isfinite(x)):
-            return Stop.of(NOT_FINITE)
+            return Stop.of(self.rules[0])
         k = int(self._checks.call_into((np.ascontiguousarray(x, float),))[0][0])
-        return None if k < 0 else Stop.of(WALKER_RULES[k])
+        return None if k < 0 else Stop.of(self.rules[k])
 
     def base_position(self, x: np.ndarray, foot: np.ndarray) -> np.ndarray:
         hub = self._checks.call_into((np.ascontiguousarray(x, float),))[1]

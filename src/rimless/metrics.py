@@ -51,10 +51,11 @@ def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = Non
     parameters in ``traj.metadata["params"]``)."""
     params = traj.metadata.get("params", {})
     robot = params.get("robot", {})
-    if total_mass is None:
-        total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
+    if total_mass is None:  # the model's (a walk's metadata), else the wheel's m1 + m2
+        total_mass = float(traj.metadata.get(
+            "total_mass", float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))))
     if g is None:
-        g = float(robot.get("g", 9.8))
+        g = float(traj.metadata.get("g", robot.get("g", 9.8)))
     if theta2d is None:
         theta2d = controller_target(params)
     T = traj.duration

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
+import importlib.metadata
 import math
 import re
 import tomllib
@@ -229,6 +231,7 @@ class SimParams(_Validated):
     def _check(self) -> None:
         if self.steps is None and self.duration is None:
             raise ParameterError("sim.steps: one of steps or duration must be set")
+        discover_robots()
         sizes = sorted({len(v) for v in MODEL_STATES.values()})
         if len(self.x0) not in sizes:
             raise ParameterError(
@@ -390,11 +393,35 @@ class MujocoParams(_Validated):
 
 
 # --------------------------------------------------------------------------------------------
-#: The state of each model, the order of ``sim.x0`` (``rimless.model``'s ``state_names``).
-MODEL_STATES: dict[str, tuple[str, ...]] = {
-    "rimless-torso": ("theta1", "theta2", "dtheta1", "dtheta2"),
-    "rimless": ("theta1", "dtheta1"),
-}
+#: The state of each registered model, the order of ``sim.x0`` (the model's ``state_names``):
+#: filled by :func:`rimless.model.register_robot`.
+MODEL_STATES: dict[str, tuple[str, ...]] = {}
+_DISCOVERED: list[bool] = []
+
+
+def discover_robots() -> None:
+    """Register the built-in robots (the package ``rimless.robots``) and those of installed
+    packages (entry point group ``rimless.robots``), once per process.  Called when a model or
+    preset name is not (yet) registered."""
+    if _DISCOVERED:
+        return
+    _DISCOVERED.append(True)
+    importlib.import_module("rimless.robots")
+    for ep in importlib.metadata.entry_points(group="rimless.robots"):
+        ep.load()
+
+
+def model_states(model: str) -> tuple[str, ...]:
+    """The state names of the registered model ``model`` (ParameterError naming the registered
+    models otherwise)."""
+    if model not in MODEL_STATES:
+        discover_robots()
+    try:
+        return MODEL_STATES[model]
+    except KeyError:
+        raise ParameterError(f"model: {model!r} is not one of "
+                             f"{', '.join(map(repr, MODEL_STATES))}") from None
+
 
 SECTIONS: dict[str, type] = {
     "robot": RobotParams,
@@ -410,7 +437,7 @@ SECTIONS: dict[str, type] = {
 class Config:
     """Everything one run uses.  ``controller`` names an entry of the controller registry."""
 
-    model: Literal["rimless-torso", "rimless"] = "rimless-torso"
+    model: str = "rimless-torso"
     controller: str = "ozc"
     robot: RobotParams = field(default_factory=RobotParams)
     ground: GroundParams = field(default_factory=GroundParams)
@@ -420,9 +447,7 @@ class Config:
     mujoco: MujocoParams = field(default_factory=MujocoParams)
 
     def __post_init__(self) -> None:
-        if self.model not in get_args(_hints(Config)["model"]):
-            raise ParameterError(f"model: {self.model!r} is not one of 'rimless-torso', 'rimless'")
-        names = MODEL_STATES[self.model]
+        names = model_states(self.model)
         if len(self.sim.x0) != len(names):
             raise ParameterError(
                 f"sim.x0: model {self.model!r} has {len(names)} states [{', '.join(names)}], "
@@ -431,7 +456,7 @@ class Config:
     @property
     def state_names(self) -> tuple[str, ...]:
         """The model's state names: the order of ``sim.x0`` (:data:`MODEL_STATES`)."""
-        return MODEL_STATES[self.model]
+        return model_states(self.model)
 
     def initial_state(self) -> np.ndarray:
         """``sim.x0`` as the model's initial state (a new float array of the model's size)."""
@@ -510,8 +535,8 @@ def project_state(x: Iterable[float], from_model: str, to_model: str) -> tuple[f
     """A state of ``from_model`` as a state of ``to_model``, by state name
     (:data:`MODEL_STATES`): rimless-torso -> rimless keeps [theta1, dtheta1]; a state the old
     model lacks (theta2, dtheta2 for rimless -> rimless-torso) starts at 0."""
-    values = dict(zip(MODEL_STATES[from_model], x, strict=True))
-    return tuple(float(values.get(n, 0.0)) for n in MODEL_STATES[to_model])
+    values = dict(zip(model_states(from_model), x, strict=True))
+    return tuple(float(values.get(n, 0.0)) for n in model_states(to_model))
 
 
 def field_names() -> dict[str, list[str]]:
@@ -555,7 +580,7 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
                                  f"docs for the field names)")
     kwargs: dict[str, Any] = dict(top)
     new_model = top.get("model", cfg.model)
-    if new_model != cfg.model and new_model in MODEL_STATES and "x0" not in per["sim"]:
+    if new_model != cfg.model and "x0" not in per["sim"]:
         per["sim"]["x0"] = project_state(cfg.sim.x0, cfg.model, new_model)
     for sec, vals in per.items():
         if vals:
@@ -650,7 +675,9 @@ PRESETS = {"paper-2d": _paper_2d, "paper-3d": _paper_3d}
 
 
 def preset(name: str) -> Config:
-    """A named preset (``paper-2d`` or ``paper-3d``)."""
+    """A named preset (``paper-2d``, ``paper-3d``, or one a robot registered)."""
+    if name not in PRESETS:
+        discover_robots()
     try:
         return PRESETS[name]()
     except KeyError:
@@ -685,6 +712,6 @@ def from_flat(flat: dict[str, Any]) -> Config:
             raise ParameterError(f"{key}: unknown parameter")
         per[sec][name] = value
     model = top.get("model", Config.model)
-    if "x0" not in per["sim"] and model in MODEL_STATES:
+    if "x0" not in per["sim"]:
         per["sim"]["x0"] = project_state(SimParams.x0, Config.model, model)
     return Config(**top, **{sec: SECTIONS[sec](**vals) for sec, vals in per.items()})

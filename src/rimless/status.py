@@ -114,15 +114,15 @@ def time_stop(t: float, t_stop: float, has_duration: bool) -> Stop | None:
     return None
 
 
-def c_defines() -> dict[str, int | str]:
-    """The status codes, the walker's rule table and the loop's tolerances as C macros (for
-    the native loop)."""
+def c_defines(rules: tuple[TerminalRule, ...] = WALKER_RULES) -> dict[str, int | str]:
+    """The status codes, a model's rule table (default the walkers') and the loop's tolerances
+    as C macros (for the native loop)."""
     out: dict[str, int | str] = {f"NW_{s.name}": s.code for s in Status}
     for name, value in LOOP._asdict().items():
         out[f"NW_{name.upper()}_TOL" if name in ("time", "guard") else f"NW_{name.upper()}"] = \
             repr(value)
-    out["NW_N_RULES"] = len(WALKER_RULES)
-    out["NW_RULE_STATUS_TABLE"] = "{" + ", ".join(str(r.status.code) for r in WALKER_RULES) + "}"
+    out["NW_N_RULES"] = len(rules)
+    out["NW_RULE_STATUS_TABLE"] = "{" + ", ".join(str(r.status.code) for r in rules) + "}"
     for i, _ in enumerate(DIVERGENCE_REASONS):
         out[f"NW_DIVERGED_{i}"] = i
     return out

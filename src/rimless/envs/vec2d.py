@@ -36,7 +36,7 @@ from rimless.envs.walk2d import Walk2DEnv, walk_summary
 from rimless.native.walk import native_flags
 from rimless.params import ParameterError
 from rimless.sim.disturbance import disturbance_sequence
-from rimless.status import OUT_OF_TIME, WALKER_RULES, Status
+from rimless.status import OUT_OF_TIME, Status
 from rimless.status import c_defines as status_defines
 
 __all__ = ["Walk2DVectorEnv"]
@@ -69,18 +69,11 @@ def _library(env: Walk2DEnv) -> Any:
         lib = _LIBS.get(key)
         if lib is not None:
             return lib[1]
-    model, system = p.model, p.system
-    n_x, n_q = system.n_x, model.n_q
-    x = ca.SX.sym("x", n_x)
-    q, dq = x[:n_q], x[n_q:]
-    dqa_plus, impulse = model.impact_map(q, dq)
-    q_new = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, n_q)))
-    impact = ca.Function("nw_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,
-                                            model.front_foot(q)],
-                         ["x"], ["x_plus", "impulse", "foot_shift"])
+    system = p.system
     fns = [_renamed(p.stepper.fn, "nw_step"), _renamed(system.guard, "nw_guard"),
-           _renamed(system.checks, "nw_checks"), impact]
-    defines = {"NW_NX": n_x, "NW_NU": system.n_u, "NW_NW": system.n_w, **status_defines()}
+           _renamed(system.checks, "nw_checks"), _renamed(p.model.reset_map, "nw_impact")]
+    defines = {"NW_NX": system.n_x, "NW_NU": system.n_u, "NW_NW": system.n_w,
+               **status_defines(system.rules)}
     head = "".join(f"#define {k} {v}\n" for k, v in defines.items())
     native = resources.files("rimless.native")
     source = (native.joinpath("brentq.c").read_text() + native.joinpath("loop.c").read_text()
@@ -288,7 +281,7 @@ class Walk2DVectorEnv(VectorEnv):
         status = None if code < 0 else Status.from_code(code)
         reason = ""
         if status is not None and rule >= 0:
-            reason = WALKER_RULES[rule].reason
+            reason = self.env.system.rules[rule].reason
         elif status == Status.TIME_LIMIT:
             reason = OUT_OF_TIME.reason
         return walk_summary(t=float(s[at["t"]]), t0=0.0, hub_x=float(s[at["hub"]]),

@@ -27,8 +27,9 @@ import numpy as np
 
 from rimless.gait.fixedpoint import FixedPoint
 from rimless.gait.returnmap import analysis_config
+from rimless.model import robot_info
 from rimless.native.walk import program
-from rimless.params import MODEL_STATES, Config, ParameterError
+from rimless.params import Config, ParameterError, model_states
 from rimless.status import CONVERGED, Status
 
 __all__ = ["CLASSES", "BasinResult", "default_axes", "default_range", "basin_slice",
@@ -37,18 +38,15 @@ __all__ = ["CLASSES", "BasinResult", "default_axes", "default_range", "basin_sli
 #: Cell classes in the order of their integer codes.
 CLASSES = ("converged", "other", "fell", "stalled", "solver_diverged", "time_limit")
 
-_DEFAULT_AXES = {"rimless-torso": ("dtheta1", "theta2"), "rimless": ("theta1", "dtheta1")}
-
-
 def default_axes(model: str) -> tuple[str, str]:
-    """dtheta1 and theta2 for the wheel with a torso (the wheel's speed and the torso's lean),
-    theta1 and dtheta1 for the passive wheel."""
-    return _DEFAULT_AXES[model]
-
+    """The robot's registered basin axes (:class:`rimless.model.RobotInfo`): dtheta1 and
+    theta2 for the wheel with a torso (the wheel's speed and the torso's lean), theta1 and
+    dtheta1 for the passive wheel."""
+    return robot_info(model).basin_axes
 
 def check_axes(model: str, axes: tuple[str, str]) -> tuple[int, int]:
     """The state indices of ``axes``; ParameterError naming the allowed names otherwise."""
-    names = MODEL_STATES[model]
+    names = model_states(model)
     if len(axes) != 2 or axes[0] == axes[1]:
         raise ParameterError(f"axes: two different state names of model {model!r} "
                              f"({', '.join(names)}), got {list(axes)}")

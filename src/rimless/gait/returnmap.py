@@ -109,8 +109,8 @@ class ReturnMap:
         self.period = float(controller.period)
         self.dt_d = float(cfg.sim.disturbance_dt)
         self.limit = divergence_limit(controller)
-        self.total_mass = cfg.robot.m1 + (cfg.robot.m2 if model.has_torso else 0.0)
-        self.g = cfg.robot.g
+        self.total_mass = model.total_mass
+        self.g = model.g
         self.memory0 = np.array(spec.memory, float)
 
         step_fn, _ = build_stepper(system, min(self.period, self.dt_d), cfg.sim.substep)
@@ -131,12 +131,9 @@ class ReturnMap:
             [ca.densify(ca.jacobian(ca.vertcat(u, du_o, mem1), ca.vertcat(x_s, mem_s)))]),
             compile=compile)
         x = ca.SX.sym("x", self.n_x)
-        nq = model.n_q
-        q, dq = x[:nq], x[nq:]
-        dqa_plus, _ = model.impact_map(q, dq)
-        x_plus = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, nq)), dqa_plus[:nq])
+        x_plus, _, shift = model.reset_map(x)  # impact, relabelling, foot shift
         self._reset = CompiledFunction(ca.Function(
-            "gait_reset", [x], [x_plus, ca.densify(ca.jacobian(x_plus, x)), model.front_foot(q)]),
+            "gait_reset", [x], [x_plus, ca.densify(ca.jacobian(x_plus, x)), shift]),
             compile=compile)
 
     # ------------------------------------------------------------------------------------------

@@ -1,7 +1,15 @@
-"""Symbolic mechanics of the walkers (Section 2): energies -> M(q), h(q, dq), B; impact map."""
+"""Symbolic mechanics of the walkers (Section 2): energies -> M(q), h(q, dq), B; impact map;
+and the robot registry (:mod:`rimless.model.registry`)."""
 
-from rimless.model.mechanics import WalkerModel, build_model
+from rimless.model.mechanics import WalkerModel
+from rimless.model.registry import (
+    ROBOTS,
+    RobotInfo,
+    RobotModel,
+    build_model,
+    register_robot,
+    robot_info,
+)
 
-MODELS = ("rimless-torso", "rimless")
-
-__all__ = ["MODELS", "WalkerModel", "build_model"]
+__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "WalkerModel", "build_model", "register_robot",
+           "robot_info"]

@@ -24,7 +24,8 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-from rimless.params import GroundParams, ParameterError, RobotParams
+from rimless.params import GroundParams, RobotParams
+from rimless.status import WALKER_RULES
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,31 @@ class WalkerModel:
             "power", [x, u], [ca.sum1(ca.fabs(u * ca.mtimes(B.T, dq)))] if self.n_u else
             [ca.SX(0)], ["x", "u"], ["p"])
 
+        # What the hybrid system needs (rimless.model.registry.RobotModel): the guard, the
+        # terminal checks and the reset, each one function that every loop calls.
+        # guard: height of the front foot above the ground line through the stance foot, along
+        # the ground normal; positive before touchdown.
+        n = ca.DM(self.ground_normal())
+        self.guard = ca.Function("guard", [x], [ca.dot(n, self.front_foot(q))], ["x"], ["g"])
+        # checks: the index into rules of the first geometric terminal rule that holds (-1:
+        # none) and the hub offset from the stance foot
+        hub_h, back_h = ca.dot(n, self.hub(q)), ca.dot(n, self.back_foot(q))
+        rule = ca.if_else(hub_h <= 0.0, 2, ca.if_else((x[nq] < 0.0) * (back_h <= 0.0), 3, -1))
+        if self.has_torso:
+            rule = ca.if_else(ca.fabs(x[1]) >= 0.5 * np.pi, 1, rule)
+        self.checks = ca.Function("checks", [x], [rule, self.hub(q)], ["x"], ["rule", "hub"])
+        #: the terminal rules checks indexes (rimless.status.WALKER_RULES)
+        self.rules = WALKER_RULES
+        # reset: the impact map, the relabelling theta1 -> theta1 - alpha and the foot advance
+        dqa_p, imp = self.impact_map(q, dq)
+        q_new = ca.vertcat(q[0] - a, *(q[i] for i in range(1, nq)))
+        self.reset_map = ca.Function("reset", [x], [ca.vertcat(q_new, dqa_p[:nq]), imp,
+                                                    self.front_foot(q)],
+                                     ["x"], ["x_plus", "impulse", "foot_shift"])
+        #: the total mass M [kg] (eq 33) and gravity [m/s^2]
+        self.total_mass = r.m1 + (r.m2 if self.has_torso else 0.0)
+        self.g = r.g
+
     # ----------------------------------------------------------------------------------------
     @property
     def symbols(self) -> dict[str, ca.SX]:
@@ -202,11 +228,3 @@ class WalkerModel:
             impulse=np.asarray(impulse).ravel(),
             foot_shift=shift,
         )
-
-
-def build_model(name: str, robot: RobotParams, ground: GroundParams | None = None) -> WalkerModel:
-    """The model named ``name`` (``"rimless-torso"``: the paper's; ``"rimless"``: the passive
-    rimless wheel without torso, for validation against closed-form results)."""
-    if name not in ("rimless-torso", "rimless"):
-        raise ParameterError(f"model: {name!r} is not one of 'rimless-torso', 'rimless'")
-    return WalkerModel(name, robot, ground or GroundParams())  # type: ignore[arg-type]

@@ -41,7 +41,7 @@ from rimless.codegen import compile_library, cpu_flags, find_compiler
 from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
 from rimless.metrics import controller_target, specific_resistance
-from rimless.model import build_model
+from rimless.model import build_model, robot_info
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
@@ -53,8 +53,8 @@ from rimless.status import (
     DIVERGED_RESIDUAL,
     DIVERGENCE_REASONS,
     OUT_OF_TIME,
-    WALKER_RULES,
     Status,
+    TerminalRule,
 )
 from rimless.status import c_defines as status_defines
 
@@ -82,11 +82,11 @@ class NativeUnsupportedError(ParameterError):
 
 
 def unsupported_reason(config: Config) -> str | None:
-    """Why ``config`` cannot run natively, or None when it can: the model must be a built-in
-    walker, the controller must declare the ``native`` path (a generated sample,
-    :class:`~rimless.control.ControllerInfo`) and there must be a C compiler."""
-    if config.model not in ("rimless-torso", "rimless"):
-        return f"model {config.model!r} has no native implementation"
+    """Why ``config`` cannot run natively, or None when it can: the model must be a registered
+    robot (every one is: its functions are generated C), the controller must declare the
+    ``native`` path (a generated sample, :class:`~rimless.control.ControllerInfo`) and there
+    must be a C compiler."""
+    robot_info(config.model)
     try:
         require_path(config, "native", "the native walk")
     except ParameterError as e:
@@ -165,17 +165,12 @@ class NativeProgram:
         h_max = min(self.period, float(config.sim.disturbance_dt))
         step = build_stepper(system, h_max, config.sim.substep)[0].fn
 
-        x = ca.SX.sym("x", n_x)
-        q, dq = x[:n_q], x[n_q:]
-        dqa_plus, impulse = model.impact_map(q, dq)
-        q_new = ca.vertcat(q[0] - model.alpha, *(q[i] for i in range(1, n_q)))
-        impact = ca.Function("nw_impact", [x], [ca.vertcat(q_new, dqa_plus[:n_q]), impulse,
-                                                model.front_foot(q)],
-                             ["x"], ["x_plus", "impulse", "foot_shift"])
+        impact = _renamed(model.reset_map, "nw_impact")  # impact, relabelling, foot shift
         sample = spec.sample
         defines: dict[str, Any] = dict(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
                                        NW_NMEM=self.layout.n_mem, NW_NP=self.layout.n_p,
-                                       NW_TIMED=int(spec.timed), **status_defines())
+                                       NW_TIMED=int(spec.timed),
+                                       **status_defines(system.rules))
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
@@ -270,7 +265,7 @@ class NativeProgram:
         seeds = [int(s) for s in seeds]
         plan = self._plan(config)
         params = config.to_dict() if trajectories else None
-        ctx = _metric_context(config)
+        ctx = self._metric_context(config)
         n = len(seeds)
         n_first = min(plan.n_dist, _FIRST_DRAW)
         dt_d = float(config.sim.disturbance_dt)
@@ -348,6 +343,13 @@ class NativeProgram:
         return out
 
     # -- the parts of a walk -------------------------------------------------------------
+    def _metric_context(self, config: Config) -> tuple[float, float, Any,
+                                                       tuple[TerminalRule, ...]]:
+        """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
+        trajectory's metadata, and the model's terminal rules."""
+        return (self.model.total_mass, self.model.g, controller_target(config.to_dict()),
+                self.system.rules)
+
     def _plan(self, config: Config, *, memory: np.ndarray | None = None,
               converge: tuple[np.ndarray, float] | None = None,
               x0: np.ndarray | None = None) -> _Plan:
@@ -429,7 +431,7 @@ class NativeProgram:
         lay = self.layout
         n_x = lay.n_x
         n, k, ns = (int(c) for c in bufs.counts[:3])
-        status, reason, detail = _outcome(rc, bufs, plan.limit)
+        status, reason, detail = _outcome(rc, bufs, plan.limit, self.system.rules)
         imp, samp = bufs.imp, bufs.samp
         impacts = [Impact(t=float(row[0]), index=int(i), x_minus=row[1:1 + n_x].copy(),
                           x_plus=row[1 + n_x:1 + 2 * n_x].copy(),
@@ -447,6 +449,7 @@ class NativeProgram:
             traj.metadata["detail"] = detail
         traj.metadata.update({"controller": self.name, "model": params["model"],
                               "params": params, "simulator": "native",
+                              "total_mass": self.model.total_mass, "g": self.model.g,
                               "memory": bufs.mem[:lay.n_mem].tolist()})
         return traj
 
@@ -504,13 +507,14 @@ class NativeBatch:
     trajectories: list[Trajectory | None] | None = None
 
 
-def _outcome(rc: int, bufs: _Buffers, limit: float) -> tuple[Status, str, str]:
-    """Status, reason and detail of a finished native call."""
+def _outcome(rc: int, bufs: _Buffers, limit: float,
+             rules: tuple[TerminalRule, ...]) -> tuple[Status, str, str]:
+    """Status, reason and detail of a finished native call (``rules``: the model's)."""
     ns, kind, index = (int(c) for c in bufs.counts[2:5])
     status = Status.from_code(rc)
     reason, detail = "", ""
     if kind == 1:
-        reason = WALKER_RULES[index].reason
+        reason = rules[index].reason
     elif kind == 2:
         reason = DIVERGENCE_REASONS[index]
         if reason == DIVERGED_RESIDUAL:
@@ -522,14 +526,6 @@ def _outcome(rc: int, bufs: _Buffers, limit: float) -> tuple[Status, str, str]:
     return status, reason, detail
 
 
-def _metric_context(config: Config) -> tuple[float, float, Any]:
-    """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
-    trajectory's metadata."""
-    params = config.to_dict()
-    robot = params["robot"]
-    total_mass = float(robot.get("m1", np.nan)) + float(robot.get("m2", np.nan))
-    g = float(robot.get("g", 9.8))
-    return total_mass, g, controller_target(params)
 
 
 def _num(v: Any) -> float | None:
@@ -556,14 +552,14 @@ def _percentile_sorted(s: np.ndarray, q: float) -> np.floating:
     return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
-def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers, ctx: tuple[float, float, Any]
-                  ) -> dict[str, Any]:
+def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers,
+                  ctx: tuple[float, float, Any, tuple[TerminalRule, ...]]) -> dict[str, Any]:
     """The metric columns of a row (:func:`rimless.rows.summary_to_metrics` of
     :meth:`Trajectory.summary`) from the buffers of a finished native call, by the same
     operations on the same numbers as :func:`rimless.metrics.gait_metrics`."""
-    total_mass, g, theta2d = ctx
+    total_mass, g, theta2d, rules = ctx
     n, k, ns = (int(c) for c in bufs.counts[:3])
-    status, reason, detail = _outcome(rc, bufs, plan.limit)
+    status, reason, detail = _outcome(rc, bufs, plan.limit, rules)
     rows = bufs.rows
     t = rows["t"][:n]
     T = float(t[-1] - t[0]) if n else 0.0

@@ -90,6 +90,7 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
     traj = run(system, controller, x0=config.initial_state(), sim=config.sim,
                terrain=terrain_offsets(config.ground, config.sim.steps))
     traj.metadata.update({"controller": controller.name, "model": config.model,
+                          "total_mass": model.total_mass, "g": model.g,
                           "params": config.to_dict()})
     return traj
 

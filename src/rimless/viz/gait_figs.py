@@ -74,3 +74,40 @@ def plot_mfpt(series: Sequence[dict], path: str | Path, *, calibrated: float | N
     paper_style(ax)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def plot_continuation(branch: dict, path: str | Path) -> None:
+    """A followed branch (:meth:`rimless.gait.continuation.Branch.to_json`): the moduli of the
+    multipliers against the parameter (filled where the gait is stable, open where not), the
+    unit circle's radius, each bifurcation marked, and the first state of the fixed point and of
+    the period-two orbits in a second panel."""
+    pts = [p for p in branch["points"] if p["status"] == "ok"]
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(6.0, 5.6), sharex=True)
+    v = np.array([p["value"] for p in pts], float)
+    if pts:
+        n = max(len(p["multipliers"]) for p in pts)
+        for k in range(n):
+            mod = np.array([np.hypot(*p["multipliers"][k]) if k < len(p["multipliers"])
+                            else np.nan for p in pts])
+            ax.plot(v, mod, "-", color=f"C{k}", lw=1)
+            stable = np.array([p["stable"] for p in pts])
+            ax.plot(v[stable], mod[stable], "o", color=f"C{k}", ms=4)
+            ax.plot(v[~stable], mod[~stable], "o", color=f"C{k}", mfc="white", ms=4)
+        bx.plot(v, [p["state"][0] for p in pts], "-o", color="k", ms=3, label="period one")
+    ax.axhline(1.0, color="k", lw=0.8, ls=":")
+    for b in branch["bifurcations"]:
+        for a in (ax, bx):
+            a.axvline(b["value"], color="C3", lw=0.8, ls="--")
+        ax.text(b["value"], ax.get_ylim()[1], f" {b['kind']}", va="top", fontsize=8, color="C3")
+    for p2 in branch.get("period_two", []):
+        if p2["status"] == "ok":
+            bx.plot([p2["value"]] * 2, [s[0] for s in p2["states"]], "s", color="C3", mfc="white",
+                    ms=5, label="period two")
+    ax.set_ylabel("|multiplier|")
+    bx.set_xlabel(branch["param"])
+    bx.set_ylabel("first state on the section")
+    bx.legend(fontsize=7)
+    for a in (ax, bx):
+        paper_style(a)
+    fig.tight_layout()
+    save_figure(fig, path)

@@ -1,0 +1,131 @@
+"""The robot registry: a robot is one package, registered with one call.
+
+:func:`register_robot` names a model, the function that builds it, its state names (the order
+of ``sim.x0``) and its presets.  Every tool asks the registry; no list of robot names exists
+anywhere else.  The built-in robots (``rimless.robots``) and those of installed packages (entry
+point group ``rimless.robots``) register on first use (:func:`rimless.params.discover_robots`);
+``--plugin MODULE`` imports one more.
+
+What a built model gives the hybrid system, the loops and the gait tools (:class:`RobotModel`):
+its sizes and state names, the stance flow and actuator power, the guard, the terminal checks
+and their rules, the reset (impact, relabelling, foot shift, impulse) as one symbolic
+function, the energies, the hub (the point whose progress is the speed) and the total mass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+from rimless.params import (
+    MODEL_STATES,
+    PRESETS,
+    Config,
+    GroundParams,
+    ParameterError,
+    RobotParams,
+    discover_robots,
+)
+from rimless.status import TerminalRule
+
+
+@runtime_checkable
+class RobotModel(Protocol):
+    """A built robot (the symbolic model the loops use; every function a ``casadi.Function``).
+
+    * ``flow(x, u, w) -> dx``, ``actuator_power(x, u) -> p >= 0``, ``energy(x) -> [T, V]``;
+    * ``guard(x) -> g``: touchdown where g crosses zero from above (a scuffing rule is part of
+      the guard);
+    * ``checks(x) -> (rule, hub)``: the index into ``rules`` of the first geometric terminal
+      rule that holds (-1: none; ``rules[0]`` is "state not finite", checked by the loops) and
+      the hub's offset from the stance foot;
+    * ``reset_map(x) -> (x_plus, impulse, foot_shift)``: the impact, the relabelling and the
+      new stance foot's offset from the old one;
+    * ``impact(x)``: the reset with numbers (an object with ``x_plus``, ``impulse``,
+      ``foot_shift``);
+    * ``ground_normal()``, ``total_mass`` and ``g`` (the specific resistance's M g), ``n_q``,
+      ``n_u``, ``n_w``, ``n_x``, ``state_names``.
+    """
+
+    name: str
+    n_q: int
+    n_u: int
+    n_w: int
+    n_x: int
+    state_names: tuple[str, ...]
+    flow: ca.Function
+    actuator_power: ca.Function
+    energy: ca.Function
+    guard: ca.Function
+    checks: ca.Function
+    reset_map: ca.Function
+    rules: tuple[TerminalRule, ...]
+    total_mass: float
+    g: float
+
+    def ground_normal(self) -> np.ndarray: ...
+
+    def impact(self, x: np.ndarray) -> Any: ...
+
+
+@dataclass(frozen=True)
+class RobotInfo:
+    """A registered robot: ``build(robot_params, ground) -> RobotModel``, its state names, its
+    presets (name -> function returning a :class:`~rimless.params.Config`), a one-line
+    summary, whether it has a hip torque, and the two states a basin slice spans by default
+    (default: the first coordinate and its rate)."""
+
+    name: str
+    build: Callable[[RobotParams, GroundParams], Any]
+    states: tuple[str, ...]
+    summary: str
+    presets: dict[str, Callable[[], Config]] = field(default_factory=dict)
+    actuated: bool = False
+    basin_axes: tuple[str, str] = ("", "")
+
+
+#: name -> RobotInfo, in registration order
+ROBOTS: dict[str, RobotInfo] = {}
+
+
+def register_robot(name: str, *, build: Callable[[RobotParams, GroundParams], Any],
+                   states: tuple[str, ...], summary: str,
+                   presets: dict[str, Callable[[], Config]] | None = None,
+                   actuated: bool = False,
+                   basin_axes: tuple[str, str] | None = None) -> RobotInfo:
+    """Register the robot ``name`` (its config's ``model``); see :class:`RobotInfo`."""
+    states = tuple(states)
+    if len(states) % 2:
+        raise ParameterError(f"states: a robot's state is [q, dq], an even number of names, "
+                             f"got {list(states)}")
+    axes = basin_axes or (states[0], states[len(states) // 2])
+    info = RobotInfo(name, build, states, summary, dict(presets or {}), actuated, tuple(axes))
+    ROBOTS[name] = info
+    MODEL_STATES[name] = info.states
+    PRESETS.update(info.presets)
+    return info
+
+
+def robot_info(name: str) -> RobotInfo:
+    """The registered robot ``name`` (ParameterError naming the registered ones otherwise)."""
+    if name not in ROBOTS:
+        discover_robots()
+    try:
+        return ROBOTS[name]
+    except KeyError:
+        raise ParameterError(f"model: {name!r} is not one of "
+                             f"{', '.join(map(repr, ROBOTS))}") from None
+
+
+def build_model(name: str, robot: RobotParams | None = None,
+                ground: GroundParams | None = None) -> Any:
+    """The model of the registered robot ``name`` (``"rimless-torso"``: the paper's;
+    ``"rimless"``: the passive rimless wheel; ``rimless models`` lists them all)."""
+    return robot_info(name).build(robot or RobotParams(), ground or GroundParams())
+
+
+__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "build_model", "register_robot", "robot_info"]

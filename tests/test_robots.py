@@ -1,0 +1,170 @@
+"""Robots as plug-ins: the registry, and the simplest walker's laws and published numbers.
+
+Garcia, Chatterjee, Ruina and Coleman (1998), "The simplest walking model": at slope
+gamma = 0.009 the stable period-one gait has post-impact stance angle 0.20031090049483 and rate
+-0.19983247291764 (their Table, in units of sqrt(l / g)); it is stable for 0 < gamma < about
+0.015 and period-doubles beyond.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rimless.model import ROBOTS, build_model, robot_info
+from rimless.params import GroundParams, ParameterError, make_config
+
+GARCIA_0009 = (0.20031090049483, -0.19983247291764)
+
+
+def _digest(traj) -> str:
+    h = hashlib.sha256()
+    for a in (traj.t, traj.x, traj.hub, traj.foot, traj.work):
+        h.update(np.ascontiguousarray(a, float).tobytes())
+    return h.hexdigest()
+
+
+def test_the_registry_lists_every_robot_and_refuses_an_unknown_one():
+    make_config("paper-2d")
+    assert {"rimless-torso", "rimless", "simplest-walker"} <= set(ROBOTS)
+    assert robot_info("simplest-walker").presets
+    with pytest.raises(ParameterError, match="model: 'compass' is not one of 'rimless-torso'"):
+        build_model("compass")
+    with pytest.raises(ParameterError, match="model: 'compass'"):
+        make_config("paper-2d", {"model": "compass"})
+    out = subprocess.run([sys.executable, "-m", "rimless.cli", "models", "--json"],
+                         capture_output=True, text=True, check=True)
+    listed = json.loads(out.stdout)
+    assert listed["simplest-walker"]["states"] == ["theta", "phi", "dtheta", "dphi"]
+    assert "paper-2d" in listed["rimless-torso"]["presets"]
+
+
+def test_simplest_walker_conserves_the_stance_energy_in_the_flow():
+    from rimless.sim.simulator import simulate
+
+    cfg = make_config("simplest-walker", {"sim.steps": 3})
+    model = build_model(cfg.model, cfg.robot, cfg.ground)
+    traj = simulate(cfg)
+    cuts = [0, *[i.index + 1 for i in traj.impacts]]  # rows of each stance phase
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        E = np.array([float(np.sum(model.energy(x))) for x in traj.x[a:b]])
+        assert np.ptp(E) < 1e-9, np.ptp(E)
+
+
+def test_simplest_walker_heelstrike_conserves_angular_momentum_about_the_new_foot():
+    model = build_model("simplest-walker", ground=GroundParams(slope=0.009))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        th = -rng.uniform(0.1, 0.4)
+        x = np.array([th, 2 * th, -rng.uniform(0.1, 0.5), rng.uniform(-0.2, 0.2)])
+        assert abs(float(model.guard(x))) < 1e-14  # at heelstrike
+        r = model.impact(x)
+        hip_old = np.asarray(model.checks(x)[1]).ravel()  # hip from the old stance foot
+        arm = hip_old - r.foot_shift  # hip from the new stance foot
+        # the hip's velocity before and after, from the stance leg's rate
+        g = model.ground.slope
+        down, normal = np.array([np.cos(g), -np.sin(g)]), np.array([np.sin(g), np.cos(g)])
+
+        def v(theta, rate, down=down, normal=normal):
+            return rate * (-np.cos(theta) * down - np.sin(theta) * normal)
+
+        v_minus, v_plus = v(x[0], x[2]), v(r.x_plus[0], r.x_plus[2])
+        np.testing.assert_allclose(r.impulse, v_plus - v_minus, atol=1e-15)
+
+        def cross(a, b):
+            return a[0] * b[1] - a[1] * b[0]
+
+        assert abs(cross(arm, v_plus) - cross(arm, v_minus)) < 1e-14
+        # the new stance leg is the old swing leg: the hip is l = 1 from the new foot
+        assert abs(np.linalg.norm(arm) - 1.0) < 1e-14
+        # energy lost = minus the impulse's work, J . (v+ + v-) / 2
+        lost = 0.5 * (v_minus @ v_minus - v_plus @ v_plus)
+        assert lost > 0
+        assert abs(lost + r.impulse @ (v_plus + v_minus) / 2) < 1e-15
+
+
+def test_simplest_walker_native_walk_equals_the_python_walk_to_the_bit():
+    from rimless.native import simulate_native
+    from rimless.sim.simulator import simulate
+
+    cfg = make_config("simplest-walker", {"sim.disturbance_std_contact": 0.002, "sim.seed": 3})
+    a, b = simulate(cfg), simulate_native(cfg)
+    assert a.status == b.status == "ok" and len(a.impacts) == 20
+    assert _digest(a) == _digest(b)
+    assert float(np.ptp(a.w)) > 0  # the disturbance did act
+
+
+def test_simplest_walker_has_garcias_gait_with_exact_multipliers():
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.gait.returnmap import ReturnMap
+
+    cfg = make_config("simplest-walker")
+    rmap = ReturnMap(cfg)
+    fp = find_fixed_point(rmap)
+    assert fp.status == "ok"
+    theta, dtheta = fp.z[0], fp.z[2]
+    assert abs(theta - GARCIA_0009[0]) < 1e-7 and abs(dtheta - GARCIA_0009[1]) < 1e-7
+    assert abs(fp.z[1] - 2 * theta) < 1e-12  # phi+ = -2 theta- = 2 theta+
+    lam = np.sort_complex(fp.multipliers)
+    mags = np.sort(np.abs(lam))
+    assert mags[1] < 1e-9  # the two zero multipliers of the four-state map
+    assert 0.5 < mags[-1] < 0.7  # the stable pair
+    # the exact Jacobian against central differences (their error is O(step^2): 7.7e-6 at
+    # 1e-5, 7.7e-8 at 1e-6): eight digits
+    J = rmap.evaluate(fp.z).jacobian
+    J_fd = rmap.fd_jacobian(fp.z, step=1e-6)
+    assert np.max(np.abs(J - J_fd)) < 1e-8 * np.max(np.abs(J))
+
+
+def test_simplest_walker_period_doubles_beyond_gamma_about_0_015():
+    from rimless.gait.fixedpoint import find_fixed_point
+
+    z = None
+    radius = {}
+    for gamma in (0.012, 0.015, 0.018):
+        fp = find_fixed_point(make_config("simplest-walker", {"ground.slope": gamma}), z0=z)
+        z = fp.z
+        lam = fp.multipliers[np.argmax(np.abs(fp.multipliers))]
+        radius[gamma] = (float(np.abs(lam)), float(lam.real))
+    assert radius[0.012][0] < 1 and radius[0.015][0] < 1
+    assert radius[0.018][0] > 1 and radius[0.018][1] < -1  # a flip: the multiplier left at -1
+
+
+def test_continuation_finds_the_flip_and_the_stable_period_two_gait_beyond_it():
+    from rimless.gait.continuation import continue_gait
+
+    branch = continue_gait(make_config("simplest-walker"), param="slope", start=0.0135,
+                           stop=0.0165, steps=2, bisections=4)
+    assert [p.status for p in branch.points] == ["ok"] * 3
+    assert [p.stable for p in branch.points] == [True, True, False]
+    (flip,) = branch.bifurcations
+    assert flip.kind == "flip" and 0.015 < flip.value < 0.0152 and flip.bracket < 1e-4
+    (p2,) = branch.period_two
+    assert p2.status == "ok" and p2.value == 0.0165
+    a, b = p2.z
+    assert abs(a[0] - b[0]) > 0.01  # two different steps ...
+    assert min(a[0], b[0]) < branch.points[-1].z[0] < max(a[0], b[0])  # ... around the gait
+    assert np.max(np.abs(p2.multipliers)) < 1  # the period-two gait is stable there
+
+
+def test_gait_cli_for_a_plugged_in_robot(tmp_path):
+    from test_cli import invoke
+
+    r = invoke("gait", "fixed-point", "--preset", "simplest-walker", "--slope", "0.009", "--json")
+    assert r.exit_code == 0, r.output
+    fp = json.loads(r.stdout)
+    assert fp["status"] == "ok" and fp["state_names"] == ["theta", "phi", "dtheta", "dphi"]
+    assert abs(fp["state"][0] - GARCIA_0009[0]) < 1e-7
+    for args, field in ((["--from", "0.01", "--to", "0.01"], "from/to"),
+                        (["--from", "0.01", "--to", "0.02", "--steps", "0"], "steps"),
+                        (["--param", "nope", "--from", "0.01", "--to", "0.02"], "nope"),
+                        (["--from", "0.01", "--to", "0.02", "--plot",
+                          str(tmp_path / "x.gif")], "--plot")):
+        bad = invoke("gait", "continuation", "--preset", "simplest-walker", *args)
+        assert bad.exit_code == 2 and bad.stderr.count("\n") == 1 and field in bad.stderr, \
+            (args, bad.stderr)

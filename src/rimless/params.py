@@ -63,6 +63,13 @@ def _f(default: Any, doc: str, lo: float | None = None, hi: float | None = None,
                                             "role": role})
 
 
+#: A parameter field of a section: ``parameter(default, doc, lo, hi, lo_open=, role=)``, the
+#: unit in ``doc``, the closed range [lo, hi] (open below with ``lo_open``), the role
+#: (:data:`CODE` or :data:`RUNTIME`).  A robot's own ``robot`` section is a frozen, keyword-only
+#: dataclass of these deriving from :class:`Section` (see ``rimless.robots``).
+parameter = _f
+
+
 def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
     left = "(" if lo_open else "["
     lo_s = "-inf" if lo is None else f"{lo:g}"
@@ -93,7 +100,8 @@ def _hints(cls: type) -> dict[str, Any]:
 
 
 class _Validated:
-    """Mixin: validate every field against its annotation and metadata range."""
+    """Mixin: validate every field against its annotation and metadata range (public as
+    :class:`Section`)."""
 
     def __post_init__(self) -> None:
         hints = _hints(type(self))
@@ -142,6 +150,9 @@ def _vec(default: tuple[float, ...], doc: str, n: int | None, lo: float | None =
     """A list of numbers; ``n`` None: of any length (checked elsewhere)."""
     return field(default=default, metadata={"doc": doc, "range": (lo, None), "length": n,
                                             "lo_open": False, "role": role})
+
+
+Section = _Validated
 
 
 # --------------------------------------------------------------------------------------------
@@ -396,6 +407,9 @@ class MujocoParams(_Validated):
 #: The state of each registered model, the order of ``sim.x0`` (the model's ``state_names``):
 #: filled by :func:`rimless.model.register_robot`.
 MODEL_STATES: dict[str, tuple[str, ...]] = {}
+#: The ``robot`` section's class of each registered model that has its own (the rimless
+#: wheels' is :class:`RobotParams`): filled by :func:`rimless.model.register_robot`.
+ROBOT_SECTIONS: dict[str, type] = {}
 _DISCOVERED: list[bool] = []
 
 
@@ -409,6 +423,21 @@ def discover_robots() -> None:
     importlib.import_module("rimless.robots")
     for ep in importlib.metadata.entry_points(group="rimless.robots"):
         ep.load()
+
+
+def robot_section(model: str) -> type:
+    """The class of the ``robot`` section of ``model`` (:class:`RobotParams` unless the robot
+    registered its own)."""
+    model_states(model)
+    return ROBOT_SECTIONS.get(model, RobotParams)
+
+
+def _section_class(sec: str, model: str) -> type:
+    return robot_section(model) if sec == "robot" else SECTIONS[sec]
+
+
+def _fields_of(sec: str, model: str) -> set[str]:
+    return {f.name for f in fields(_section_class(sec, model))}
 
 
 def model_states(model: str) -> tuple[str, ...]:
@@ -439,7 +468,7 @@ class Config:
 
     model: str = "rimless-torso"
     controller: str = "ozc"
-    robot: RobotParams = field(default_factory=RobotParams)
+    robot: Section = field(default_factory=RobotParams)  # the model's (robot_section)
     ground: GroundParams = field(default_factory=GroundParams)
     sim: SimParams = field(default_factory=SimParams)
     ozc: OZCParams = field(default_factory=OZCParams)
@@ -448,6 +477,13 @@ class Config:
 
     def __post_init__(self) -> None:
         names = model_states(self.model)
+        cls = robot_section(self.model)
+        if not isinstance(self.robot, cls):
+            if self.robot != RobotParams():
+                raise ParameterError(
+                    f"robot: model {self.model!r} has its own robot section ("
+                    f"{', '.join(f.name for f in fields(cls))}), got {type(self.robot).__name__}")
+            object.__setattr__(self, "robot", cls())  # the untouched default: the robot's own
         if len(self.sim.x0) != len(names):
             raise ParameterError(
                 f"sim.x0: model {self.model!r} has {len(names)} states [{', '.join(names)}], "
@@ -539,10 +575,13 @@ def project_state(x: Iterable[float], from_model: str, to_model: str) -> tuple[f
     return tuple(float(values.get(n, 0.0)) for n in model_states(to_model))
 
 
-def field_names() -> dict[str, list[str]]:
-    """Unqualified field name -> sections holding it."""
+def field_names(model: str | None = None) -> dict[str, list[str]]:
+    """Unqualified field name -> sections holding it (the ``robot`` section of ``model``,
+    default :class:`RobotParams`)."""
     out: dict[str, list[str]] = {}
     for sec, cls in SECTIONS.items():
+        if model is not None and sec == "robot":
+            cls = robot_section(model)
         for f in fields(cls):
             out.setdefault(f.name, []).append(sec)
     return out
@@ -562,14 +601,16 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
     """
     top: dict[str, Any] = {}
     per: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
-    names = field_names()
+    new_model = str(overrides.get("model", cfg.model))
+    robot_cls = robot_section(new_model)  # the robot section of the model after the overrides
+    names = field_names(new_model)
     for key, value in overrides.items():
         if key in ("model", "controller"):
             top[key] = value
             continue
         if "." in key:
             sec, name = key.split(".", 1)
-            if sec not in SECTIONS or name not in {f.name for f in fields(SECTIONS[sec])}:
+            if sec not in SECTIONS or name not in _fields_of(sec, new_model):
                 raise ParameterError(f"{key}: unknown parameter")
             per[sec][name] = value
         elif key in names:
@@ -579,11 +620,14 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
             raise ParameterError(f"{key}: unknown parameter (see `rimless walk --help` or "
                                  f"docs for the field names)")
     kwargs: dict[str, Any] = dict(top)
-    new_model = top.get("model", cfg.model)
     if new_model != cfg.model and "x0" not in per["sim"]:
         per["sim"]["x0"] = project_state(cfg.sim.x0, cfg.model, new_model)
+    # a model with another robot section starts from that section's defaults
+    robot = cfg.robot if isinstance(cfg.robot, robot_cls) else robot_cls()
+    if robot is not cfg.robot or per["robot"]:
+        kwargs["robot"] = dataclasses.replace(robot, **per.pop("robot"))
     for sec, vals in per.items():
-        if vals:
+        if vals and sec != "robot":
             kwargs[sec] = dataclasses.replace(getattr(cfg, sec), **vals)
     return dataclasses.replace(cfg, **kwargs)
 
@@ -703,15 +747,16 @@ def from_flat(flat: dict[str, Any]) -> Config:
     :class:`ParameterError`."""
     top: dict[str, Any] = {}
     per: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+    model = str(flat.get("model", Config.model))
     for key, value in flat.items():
         if key in ("model", "controller"):
             top[key] = value
             continue
         sec, _, name = key.partition(".")
-        if sec not in SECTIONS or name not in {f.name for f in fields(SECTIONS[sec])}:
+        if sec not in SECTIONS or name not in _fields_of(sec, model):
             raise ParameterError(f"{key}: unknown parameter")
         per[sec][name] = value
-    model = top.get("model", Config.model)
     if "x0" not in per["sim"]:
         per["sim"]["x0"] = project_state(SimParams.x0, Config.model, model)
-    return Config(**top, **{sec: SECTIONS[sec](**vals) for sec, vals in per.items()})
+    return Config(**top, **{sec: _section_class(sec, model)(**vals)
+                            for sec, vals in per.items()})

@@ -14,6 +14,7 @@ function, the energies, the hub (the point whose progress is the speed) and the 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -24,6 +25,7 @@ import numpy as np
 from rimless.params import (
     MODEL_STATES,
     PRESETS,
+    ROBOT_SECTIONS,
     Config,
     GroundParams,
     ParameterError,
@@ -76,8 +78,10 @@ class RobotModel(Protocol):
 class RobotInfo:
     """A registered robot: ``build(robot_params, ground) -> RobotModel``, its state names, its
     presets (name -> function returning a :class:`~rimless.params.Config`), a one-line
-    summary, whether it has a hip torque, and the two states a basin slice spans by default
-    (default: the first coordinate and its rate)."""
+    summary, whether it has a hip torque, the two states a basin slice spans by default
+    (default: the first coordinate and its rate), and the class of its ``robot`` section (a
+    :class:`rimless.params.Section`; default :class:`~rimless.params.RobotParams`, the
+    rimless wheel's)."""
 
     name: str
     build: Callable[[RobotParams, GroundParams], Any]
@@ -86,6 +90,7 @@ class RobotInfo:
     presets: dict[str, Callable[[], Config]] = field(default_factory=dict)
     actuated: bool = False
     basin_axes: tuple[str, str] = ("", "")
+    params: type = RobotParams
 
 
 #: name -> RobotInfo, in registration order
@@ -96,16 +101,24 @@ def register_robot(name: str, *, build: Callable[[RobotParams, GroundParams], An
                    states: tuple[str, ...], summary: str,
                    presets: dict[str, Callable[[], Config]] | None = None,
                    actuated: bool = False,
-                   basin_axes: tuple[str, str] | None = None) -> RobotInfo:
+                   basin_axes: tuple[str, str] | None = None,
+                   params: type | None = None) -> RobotInfo:
     """Register the robot ``name`` (its config's ``model``); see :class:`RobotInfo`."""
     states = tuple(states)
     if len(states) % 2:
         raise ParameterError(f"states: a robot's state is [q, dq], an even number of names, "
                              f"got {list(states)}")
     axes = basin_axes or (states[0], states[len(states) // 2])
-    info = RobotInfo(name, build, states, summary, dict(presets or {}), actuated, tuple(axes))
+    if params is not None and not (isinstance(params, type) and dataclasses.is_dataclass(params)
+                                   and getattr(params, "_section", None) == "robot"):
+        raise ParameterError(f"params: a robot's section is a dataclass deriving from "
+                             f"rimless.params.Section with _section = 'robot', got {params!r}")
+    info = RobotInfo(name, build, states, summary, dict(presets or {}), actuated, tuple(axes),
+                     params or RobotParams)
     ROBOTS[name] = info
     MODEL_STATES[name] = info.states
+    if params is not None:
+        ROBOT_SECTIONS[name] = params
     PRESETS.update(info.presets)
     return info
 
@@ -121,11 +134,17 @@ def robot_info(name: str) -> RobotInfo:
                              f"{', '.join(map(repr, ROBOTS))}") from None
 
 
-def build_model(name: str, robot: RobotParams | None = None,
-                ground: GroundParams | None = None) -> Any:
+def build_model(name: str, robot: Any = None, ground: GroundParams | None = None) -> Any:
     """The model of the registered robot ``name`` (``"rimless-torso"``: the paper's;
-    ``"rimless"``: the passive rimless wheel; ``rimless models`` lists them all)."""
-    return robot_info(name).build(robot or RobotParams(), ground or GroundParams())
+    ``"rimless"``: the passive rimless wheel; ``rimless models`` lists them all) with its
+    ``robot`` section ``robot`` (default: the section's defaults)."""
+    info = robot_info(name)
+    if robot is None or (not isinstance(robot, info.params) and robot == RobotParams()):
+        robot = info.params()  # the untouched default section: the robot's own defaults
+    elif not isinstance(robot, info.params):
+        raise ParameterError(f"robot: model {name!r} takes a {info.params.__name__} section, "
+                             f"got {type(robot).__name__}")
+    return info.build(robot, ground or GroundParams())
 
 
 __all__ = ["ROBOTS", "RobotInfo", "RobotModel", "build_model", "register_robot", "robot_info"]

@@ -1,9 +1,10 @@
-"""The built-in robots, one package each, registered by importing them
-(:func:`rimless.model.register_robot`): the rimless wheel with a torso (the paper's robot) and
-the passive rimless wheel (``rimless_wheel``), and Garcia, Chatterjee, Ruina and Coleman's
-simplest walker (``simplest_walker``).  A robot of another package registers through the entry
-point group ``rimless.robots`` (or ``--plugin MODULE``) the same way."""
+"""The built-in robots, one package each: importing this package imports every subpackage, and
+each registers its robot (:func:`rimless.model.register_robot`).  Adding a robot is adding a
+package here (or, outside the repository, a package registering through the entry point group
+``rimless.robots``): nothing else names it (``rimless models`` lists what registered)."""
 
-from rimless.robots import rimless_wheel, simplest_walker
+import importlib
+import pkgutil
 
-__all__ = ["rimless_wheel", "simplest_walker"]
+for _mod in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name != "rimless_wheel"):
+    importlib.import_module(f"{__name__}.{_mod.name}")

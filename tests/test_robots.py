@@ -52,7 +52,7 @@ def test_simplest_walker_conserves_the_stance_energy_in_the_flow():
     traj = simulate(cfg)
     cuts = [0, *[i.index + 1 for i in traj.impacts]]  # rows of each stance phase
     for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        E = np.array([float(np.sum(model.energy(x))) for x in traj.x[a:b]])
+        E = np.array([float(np.asarray(model.energy(x), float).sum()) for x in traj.x[a:b]])
         assert np.ptp(E) < 1e-9, np.ptp(E)
 
 

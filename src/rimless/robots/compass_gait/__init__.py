@@ -1,0 +1,178 @@
+"""The compass gait (Goswami, Thuilot and Espiau 1996; the parameters Drake uses), as a plug-in
+robot: two legs of mass m with their centres of mass a = l - b from the foot and b from the hip,
+a hip mass m_h, a hip torque u, on a slope gamma (``ground.slope``).
+
+Coordinates q = [st, sw]: the stance and the swing leg's angles from the vertical, positive
+forward (the leg from its foot to the hip points along (sin q, cos q)); walking is down the
+slope, in +x.  Everything is derived with CasADi from the kinetic and potential energy of the
+three point masses in the augmented coordinates [q, x1, z1] (x1, z1: the stance foot), as for
+the rimless wheel (:mod:`rimless.model.mechanics`):
+
+* stance: M(q) ddq + h(q, dq) = B u + W w with B = [-1, 1]^T (the torque acts on the swing leg,
+  its reaction on the stance leg) and W = [[1, -1], [0, 1]] for the disturbance torques at the
+  stance foot and the hip; the tests check M and h against Goswami's closed forms;
+* guard: the swing foot's height above the slope, l (cos(st - gamma) - cos(sw - gamma)), with
+  the swing leg ahead (sw < st); with it behind (sw > st), where the swing foot passes through
+  the ground at mid-stance (scuffing, ignored as in the model's definition), the guard is -1;
+* reset: a perfectly inelastic impact at the swing foot (the floating-base projection, solved in
+  KKT form; the old stance foot leaves the ground), then the legs swap and the stance foot moves
+  to the swing foot;
+* terminal rules: "fell" when the hip reaches the ground, "stalled" when the stance leg rotates
+  back behind the slope normal.
+
+Published behaviour: a stable period-one passive gait at the default slope of 0.0525 rad (about
+3 degrees), and period doubling as the slope grows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from rimless.model import register_robot
+from rimless.model.mechanics import ImpactResult
+from rimless.params import (
+    CODE,
+    Config,
+    GroundParams,
+    ParameterError,
+    Section,
+    SimParams,
+    parameter,
+)
+from rimless.status import NOT_FINITE, Status, TerminalRule
+
+HIP_DOWN = TerminalRule(Status.FELL, "hip reached the ground")
+ROLLED_BACK = TerminalRule(Status.STALLED, "stance leg rotated back behind the slope normal")
+RULES = (NOT_FINITE, HIP_DOWN, ROLLED_BACK)
+STATES = ("st", "sw", "dst", "dsw")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CompassParams(Section):
+    """The compass gait's ``robot`` section (Drake's defaults)."""
+
+    _section = "robot"
+    m_h: float = parameter(10.0, "hip mass [kg]", 0.0, None, lo_open=True, role=CODE)
+    m: float = parameter(5.0, "leg mass [kg]", 0.0, None, lo_open=True, role=CODE)
+    l: float = parameter(1.0, "leg length [m]", 0.0, None, lo_open=True, role=CODE)  # noqa: E741
+    b: float = parameter(0.5, "hip to the leg's centre of mass [m]", 0.0, None, lo_open=True,
+                         role=CODE)
+    g: float = parameter(9.81, "gravitational acceleration [m/s^2]", 0.0, None, lo_open=True,
+                         role=CODE)
+
+    def _check(self) -> None:
+        if not self.b < self.l:
+            raise ParameterError(f"robot.b: must be shorter than the leg robot.l = {self.l}, "
+                                 f"got {self.b}")
+
+
+class CompassGait:
+    """The symbolic model of the compass gait with ``robot`` on ``ground`` (module docstring)."""
+
+    name = "compass-gait"
+    n_q, n_u, n_w, n_x = 2, 1, 2, 4
+    state_names = STATES
+    rules = RULES
+    has_torso = False
+
+    def __init__(self, robot: CompassParams, ground: GroundParams) -> None:
+        self.robot, self.ground = robot, ground
+        r = robot
+        a, b, l, m, m_h, g = r.l - r.b, r.b, r.l, r.m, r.m_h, r.g
+        self.total_mass, self.g = m_h + 2 * m, g
+        q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+        foot, dfoot = ca.SX.sym("foot", 2), ca.SX.sym("dfoot", 2)
+        u, w = ca.SX.sym("u", 1), ca.SX.sym("w", 2)
+        qa, dqa = ca.vertcat(q, foot), ca.vertcat(dq, dfoot)
+        st, sw = q[0], q[1]
+
+        def along(angle: ca.SX) -> ca.SX:
+            return ca.vertcat(ca.sin(angle), ca.cos(angle))
+
+        hip = foot + l * along(st)
+        com_st = foot + a * along(st)
+        com_sw = hip - b * along(sw)
+        swing_foot = hip - l * along(sw)
+        masses = ((m_h, hip), (m, com_st), (m, com_sw))
+
+        def vel(p: ca.SX) -> ca.SX:
+            return ca.jtimes(p, qa, dqa)
+
+        T = sum(0.5 * mass * ca.sumsqr(vel(p)) for mass, p in masses)
+        V = sum(mass * g * p[1] for mass, p in masses)
+        zero2 = ca.DM.zeros(2)
+        Ma = ca.simplify(ca.hessian(T, dqa)[0])
+        Ma_q = ca.substitute(Ma, foot, zero2)
+        # stance: the foot pinned
+        T_s = ca.substitute(ca.substitute(T, dfoot, zero2), foot, zero2)
+        V_s = ca.substitute(V, foot, zero2)
+        M = ca.simplify(ca.hessian(T_s, dq)[0])
+        h = ca.jtimes(ca.mtimes(M, dq), q, dq) - ca.gradient(T_s, q) + ca.gradient(V_s, q)
+        B = ca.DM([[-1.0], [1.0]])
+        W = ca.DM([[1.0, -1.0], [0.0, 1.0]])
+        ddq = ca.solve(M, ca.mtimes(B, u) + ca.mtimes(W, w) - h)
+        x = ca.vertcat(q, dq)
+        self._sym = {"q": q, "dq": dq, "M": M, "h": h}
+        self.mass_matrix = ca.Function("M", [q], [M], ["q"], ["M"])
+        self.bias = ca.Function("h", [q, dq], [h], ["q", "dq"], ["h"])
+        self.flow = ca.Function("flow", [x, u, w], [ca.vertcat(dq, ddq)], ["x", "u", "w"], ["dx"])
+        self.actuator_power = ca.Function("power", [x, u],
+                                          [ca.sum1(ca.fabs(u * ca.mtimes(B.T, dq)))],
+                                          ["x", "u"], ["p"])
+        self.energy = ca.Function("energy", [x], [ca.vertcat(T_s, V_s)], ["x"], ["TV"])
+
+        n = ca.DM(self.ground_normal())
+        rel_swing = ca.substitute(swing_foot, foot, zero2)
+        rel_hip = ca.substitute(hip, foot, zero2)
+        height = ca.dot(n, rel_swing)
+        self.guard = ca.Function("guard", [x], [ca.if_else(sw < st, height, -1.0)], ["x"],
+                                 ["g"])
+        rule = ca.if_else(ca.dot(n, rel_hip) <= 0.0, 1,
+                          ca.if_else((dq[0] < 0.0) * (st < ground.slope), 2, -1))
+        self.checks = ca.Function("checks", [x], [rule, rel_hip], ["x"], ["rule", "hub"])
+        self.hub = ca.Function("hub", [q], [rel_hip], ["q"], ["r"])
+        # impact at the swing foot: [Ma -J^T; J 0] [dqa+; lambda] = [Ma dqa-; 0]
+        J = ca.substitute(ca.jacobian(swing_foot, qa), foot, zero2)
+        K = ca.blockcat([[Ma_q, -J.T], [J, ca.SX.zeros(2, 2)]])
+        sol = ca.solve(K, ca.vertcat(ca.mtimes(Ma_q, ca.vertcat(dq, zero2)), ca.SX.zeros(2)))
+        dqa_plus, impulse = sol[:4], sol[4:]
+        x_plus = ca.vertcat(sw, st, dqa_plus[1], dqa_plus[0])  # the legs swap
+        self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
+                                      ["dqa_plus", "impulse"])
+        self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
+                                     ["x"], ["x_plus", "impulse", "foot_shift"])
+
+    def ground_normal(self) -> np.ndarray:
+        """Upward unit normal of the slope."""
+        gam = self.ground.slope
+        return np.array([math.sin(gam), math.cos(gam)])
+
+    def impact(self, x: np.ndarray) -> ImpactResult:
+        """Heelstrike at ``x``: the reset with numbers (the function the native walk runs)."""
+        x = np.asarray(x, float)
+        x_plus, impulse, shift = (np.asarray(v, float).ravel() for v in self.reset_map(x))
+        dqa_plus = np.asarray(self.impact_map(x[:2], x[2:])[0], float).ravel()
+        return ImpactResult(x_plus=x_plus, dqa_minus=np.concatenate([x[2:], [0.0, 0.0]]),
+                            dqa_plus=dqa_plus, impulse=impulse, foot_shift=shift)
+
+
+def _build(robot: CompassParams, ground: GroundParams) -> CompassGait:
+    return CompassGait(robot, ground)
+
+
+def _preset() -> Config:
+    # Drake's compass gait on its default slope, started near its passive limit cycle
+    return Config(model="compass-gait", controller="none", robot=CompassParams(),
+                  ground=GroundParams(slope=0.0525),
+                  sim=SimParams(x0=(-0.2188, 0.3238, 1.0929, 0.3761), steps=20,
+                                disturbance_dt=0.005))
+
+
+register_robot("compass-gait", build=_build, states=STATES, params=CompassParams, actuated=True,
+               presets={"compass-gait": _preset},
+               summary="the compass gait (Goswami et al. 1996) with a hip torque; Drake's "
+                       "parameters (robot.m_h, m, l, b, g), its preset on a 0.0525 rad slope")

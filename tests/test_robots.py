@@ -168,3 +168,39 @@ def test_gait_cli_for_a_plugged_in_robot(tmp_path):
         bad = invoke("gait", "continuation", "--preset", "simplest-walker", *args)
         assert bad.exit_code == 2 and bad.stderr.count("\n") == 1 and field in bad.stderr, \
             (args, bad.stderr)
+
+
+def test_a_robot_from_outside_the_repository_gets_the_cli_the_gait_tools_and_dask_sweeps(
+        tmp_path, monkeypatch):
+    """examples/my_walker.py, the simplest walker written as a user would (docs/robots.md),
+    loaded with --plugin: its gait equals the built-in simplest walker's to the last bit, and a
+    sweep over its slope runs on a two-worker Dask cluster (the workers load it from
+    $RIMLESS_PLUGINS)."""
+    from pathlib import Path
+
+    from test_cli import invoke
+
+    monkeypatch.delenv("RIMLESS_PLUGINS", raising=False)
+    example = str(Path(__file__).parents[1] / "examples" / "my_walker.py")
+    r = invoke("--plugin", example, "gait", "fixed-point", "--preset", "my-walker", "--json")
+    assert r.exit_code == 0, r.output
+    mine = json.loads(r.stdout)
+    r = invoke("gait", "fixed-point", "--preset", "simplest-walker", "--json")
+    builtin = json.loads(r.stdout)
+    assert mine["state"] == builtin["state"] and mine["multipliers"] == builtin["multipliers"]
+    spec = tmp_path / "mine.toml"
+    spec.write_text('name = "mine"\nseeds = [1]\n[base]\npreset = "my-walker"\n'
+                    '[base.sim]\ndisturbance_std_contact = 0.001\n'
+                    '[grid]\n"ground.slope" = [0.008, 0.01]\n')
+    out = subprocess.run([sys.executable, "-m", "rimless.cli", "--plugin", example, "sweep",
+                          str(spec), "--out", str(tmp_path / "out"), "--workers", "2",
+                          "--json"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads(out.stdout)
+    assert summary["done"] == 2 and summary["failed"] == 0 and summary["executor"] == "dask-local"
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pydict()
+    assert rows["model"] == ["my-walker"] * 2 and rows["status"] == ["ok"] * 2
+    bad = invoke("--plugin", "no_such_module_here", "models")
+    assert bad.exit_code == 2 and "plugin: cannot load 'no_such_module_here'" in bad.stderr

@@ -35,8 +35,18 @@ def _print_version(value: bool) -> None:
 @app.callback()
 def _root(version: Annotated[bool, typer.Option(
         "--version", callback=_print_version, is_eager=True,
-        help="print the version and exit")] = False) -> None:
+        help="print the version and exit")] = False,
+        plugin: Annotated[list[str] | None, typer.Option(
+            "--plugin", help="import MODULE (or a .py file) registering robots (repeat)",
+            metavar="MODULE")] = None) -> None:
     """rimless: limit-cycle walking of a rimless wheel with a torso (Hanazawa et al. 2024)."""
+    from rimless.params import load_plugin
+
+    for name in plugin or ():
+        try:
+            load_plugin(name)
+        except ParameterError as e:
+            fail(str(e))
 
 
 class UsageError(Exception):

@@ -35,7 +35,9 @@ import dataclasses
 import functools
 import importlib
 import importlib.metadata
+import importlib.util
 import math
+import os
 import re
 import tomllib
 from collections.abc import Iterable
@@ -413,16 +415,54 @@ ROBOT_SECTIONS: dict[str, type] = {}
 _DISCOVERED: list[bool] = []
 
 
+#: Environment variable of the plug-in modules (``--plugin``): names or ``.py`` paths, separated
+#: by commas; worker processes (Dask, basins) inherit it and load the same robots.
+PLUGINS_ENV = "RIMLESS_PLUGINS"
+_LOADED: dict[str, Any] = {}
+
+
 def discover_robots() -> None:
-    """Register the built-in robots (the package ``rimless.robots``) and those of installed
-    packages (entry point group ``rimless.robots``), once per process.  Called when a model or
-    preset name is not (yet) registered."""
+    """Register the built-in robots (the package ``rimless.robots``), those of installed
+    packages (entry point group ``rimless.robots``) and the plug-ins named in
+    ``$RIMLESS_PLUGINS``, once per process.  Called when a model or preset name is not (yet)
+    registered."""
     if _DISCOVERED:
         return
     _DISCOVERED.append(True)
     importlib.import_module("rimless.robots")
     for ep in importlib.metadata.entry_points(group="rimless.robots"):
         ep.load()
+    for item in os.environ.get(PLUGINS_ENV, "").split(","):
+        if item.strip():
+            load_plugin(item.strip(), export=False)
+
+
+def load_plugin(name: str, *, export: bool = True) -> Any:
+    """Import a plug-in (a module name, or the path of a ``.py`` file) so that its robots
+    register; with ``export`` add it to ``$RIMLESS_PLUGINS`` for the worker processes.  A
+    missing module is a :class:`ParameterError` naming it."""
+    if name in _LOADED:
+        return _LOADED[name]
+    discover_robots()
+    try:
+        if name.endswith(".py"):
+            path = Path(name).resolve()
+            if not path.is_file():
+                raise FileNotFoundError(name)
+            spec = importlib.util.spec_from_file_location(f"rimless_plugin_{path.stem}", path)
+            mod = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+            spec.loader.exec_module(mod)  # type: ignore[union-attr]
+            name = str(path)
+        else:
+            mod = importlib.import_module(name)
+    except (ImportError, FileNotFoundError) as e:
+        raise ParameterError(f"plugin: cannot load {name!r} ({type(e).__name__}: {e})") from None
+    _LOADED[name] = mod
+    if export:
+        items = [p for p in os.environ.get(PLUGINS_ENV, "").split(",") if p]
+        if name not in items:
+            os.environ[PLUGINS_ENV] = ",".join([*items, name])
+    return mod
 
 
 def robot_section(model: str) -> type:

@@ -204,3 +204,16 @@ def test_a_robot_from_outside_the_repository_gets_the_cli_the_gait_tools_and_das
     assert rows["model"] == ["my-walker"] * 2 and rows["status"] == ["ok"] * 2
     bad = invoke("--plugin", "no_such_module_here", "models")
     assert bad.exit_code == 2 and "plugin: cannot load 'no_such_module_here'" in bad.stderr
+
+
+def test_the_markov_chain_refuses_a_section_whose_states_are_tied():
+    """The simplest walker's post-impact phi is 2 theta exactly: the chain's Gaussian mesh
+    would spread mass off that set (it reported 1.3e5 steps at sigma = 0.01 where 100 Monte
+    Carlo walks give 199 [163, 244]), so it refuses with its reason."""
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.gait.mfpt import mfpt_markov
+
+    cfg = make_config("simplest-walker")
+    fp = find_fixed_point(cfg)
+    with pytest.raises(ParameterError, match="linearly dependent .* rank 3 of 4"):
+        mfpt_markov(cfg, fp, 0.01, workers=1)

@@ -105,9 +105,12 @@ def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int 
     if walks < 1 or max_steps < 1:
         raise ParameterError(f"walks, max_steps: must be >= 1, got {walks}, {max_steps}")
     start = time.perf_counter()
+    # the time budget per step: 1 s, or two periods of the gait when that is longer (a slow
+    # robot, or one in other time units), so that the walks end by failure or by the step limit
+    per_step = max(1.0, 2.0 * fp.period) if math.isfinite(fp.period) else 1.0
     base = analysis_config(config).replace(**{
         "sim.x0": tuple(float(v) for v in fp.x), "sim.steps": max_steps, "sim.duration": None,
-        "sim.max_duration": 1.0 * max_steps, "sim.disturbance_std_contact": sigma,
+        "sim.max_duration": per_step * max_steps, "sim.disturbance_std_contact": sigma,
         "sim.disturbance_std_hip": sigma})
     sim2d = get_simulator("2d")
     runs = [Run(id=f"mfpt-{seed0 + k}",

@@ -48,8 +48,10 @@ from rimless.status import Status
 
 __all__ = ["MFPTResult", "MarkovChain", "markov_chain", "mfpt_from_walks", "mfpt_markov"]
 
-#: A step longer than this [s] counts as a failure (the robot has all but stopped).
+#: A step longer than this [s], or than this many periods of the gait when that is longer (a
+#: slow robot, or one in other time units), counts as a failure (the robot has all but stopped).
 STEP_TIME_LIMIT = 3.0
+STEP_TIME_PERIODS = 3.0
 #: The expected steps from the fixed point are solved directly only up to this many nonzeros.
 _MAX_DIRECT_NNZ = 400_000
 #: MFPTs above this are beyond what the chain resolves in double precision (reported as bound).
@@ -99,9 +101,11 @@ class MFPTResult:
                 "wall_s": num(self.wall_s), **self.detail}
 
 
-def _step_config(config: Config, sigma: float) -> Config:
+def _step_config(config: Config, sigma: float, period: float) -> Config:
+    limit = max(STEP_TIME_LIMIT, STEP_TIME_PERIODS * period) if math.isfinite(period) \
+        else STEP_TIME_LIMIT
     return analysis_config(config).replace(**{
-        "sim.steps": 1, "sim.duration": None, "sim.max_duration": STEP_TIME_LIMIT,
+        "sim.steps": 1, "sim.duration": None, "sim.max_duration": limit,
         "sim.disturbance_std_contact": sigma, "sim.disturbance_std_hip": sigma})
 
 
@@ -192,9 +196,20 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
         std = pts.std(axis=0)
         coords = tuple(int(i) for i in np.flatnonzero(std > 1e-9 * np.maximum(1, abs(fp.x))))
         scale = (coords, std[list(coords)])
+        # the mesh spans the coordinates that vary; if they are tied to each other (the
+        # simplest walker's phi+ = 2 theta+), the Gaussian kernel spreads mass off the set the
+        # states live on and the chain is not the walk's: refuse rather than report it
+        z = (pts[:, list(coords)] - pts[:, list(coords)].mean(axis=0)) / scale[1]
+        sv = np.linalg.svd(z, compute_uv=False) if len(coords) else np.ones(1)
+        if sv[-1] < 1e-9 * sv[0]:
+            names = [fp.state_names[i] for i in coords]
+            raise ParameterError(
+                f"method: the post-impact states of the disturbed walk are linearly dependent "
+                f"({', '.join(names)}: rank {int(np.sum(sv >= 1e-9 * sv[0]))} of {len(coords)}); "
+                f"the Markov chain's mesh needs independent coordinates, use montecarlo")
     coords, std = scale
     cols = list(coords)
-    cfg = _step_config(config, sigma)
+    cfg = _step_config(config, sigma, fp.period)
     memory = np.asarray(fp.memory, float)
     workers = max(1, min(int(workers), os.cpu_count() or 1))
     pool = ProcessPoolExecutor(workers) if workers > 1 else None

@@ -51,7 +51,7 @@ import pyarrow.parquet as pq
 from rimless.experiments.spec import Run
 from rimless.experiments.spec import run_id as _run_id
 from rimless.outputs import atomic_path, prepare_output_dir, write_json
-from rimless.params import SECTIONS, ParameterError
+from rimless.params import ROBOT_SECTIONS, SECTIONS, ParameterError
 from rimless.rows import METRIC_COLUMNS, error_row
 from rimless.simulators import Simulator, get_simulator
 
@@ -87,6 +87,9 @@ def _setting_type(key: str) -> pa.DataType:
         return pa.string()
     sec, _, name = key.partition(".")
     cls = SECTIONS.get(sec)
+    if sec == "robot":  # the section of the robot that has the field (robots bring their own)
+        cls = next((c for c in (cls, *ROBOT_SECTIONS.values())
+                    if name in {f.name for f in fields(c)}), cls)
     if cls is None:
         return pa.string()
     hints = get_type_hints(cls)

@@ -3,7 +3,7 @@
 closed-form fixed point checks the tools).  Its mechanics are :mod:`rimless.model.mechanics`."""
 
 from rimless.model import WalkerModel, register_robot
-from rimless.params import PRESETS, GroundParams, RobotParams
+from rimless.params import PRESETS, Config, GroundParams, RobotParams, SimParams
 
 
 def _torso(robot: RobotParams, ground: GroundParams) -> WalkerModel:
@@ -19,5 +19,12 @@ register_robot("rimless-torso", build=_torso,
                basin_axes=("dtheta1", "theta2"),
                presets={name: PRESETS[name] for name in ("paper-2d", "paper-3d")},
                summary="rimless wheel with a torso and a hip torque (the paper's robot)")
+def _passive_preset() -> Config:
+    # the paper-2d wheel without its torso rolling down a 0.1 rad slope, near its limit cycle
+    return Config(model="rimless", controller="none", ground=GroundParams(slope=0.1),
+                  sim=SimParams(x0=(-0.29, 1.9), steps=20))
+
+
 register_robot("rimless", build=_passive, states=("theta1", "dtheta1"),
+               presets={"passive-rimless": _passive_preset},
                summary="passive rimless wheel (the robot section's m1, l1, I1, n_legs)")

@@ -217,3 +217,31 @@ def test_the_markov_chain_refuses_a_section_whose_states_are_tied():
     fp = find_fixed_point(cfg)
     with pytest.raises(ParameterError, match="linearly dependent .* rank 3 of 4"):
         mfpt_markov(cfg, fp, 0.01, workers=1)
+
+
+def test_a_robot_without_disturbance_inputs_walks_on_both_paths():
+    """n_w = 0 (no disturbance torque): the Python and the native walk (they crashed building
+    the trajectory's empty disturbance column)."""
+    import casadi as ca
+
+    from rimless.model import register_robot
+    from rimless.native import simulate_native
+    from rimless.robots.simplest_walker import STATES, SimplestWalker
+    from rimless.sim.simulator import simulate
+
+    class Undisturbed(SimplestWalker):
+        n_w = 0
+
+        def __init__(self, ground):
+            super().__init__(ground)
+            x, u, w = ca.SX.sym("x", 4), ca.SX.sym("u", 0), ca.SX.sym("w", 0)
+            self.flow = ca.Function("flow", [x, u, w], [self.flow(x, u, ca.DM.zeros(1))])
+
+    register_robot("undisturbed-walker", build=lambda robot, ground: Undisturbed(ground),
+                   states=STATES, summary="the simplest walker without a disturbance input")
+    cfg = make_config("simplest-walker", {"model": "undisturbed-walker", "sim.steps": 3,
+                                          "sim.x0": (0.2003, 0.4006, -0.1998, -0.0146)})
+    a, b = simulate(cfg), simulate_native(cfg)
+    assert a.status == b.status == "ok" and a.w.shape == (len(a.t), 0)
+    assert _digest(a) == _digest(b)
+    assert a.summary()["impacts"][0]["dtheta_pre"] < 0

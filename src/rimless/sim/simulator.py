@@ -179,7 +179,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
                 break
     traj = Trajectory(
         t=np.array(T), x=np.array(X).reshape(-1, n_x), u=np.array(U).reshape(len(T), n_u),
-        w=np.array(Wl).reshape(-1, n_w), work=np.array(E), hub=np.array(H).reshape(-1, 2),
+        w=np.array(Wl).reshape(len(T), n_w), work=np.array(E), hub=np.array(H).reshape(-1, 2),
         foot=np.array(F).reshape(-1, 2), impacts=impacts, status=stop.status,
         reason=stop.reason, state_names=tuple(system.state_names), **sampler.diagnostics())
     if stop.detail:

@@ -24,10 +24,12 @@ class Impact:
     impulse: np.ndarray
     foot: np.ndarray  # new stance foot position [m]
 
-    def summary(self) -> dict[str, float]:
+    def summary(self, rate: str = "dtheta1") -> dict[str, float]:
+        """The time and the first coordinate's rate before and after (``rate``: its name,
+        ``dtheta1`` for the rimless wheels)."""
         nq = len(self.x_minus) // 2
-        return {"t": float(self.t), "dtheta1_pre": float(self.x_minus[nq]),
-                "dtheta1_post": float(self.x_plus[nq])}
+        return {"t": float(self.t), f"{rate}_pre": float(self.x_minus[nq]),
+                f"{rate}_post": float(self.x_plus[nq])}
 
 
 @dataclass
@@ -90,7 +92,8 @@ class Trajectory:
             "torso_rms_error_rad": m.torso_rms_error,
             "controller": self.metadata.get("controller"),
             "params": self.metadata.get("params", {}),
-            "impacts": [i.summary() for i in self.impacts],
+            "impacts": [i.summary(*self.state_names[len(self.state_names) // 2:][:1])
+                        for i in self.impacts],
         }
         upd = self.update_s[np.isfinite(self.update_s)] if len(self.update_s) else []
         if len(upd):

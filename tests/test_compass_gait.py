@@ -154,3 +154,38 @@ def test_its_robot_section_is_its_own():
         from rimless.sim.simulator import simulate
 
         simulate(cfg.replace(controller="ozc"))
+
+
+def test_the_gymnasium_environments_walk_it_as_simulate():
+    """Walk2D-v0 and its vector env for another robot: zero action (the hip torque) is the
+    passive walk of ``rimless walk --preset compass-gait``, to the last bit; a robot without
+    an input is refused with its reason."""
+    import gymnasium as gym
+
+    import rimless.envs  # noqa: F401 (registers the environments)
+    from rimless.envs.vec2d import Walk2DVectorEnv
+    from rimless.sim.simulator import simulate
+
+    ref = simulate(make_config("compass-gait")).summary()
+    keys = ("status", "steps", "duration_s", "speed_mps", "specific_resistance")
+    env = gym.make("rimless/Walk2D-v0", preset="compass-gait").unwrapped
+    env.reset(seed=0)
+    while True:
+        _, _, term, trunc, info = env.step(np.zeros(1))
+        if term or trunc:
+            break
+    assert {k: info["walk"][k] for k in keys} == {k: ref[k] for k in keys}
+    venv = Walk2DVectorEnv(num_envs=2, preset="compass-gait")
+    venv.reset(seed=0)
+    done = np.zeros(2, bool)
+    walks = [None, None]
+    while not done.all():
+        _, _, term, trunc, info = venv.step(np.zeros((2, 1)))
+        for i in np.flatnonzero((term | trunc) & ~done):
+            walks[i] = {k: info["walk"][k][i] for k in keys}
+        done |= term | trunc
+    for w in walks:  # no disturbance: both walks are the passive walk
+        assert w["status"] == ref["status"] and w["steps"] == ref["steps"]
+        assert w["duration_s"] == ref["duration_s"] and w["speed_mps"] == ref["speed_mps"]
+    with pytest.raises(ParameterError, match="two coordinates and one input"):
+        gym.make("rimless/Walk2D-v0", preset="simplest-walker")

@@ -35,7 +35,7 @@ class Plant:
     period: float
     total_mass: float
     g: float
-    step_length: float  # nominal foot advance per step, 2 l1 sin(alpha / 2) [m]
+    step_length: float  # the robot's nominal step length [m] (rimless: 2 l1 sin(alpha / 2))
 
 
 _PLANTS: dict[tuple, Plant] = {}
@@ -55,9 +55,6 @@ def control_period(config: Config, period: float | None = None) -> float:
 
 def plant(config: Config, period: float) -> Plant:
     """The plant of ``config`` stepped every ``period`` seconds (built once per settings)."""
-    if config.model != "rimless-torso":
-        raise ParameterError(f"model: the environments need the walker with a torso "
-                             f"('rimless-torso'), got {config.model!r}")
     sim = config.sim
     h_max = min(float(period), float(sim.disturbance_dt))
     key = (config.model, section_code_key(config.robot), section_code_key(config.ground),
@@ -67,13 +64,16 @@ def plant(config: Config, period: float) -> Plant:
     if hit is not None:
         return hit
     model = build_model(config.model, config.robot, config.ground)
+    if (model.n_q, model.n_u) != (2, 1):
+        raise ParameterError(f"model: the environments need a robot with two coordinates and "
+                             f"one input (the action); {config.model!r} has {model.n_q} and "
+                             f"{model.n_u}")
     system = WalkerHybridSystem(model)
     stepper, n = build_stepper(system, h_max, sim.substep)
-    r = config.robot
     out = Plant(model=model, system=system, stepper=stepper,
                 checks=CompiledFunction(system.checks), h_max=h_max, n_substeps=n,
-                period=float(period), total_mass=float(r.m1) + float(r.m2), g=float(r.g),
-                step_length=2.0 * r.l1 * math.sin(0.5 * r.inter_leg_angle))
+                period=float(period), total_mass=float(model.total_mass), g=float(model.g),
+                step_length=float(model.nominal_step_length))
     with _LOCK:
         _PLANTS.setdefault(key, out)
         return _PLANTS[key]

@@ -18,6 +18,7 @@ coordinates q_a = [q, x1, z1], where (x1, z1) is the stance foot (eqs 2-5; paper
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -199,6 +200,8 @@ class WalkerModel:
         #: the total mass M [kg] (eq 33) and gravity [m/s^2]
         self.total_mass = r.m1 + (r.m2 if self.has_torso else 0.0)
         self.g = r.g
+        #: the foot's advance per step, 2 l1 sin(alpha / 2) [m] (the environments' reward scale)
+        self.nominal_step_length = 2.0 * r.l1 * math.sin(0.5 * a)
 
     # ----------------------------------------------------------------------------------------
     @property

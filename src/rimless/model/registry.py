@@ -50,7 +50,8 @@ class RobotModel(Protocol):
     * ``impact(x)``: the reset with numbers (an object with ``x_plus``, ``impulse``,
       ``foot_shift``);
     * ``ground_normal()``, ``total_mass`` and ``g`` (the specific resistance's M g), ``n_q``,
-      ``n_u``, ``n_w``, ``n_x``, ``state_names``.
+      ``n_u``, ``n_w``, ``n_x``, ``state_names``; for the Gymnasium environments (two
+      coordinates, one input) also ``nominal_step_length`` [m], the reward's scale.
     """
 
     name: str

@@ -84,6 +84,8 @@ class CompassGait:
         r = robot
         a, b, l, m, m_h, g = r.l - r.b, r.b, r.l, r.m, r.m_h, r.g
         self.total_mass, self.g = m_h + 2 * m, g
+        #: a length scale of its step, the leg length [m] (the environments' reward scale)
+        self.nominal_step_length = l
         q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
         foot, dfoot = ca.SX.sym("foot", 2), ca.SX.sym("dfoot", 2)
         u, w = ca.SX.sym("u", 1), ca.SX.sym("w", 2)

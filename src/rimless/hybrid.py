@@ -89,11 +89,17 @@ class WalkerHybridSystem:
                            "dqa_plus": r.dqa_plus})
 
     def terminal(self, x: np.ndarray, foot: np.ndarray) -> Stop | None:
-        if not np.all(np.isfinite(x)):
-            return Stop.of(self.rules[0])
-        k = int(self._checks.call_into((np.ascontiguousarray(x, float),))[0][0])
-        return None if k < 0 else Stop.of(self.rules[k])
+        return self.assess(x, foot)[0]
 
     def base_position(self, x: np.ndarray, foot: np.ndarray) -> np.ndarray:
         hub = self._checks.call_into((np.ascontiguousarray(x, float),))[1]
         return np.asarray(foot, float) + hub
+
+    def assess(self, x: np.ndarray, foot: np.ndarray) -> tuple[Stop | None, np.ndarray]:
+        """:meth:`terminal` and :meth:`base_position` from one call of ``checks``."""
+        rule, hub = self._checks.call_into((np.ascontiguousarray(x, float),))
+        base = np.asarray(foot, float) + hub
+        if not np.all(np.isfinite(x)):
+            return Stop.of(self.rules[0]), base
+        k = int(rule[0])
+        return (None if k < 0 else Stop.of(self.rules[k])), base

@@ -314,8 +314,8 @@ class Walk2DEnv(gym.Env):
         Returns the hub's x [m]; sets ``_stop`` when the walk ends here."""
         loop = self._loop
         loop.redraw()
-        self._stop = loop.check()
-        return self._hub()
+        self._stop, base = loop.assess()
+        return float(base[0])
 
     def _hub(self) -> float:
         loop = self._loop

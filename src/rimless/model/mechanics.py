@@ -29,6 +29,11 @@ from rimless.params import GroundParams, RobotParams
 from rimless.status import WALKER_RULES
 
 
+def slope_normal(slope: float) -> np.ndarray:
+    """Upward unit normal of a ground line of ``slope`` [rad], positive downhill."""
+    return np.array([np.sin(slope), np.cos(slope)])
+
+
 @dataclass(frozen=True)
 class ImpactResult:
     """One touchdown: post-impact state, impulse on the new foot and the foot displacement."""
@@ -211,8 +216,7 @@ class WalkerModel:
 
     def ground_normal(self) -> np.ndarray:
         """Upward unit normal of the ground line (slope positive downhill)."""
-        g = self.ground.slope
-        return np.array([np.sin(g), np.cos(g)])
+        return slope_normal(self.ground.slope)
 
     def impact(self, x: np.ndarray) -> ImpactResult:
         """Touchdown of the front foot at state ``x`` (eqs 2-5 and leg relabelling)."""

@@ -30,7 +30,7 @@ from rimless.params import (
     GroundParams,
     ParameterError,
     RobotParams,
-    discover_robots,
+    model_states,
 )
 from rimless.status import TerminalRule
 
@@ -125,14 +125,10 @@ def register_robot(name: str, *, build: Callable[[RobotParams, GroundParams], An
 
 
 def robot_info(name: str) -> RobotInfo:
-    """The registered robot ``name`` (ParameterError naming the registered ones otherwise)."""
-    if name not in ROBOTS:
-        discover_robots()
-    try:
-        return ROBOTS[name]
-    except KeyError:
-        raise ParameterError(f"model: {name!r} is not one of "
-                             f"{', '.join(map(repr, ROBOTS))}") from None
+    """The registered robot ``name`` (ParameterError naming the registered ones otherwise:
+    :func:`rimless.params.model_states`, which discovers the robots on a miss)."""
+    model_states(name)
+    return ROBOTS[name]
 
 
 def build_model(name: str, robot: Any = None, ground: GroundParams | None = None) -> Any:

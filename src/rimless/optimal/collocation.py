@@ -222,10 +222,9 @@ def _tau(d: int) -> np.ndarray:
 
 
 def reset_state(model: WalkerModel, x: Any) -> Any:
-    """Impact map and relabelling of a pre-impact state (CasADi or numbers)."""
-    nq = model.n_q
-    dqa_plus, _ = model.impact_map(x[:nq], x[nq:])
-    return ca.vertcat(x[0] - model.alpha, x[1], dqa_plus[0], dqa_plus[1])
+    """Impact map and relabelling of a pre-impact state (CasADi or numbers): the model's
+    ``reset_map``."""
+    return model.reset_map(x)[0]
 
 
 class _Problem:

@@ -149,6 +149,18 @@ class HybridLoop:
         return (self.system.terminal(self.xs[:self.n_x], self.foot)
                 or time_stop(self.t, self.t_stop, self.has_duration))
 
+    def assess(self) -> tuple[Stop | None, np.ndarray]:
+        """:meth:`check` and the base position now (one evaluation of the system's checks
+        where it offers ``assess``)."""
+        x = self.xs[:self.n_x]
+        assess = getattr(self.system, "assess", None)
+        if assess is not None:
+            stop, base = assess(x, self.foot)
+        else:
+            stop, base = (self.system.terminal(x, self.foot),
+                          self.system.base_position(x, self.foot))
+        return stop or time_stop(self.t, self.t_stop, self.has_duration), base
+
     def advance(self) -> bool:
         """Integrate to the next cut, or to the touchdown inside it; True at a touchdown (the
         state is the pre-impact one and the reset is pending: :meth:`touchdown`)."""

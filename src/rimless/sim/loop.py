@@ -104,11 +104,6 @@ class ControlSampler:
     def due(self, t: float) -> bool:
         return self.clock.due(t)
 
-    def restart(self, t: float) -> None:
-        """Restart the sample clock at ``t`` (a sample is due at once): the clock that restarts
-        at every touchdown (``sim.sample_clock = "impact"``)."""
-        self.clock.restart(t)
-
     def note_impact(self) -> None:
         """A leg switch happened: the next sample is told ``impact=True``."""
         self.impact_pending = True

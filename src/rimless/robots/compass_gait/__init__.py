@@ -26,14 +26,13 @@ Published behaviour: a stable period-one passive gait at the default slope of 0.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from rimless.model import register_robot
-from rimless.model.mechanics import ImpactResult
+from rimless.model.mechanics import ImpactResult, slope_normal
 from rimless.params import (
     CODE,
     Config,
@@ -150,8 +149,7 @@ class CompassGait:
 
     def ground_normal(self) -> np.ndarray:
         """Upward unit normal of the slope."""
-        gam = self.ground.slope
-        return np.array([math.sin(gam), math.cos(gam)])
+        return slope_normal(self.ground.slope)
 
     def impact(self, x: np.ndarray) -> ImpactResult:
         """Heelstrike at ``x``: the reset with numbers (the function the native walk runs)."""

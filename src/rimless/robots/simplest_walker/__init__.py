@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from rimless.model import register_robot
-from rimless.model.mechanics import ImpactResult
+from rimless.model.mechanics import ImpactResult, slope_normal
 from rimless.params import Config, GroundParams, RobotParams, SimParams
 from rimless.status import NOT_FINITE, Status, TerminalRule
 
@@ -107,8 +107,7 @@ class SimplestWalker:
 
     def ground_normal(self) -> np.ndarray:
         """Upward unit normal of the slope."""
-        g = self.ground.slope
-        return np.array([np.sin(g), np.cos(g)])
+        return slope_normal(self.ground.slope)
 
     def impact(self, x: np.ndarray) -> ImpactResult:
         """Heelstrike at ``x``: the reset with numbers (the function the native walk runs)."""

@@ -53,7 +53,7 @@ def test_walk_json_object():
     (["--preset", "paper-4d"], "preset"),
     (["--controller", "pid"], "controller"),
     (["--model", "biped"], "model"),
-    (["--model", "rimless", "--controller", "ozc"], "torso"),
+    (["--model", "rimless", "--controller", "ozc"], "outputs to zero"),
     (["--steps", "0"], "sim.steps"),
     (["--config", "/nonexistent/cfg.toml"], "cfg.toml"),
     (["--plot", "/nonexistent-dir/x.png"], "--plot"),

@@ -151,6 +151,14 @@ def walk(
         check_output(plot, (".png",), "--plot")
         check_output(animate, (".gif", ".mp4"), "--animate")
         check_output(save, (".npz",), "--save")
+        skeleton = None
+        if animate is not None:  # refused before the walk: nothing half-written
+            from rimless.model import build_model
+
+            skeleton = getattr(build_model(cfg.model, cfg.robot, cfg.ground), "skeleton", None)
+            if skeleton is None:
+                raise ParameterError(f"--animate: model {cfg.model!r} has no drawing (its "
+                                     f"model declares no skeleton)")
         from rimless.sim import simulate
 
         remote = None
@@ -172,8 +180,7 @@ def walk(
     if animate is not None:
         from rimless.viz import animate_walk
 
-        animate_walk(traj, animate, l1=cfg.robot.l1, d=cfg.robot.d, n_legs=cfg.robot.n_legs,
-                     slope=cfg.ground.slope)
+        animate_walk(traj, animate, skeleton=skeleton, slope=cfg.ground.slope)
     if save is not None:
         traj.save(save)
 

@@ -45,6 +45,26 @@ def controller_target(params: dict) -> float | None:
     return params.get(info.sections[0], {}).get("theta2d")
 
 
+def torso_rms_error(t: np.ndarray, x: np.ndarray, theta2d: float | None,
+                    index: int | None) -> float:
+    """RMS over time of the torso coordinate ``x[:, index]`` minus its target ``theta2d``
+    (trapezoidal); NaN without a target, a torso coordinate or a duration."""
+    T = float(t[-1] - t[0]) if len(t) else 0.0
+    if theta2d is None or index is None or not T > 0:
+        return float("nan")
+    e2 = (x[:, index] - theta2d) ** 2
+    return float(np.sqrt(np.trapezoid(e2, t) / T))
+
+
+def torso_index(metadata: dict, n_x: int) -> int | None:
+    """The torso's coordinate in a run's state, from its metadata (``"torso_index"``, which
+    the walks record from the model); a run without it: coordinate 1 for a state of at least
+    four entries (the paper's robot), else none."""
+    if "torso_index" in metadata:
+        return metadata["torso_index"]
+    return 1 if n_x >= 4 else None
+
+
 def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = None,
                  theta2d: float | None = None) -> GaitMetrics:
     """Metrics of a :class:`~rimless.sim.Trajectory` (mass, g and theta2d default to the run's
@@ -65,10 +85,7 @@ def gait_metrics(traj, *, total_mass: float | None = None, g: float | None = Non
     feet = np.array([i.foot[0] for i in traj.impacts])
     period = float(np.mean(np.diff(times))) if len(times) > 1 else float("nan")
     length = float(np.mean(np.diff(feet))) if len(feet) > 1 else float("nan")
-    rms = float("nan")
-    if theta2d is not None and traj.x.shape[1] >= 4 and T > 0:
-        e2 = (traj.x[:, 1] - theta2d) ** 2
-        rms = float(np.sqrt(np.trapezoid(e2, traj.t) / T))
+    rms = torso_rms_error(traj.t, traj.x, theta2d, torso_index(traj.metadata, traj.x.shape[1]))
     return GaitMetrics(speed=speed, mean_power=power,
                        specific_resistance=specific_resistance(power, total_mass, g, speed),
                        step_period=period, step_length=length, torso_rms_error=rms)

@@ -28,18 +28,32 @@ from rimless.params import Config, OZCParams, ParameterError
 
 
 def ozc_law(model, params: OZCParams) -> ca.Function:
-    """``u(x) `` of eqs 31-32 as a CasADi function of the state (n_x,) -> (n_u,)."""
-    if not model.has_torso:
-        raise ParameterError("controller: 'ozc' needs a model with a torso "
-                             "(model 'rimless-torso')")
+    """``u(x)`` of eqs 31-32 as a CasADi function of the state (n_x,) -> (n_u,), for the outputs
+    the model declares (``model.ozc_outputs(q, theta_d) -> y``, one per input; the paper's
+    robot: y = theta2 - theta2d).  With J = dy/dq (the outputs have relative degree two),
+
+        L_g L_f h = J M^-1 B,   L_f^2 h = d(J dq)/dq dq - J M^-1 h,
+        u = (L_g L_f h)^-1 (v - L_f^2 h),   v = -Kp y - Kd J dq."""
+    outputs = getattr(model, "ozc_outputs", None)
+    if outputs is None or model.n_u == 0:
+        raise ParameterError(f"controller: 'ozc' needs a model with outputs to zero, one per "
+                             f"input (model {model.name!r} declares none)")
     s = model.symbols
     q, dq = s["q"], s["dq"]
-    Minv_S = ca.solve(s["M"], s["B"])
-    Minv_h = ca.solve(s["M"], s["h"])
-    LgLfh = Minv_S[1, 0]  # C = [0, 1]
-    Lf2h = -Minv_h[1]
-    v = -params.kp * (q[1] - params.theta2d) - params.kd * dq[1]
-    u = -(Lf2h - v) / LgLfh
+    y = outputs(q, params.theta2d)
+    J = ca.jacobian(y, q)
+    if y.numel() != model.n_u:
+        raise ParameterError(f"controller: 'ozc' needs one output per input; model "
+                             f"{model.name!r} has {y.numel()} outputs and {model.n_u} inputs")
+    LgLfh = ca.mtimes(J, ca.solve(s["M"], s["B"]))
+    Lf2h = -ca.mtimes(J, ca.solve(s["M"], s["h"]))
+    curvature = ca.jtimes(ca.mtimes(J, dq), q, dq)
+    if not curvature.is_zero():  # outputs not linear in q
+        Lf2h = Lf2h + curvature
+    v = -params.kp * y - params.kd * ca.mtimes(J, dq)
+    # one input: the paper's division (eq 31, the same expression as before the
+    # generalisation); more: the decoupling matrix's solve
+    u = -(Lf2h - v) / LgLfh if model.n_u == 1 else ca.solve(LgLfh, v - Lf2h)
     if params.u_max is not None:
         u = ca.fmin(ca.fmax(u, -params.u_max), params.u_max)
     return ca.Function("ozc", [ca.vertcat(q, dq)], [u], ["x"], ["u"])

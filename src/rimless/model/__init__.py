@@ -6,10 +6,12 @@ from rimless.model.registry import (
     ROBOTS,
     RobotInfo,
     RobotModel,
+    Skeleton,
     build_model,
+    leg_skeleton,
     register_robot,
     robot_info,
 )
 
-__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "WalkerModel", "build_model", "register_robot",
-           "robot_info"]
+__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "Skeleton", "WalkerModel", "build_model",
+           "leg_skeleton", "register_robot", "robot_info"]

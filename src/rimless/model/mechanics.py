@@ -25,6 +25,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from rimless.model.registry import Skeleton
 from rimless.params import GroundParams, RobotParams
 from rimless.status import WALKER_RULES
 
@@ -32,6 +33,60 @@ from rimless.status import WALKER_RULES
 def slope_normal(slope: float) -> np.ndarray:
     """Upward unit normal of a ground line of ``slope`` [rad], positive downhill."""
     return np.array([np.sin(slope), np.cos(slope)])
+
+
+@dataclass(frozen=True)
+class PointMassChain:
+    """The Lagrangian pieces of point masses on a planar chain standing on one foot.
+
+    ``T``, ``V``: the energies in the augmented coordinates q_a = [q, foot]; ``M``, ``h``: the
+    stance dynamics M(q) ddq + h(q, dq) = (generalised forces) with the foot pinned at the
+    origin; ``T_s``, ``V_s``: the stance energies; ``Ma``: the augmented mass matrix at the
+    foot's origin (what an impact at another contact point needs)."""
+
+    T: ca.SX
+    V: ca.SX
+    T_s: ca.SX
+    V_s: ca.SX
+    M: ca.SX
+    h: ca.SX
+    Ma: ca.SX
+
+
+def point_mass_chain(q: ca.SX, dq: ca.SX, foot: ca.SX, dfoot: ca.SX,
+                     masses: list[tuple[float, ca.SX]], g: float) -> PointMassChain:
+    """:class:`PointMassChain` of ``masses`` ((mass, position in terms of q and foot), ...)
+    under gravity ``g`` along -z."""
+    qa, dqa = ca.vertcat(q, foot), ca.vertcat(dq, dfoot)
+    T = sum(0.5 * mass * ca.sumsqr(ca.jtimes(p, qa, dqa)) for mass, p in masses)
+    V = sum(mass * g * p[1] for mass, p in masses)
+    zero2 = ca.DM.zeros(2)
+    Ma = ca.simplify(ca.hessian(T, dqa)[0])
+    Ma_q = ca.substitute(Ma, foot, zero2)
+    T_s = ca.substitute(ca.substitute(T, dfoot, zero2), foot, zero2)
+    V_s = ca.substitute(V, foot, zero2)
+    M = ca.simplify(ca.hessian(T_s, dq)[0])
+    # Lagrange: d/dt(dT/ddq) = M ddq + (d(M dq)/dq) dq; h collects everything but M ddq.
+    h = ca.jtimes(ca.mtimes(M, dq), q, dq) - ca.gradient(T_s, q) + ca.gradient(V_s, q)
+    return PointMassChain(T, V, T_s, V_s, M, h, Ma_q)
+
+
+def inelastic_impact(Ma: ca.SX, contact: ca.SX, q: ca.SX, dq: ca.SX,
+                     foot: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """A perfectly inelastic impact at the point ``contact`` (in terms of q and foot; the
+    floating-base projection, the old stance foot free): the augmented velocity after it and
+    the impulse at the contact, from the KKT system
+
+        [M_a  -J^T] [dq_a+ ]   [M_a dq_a-]
+        [J     0  ] [lambda] = [    0    ],   dq_a- = [dq, 0, 0],
+
+    solvable also where M_a is singular."""
+    zero2 = ca.DM.zeros(2)
+    J = ca.substitute(ca.jacobian(contact, ca.vertcat(q, foot)), foot, zero2)
+    na = q.numel() + 2
+    K = ca.blockcat([[Ma, -J.T], [J, ca.SX.zeros(2, 2)]])
+    sol = ca.solve(K, ca.vertcat(ca.mtimes(Ma, ca.vertcat(dq, zero2)), ca.SX.zeros(2)))
+    return sol[:na], sol[na:]
 
 
 @dataclass(frozen=True)
@@ -202,6 +257,27 @@ class WalkerModel:
         self.reset_map = ca.Function("reset", [x], [ca.vertcat(q_new, dqa_p[:nq]), imp,
                                                     self.front_foot(q)],
                                      ["x"], ["x_plus", "impulse", "foot_shift"])
+        if self.has_torso:
+            #: the output of output-zeroing control y(q, theta2d) = theta2 - theta2d (eq 27)
+            ref = ca.SX.sym("ref")
+            self.ozc_outputs = ca.Function("outputs", [q, ref], [q[1] - ref], ["q", "ref"],
+                                           ["y"])
+            #: the coordinate the torso target and the torso metrics refer to
+            self.torso_index = 1
+        #: its drawing: the hub, the spokes' feet (the stance foot first), the torso
+        hub0 = self.hub(q)
+        pts = [hub0] + [hub0 - r.l1 * ca.vertcat(ca.sin(th1 + 2 * np.pi * k / r.n_legs),
+                                                 ca.cos(th1 + 2 * np.pi * k / r.n_legs))
+                        for k in range(r.n_legs)]
+        links = tuple((0, 1 + k) for k in range(r.n_legs))
+        accent: tuple[tuple[int, int], ...] = ()
+        if self.has_torso:
+            pts.append(self.torso_com(q))
+            accent = ((0, r.n_legs + 1),)
+        self.skeleton = Skeleton(ca.Function("skeleton", [q], [ca.horzcat(*pts)], ["q"], ["p"]),
+                                 links=links + accent,
+                                 masses=(0,) + ((r.n_legs + 1,) if self.has_torso else ()),
+                                 size=r.l1, accent=accent)
         #: the total mass M [kg] (eq 33) and gravity [m/s^2]
         self.total_mass = r.m1 + (r.m2 if self.has_torso else 0.0)
         self.g = r.g

@@ -35,6 +35,38 @@ from rimless.params import (
 from rimless.status import TerminalRule
 
 
+@dataclass(frozen=True)
+class Skeleton:
+    """How a robot is drawn (plots and animations): ``points(q)`` the (2, n) positions of its
+    n drawn points from the stance foot (world axes: horizontal, vertical), ``links`` the
+    index pairs drawn as bars, ``masses`` the indices drawn as dots, ``size`` a length scale
+    of the robot (the view's extent) and ``accent`` the links drawn in colour (a torso)."""
+
+    points: ca.Function
+    links: tuple[tuple[int, int], ...]
+    masses: tuple[int, ...]
+    size: float
+    accent: tuple[tuple[int, int], ...] = ()
+
+    def at(self, q: np.ndarray) -> np.ndarray:
+        """The (2, n) points at ``q``."""
+        return np.asarray(self.points(np.asarray(q, float)), float).reshape(2, -1)
+
+
+def leg_skeleton(q: ca.SX, foot_to_hip: ca.SX, hip_to_swing_foot: ca.SX, size: float,
+                 extra: tuple[ca.SX, ...] = ()) -> Skeleton:
+    """The :class:`Skeleton` of a two-legged walker: stance foot, hip, swing foot, then the
+    ``extra`` points hung from the hip (a torso: drawn in colour)."""
+    zero = ca.SX.zeros(2)
+    hip = foot_to_hip
+    pts = [zero, hip, hip + hip_to_swing_foot] + [hip + e for e in extra]
+    accent = tuple((1, 3 + k) for k in range(len(extra)))
+    return Skeleton(ca.Function("skeleton", [q], [ca.horzcat(*pts)], ["q"], ["p"]),
+                    links=((0, 1), (1, 2)) + accent, masses=(1,) + tuple(3 + k for k in
+                                                                       range(len(extra))),
+                    size=float(size), accent=accent)
+
+
 @runtime_checkable
 class RobotModel(Protocol):
     """A built robot (the symbolic model the loops use; every function a ``casadi.Function``).
@@ -51,7 +83,10 @@ class RobotModel(Protocol):
       ``foot_shift``);
     * ``ground_normal()``, ``total_mass`` and ``g`` (the specific resistance's M g), ``n_q``,
       ``n_u``, ``n_w``, ``n_x``, ``state_names``; for the Gymnasium environments (two
-      coordinates, one input) also ``nominal_step_length`` [m], the reward's scale.
+      coordinates, one input) also ``nominal_step_length`` [m], the reward's scale;
+    * optional: ``skeleton`` (a :class:`Skeleton`: its drawing), ``ozc_outputs(q, theta_d) ->
+      y`` (one output per input, for output-zeroing control; with ``symbols`` giving q, dq, M,
+      h, B) and ``torso_index`` (the coordinate the torso target and metrics refer to).
     """
 
     name: str
@@ -144,4 +179,5 @@ def build_model(name: str, robot: Any = None, ground: GroundParams | None = None
     return info.build(robot, ground or GroundParams())
 
 
-__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "build_model", "register_robot", "robot_info"]
+__all__ = ["ROBOTS", "RobotInfo", "RobotModel", "Skeleton", "build_model", "leg_skeleton",
+           "register_robot", "robot_info"]

@@ -40,7 +40,7 @@ import numpy as np
 from rimless.codegen import compile_library, cpu_flags, find_compiler
 from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
-from rimless.metrics import controller_target, specific_resistance
+from rimless.metrics import controller_target, specific_resistance, torso_rms_error
 from rimless.model import build_model, robot_info
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
@@ -343,12 +343,13 @@ class NativeProgram:
         return out
 
     # -- the parts of a walk -------------------------------------------------------------
-    def _metric_context(self, config: Config) -> tuple[float, float, Any,
+    def _metric_context(self, config: Config) -> tuple[float, float, Any, int | None,
                                                        tuple[TerminalRule, ...]]:
-        """Total mass, g and theta2d as :func:`rimless.metrics.gait_metrics` reads them from a
-        trajectory's metadata, and the model's terminal rules."""
+        """Total mass, g, theta2d and the torso's coordinate as
+        :func:`rimless.metrics.gait_metrics` reads them from a trajectory's metadata, and the
+        model's terminal rules."""
         return (self.model.total_mass, self.model.g, controller_target(config.to_dict()),
-                self.system.rules)
+                getattr(self.model, "torso_index", None), self.system.rules)
 
     def _plan(self, config: Config, *, memory: np.ndarray | None = None,
               converge: tuple[np.ndarray, float] | None = None,
@@ -450,6 +451,7 @@ class NativeProgram:
         traj.metadata.update({"controller": self.name, "model": params["model"],
                               "params": params, "simulator": "native",
                               "total_mass": self.model.total_mass, "g": self.model.g,
+                              "torso_index": getattr(self.model, "torso_index", None),
                               "memory": bufs.mem[:lay.n_mem].tolist()})
         return traj
 
@@ -553,11 +555,12 @@ def _percentile_sorted(s: np.ndarray, q: float) -> np.floating:
 
 
 def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers,
-                  ctx: tuple[float, float, Any, tuple[TerminalRule, ...]]) -> dict[str, Any]:
+                  ctx: tuple[float, float, Any, int | None, tuple[TerminalRule, ...]]
+                  ) -> dict[str, Any]:
     """The metric columns of a row (:func:`rimless.rows.summary_to_metrics` of
     :meth:`Trajectory.summary`) from the buffers of a finished native call, by the same
     operations on the same numbers as :func:`rimless.metrics.gait_metrics`."""
-    total_mass, g, theta2d, rules = ctx
+    total_mass, g, theta2d, torso, rules = ctx
     n, k, ns = (int(c) for c in bufs.counts[:3])
     status, reason, detail = _outcome(rc, bufs, plan.limit, rules)
     rows = bufs.rows
@@ -571,10 +574,7 @@ def _walk_metrics(plan: _Plan, rc: int, bufs: _Buffers,
     feet = bufs.imp[:k, 3 + 2 * n_x].copy()
     period = float(np.mean(np.diff(times))) if k > 1 else float("nan")
     length = float(np.mean(np.diff(feet))) if k > 1 else float("nan")
-    rms = float("nan")
-    if theta2d is not None and n_x >= 4 and T > 0:
-        e2 = (rows["x"][:n, 1] - theta2d) ** 2
-        rms = float(np.sqrt(np.trapezoid(e2, t) / T))
+    rms = torso_rms_error(t, rows["x"][:n], theta2d, torso)
     out = {"status": status.value, "reason": reason, "steps": k, "duration_s": _num(T),
            "speed_mps": _num(speed),
            "specific_resistance": _num(specific_resistance(power, total_mass, g, speed)),

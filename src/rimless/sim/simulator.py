@@ -91,6 +91,7 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
                terrain=terrain_offsets(config.ground, config.sim.steps))
     traj.metadata.update({"controller": controller.name, "model": config.model,
                           "total_mass": model.total_mass, "g": model.g,
+                          "torso_index": getattr(model, "torso_index", None),
                           "params": config.to_dict()})
     return traj
 

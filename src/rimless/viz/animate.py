@@ -1,4 +1,6 @@
-"""2D animation of the walker: wheel, spokes, torso and ground, written as GIF or MP4.
+"""2D animation of a walker, drawn by its model's :class:`~rimless.model.registry.Skeleton`
+(the rimless wheel: spokes and torso; a biped: legs and torso), and the ground, written as GIF
+or MP4.
 
 The ground is drawn through the walk's footholds (the first stance foot and every touchdown's):
 one terrace of the slope line per foothold, reaching halfway to its neighbours.  On flat
@@ -16,46 +18,50 @@ import imageio.v2 as imageio  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from rimless.model.registry import Skeleton  # noqa: E402
 from rimless.outputs import atomic_path  # noqa: E402
 
 
-def animate_walk(traj, path: str | Path, *, l1: float, d: float, n_legs: int,
-                 slope: float = 0.0, fps: int = 25, max_frames: int = 400) -> int:
-    """Render ``traj`` to ``path`` (.gif or .mp4); returns the number of frames."""
+def animate_walk(traj, path: str | Path, *, skeleton: Skeleton, slope: float = 0.0,
+                 fps: int = 25, max_frames: int = 400) -> int:
+    """Render ``traj`` to ``path`` (.gif or .mp4), each frame the ``skeleton`` at the row's
+    coordinates from the row's stance foot; returns the number of frames."""
     path = Path(path)
     t_end = traj.t[-1]
     times = np.arange(traj.t[0], t_end, 1.0 / fps)[:max_frames]
     # the last row at or before each frame time (rows are monotone in t)
     rows = np.searchsorted(traj.t, times, side="right") - 1
-    has_torso = traj.x.shape[1] >= 4
+    size = skeleton.size
+    n_q = traj.x.shape[1] // 2
     xs = traj.hub[:, 0]
-    span = (xs.min() - 2 * l1, xs.max() + 2 * l1)
+    span = (xs.min() - 2 * size, xs.max() + 2 * size)
     fig, ax = plt.subplots(figsize=(6.4, 2.8), dpi=80)
     kwargs = {"duration": 1.0 / fps, "loop": 0} if path.suffix == ".gif" else {"fps": fps}
     gx, gy = ground_profile(traj, slope, span)
+    accent = set(skeleton.accent)
+    # the artists are made once and moved frame by frame (no axes: a frame is only redrawn)
+    ax.plot(gx, gy, color="0.3", lw=1.5)
+    bars = [ax.plot([], [], "b-" if link in accent else "k-", lw=3 if link in accent else 1.5)[0]
+            for link in skeleton.links]
+    tips = {k for link in accent for k in link[1:]}
+    dots = [ax.plot([], [], "bo" if k in tips else "ko", ms=6)[0] for k in skeleton.masses]
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+    title = ax.set_title("", fontsize=9)
     n = 0
     with atomic_path(path) as tmp, imageio.get_writer(tmp, **kwargs) as writer:
         for i in rows:
-            ax.clear()
+            pts = skeleton.at(traj.x[i, :n_q]) + np.asarray(traj.foot[i], float)[:, None]
+            for bar, (a, b) in zip(bars, skeleton.links, strict=True):
+                bar.set_data(pts[0, [a, b]], pts[1, [a, b]])
+            for dot, k in zip(dots, skeleton.masses, strict=True):
+                dot.set_data(pts[0, [k]], pts[1, [k]])
             hub = traj.hub[i]
-            th1 = traj.x[i, 0]
-            ax.plot(gx, gy, color="0.3", lw=1.5)
-            for k in range(n_legs):
-                a = th1 + 2 * np.pi * k / n_legs
-                foot = hub - l1 * np.array([np.sin(a), np.cos(a)])
-                ax.plot([hub[0], foot[0]], [hub[1], foot[1]], "k-", lw=1.5)
-            if has_torso:
-                th2 = traj.x[i, 1]
-                com = hub + d * np.array([np.sin(th2), np.cos(th2)])
-                ax.plot([hub[0], com[0]], [hub[1], com[1]], "b-", lw=3)
-                ax.plot(*com, "bo", ms=8)
-            ax.plot(*hub, "ko", ms=5)
-            ax.set_xlim(hub[0] - 3 * l1, hub[0] + 3 * l1)
+            ax.set_xlim(hub[0] - 3 * size, hub[0] + 3 * size)
             y0 = float(np.interp(hub[0], gx, gy))
-            ax.set_ylim(y0 - 0.2 * l1, y0 + 2.6 * l1)
-            ax.set_aspect("equal")
-            ax.set_title(f"t = {traj.t[i]:.2f} s   steps = "
-                         f"{sum(1 for m in traj.impacts if m.t <= traj.t[i])}", fontsize=9)
+            ax.set_ylim(y0 - 0.2 * size, y0 + 2.6 * size)
+            title.set_text(f"t = {traj.t[i]:.2f}   x = {hub[0]:.2f}   steps = "
+                           f"{sum(1 for m in traj.impacts if m.t <= traj.t[i])}")
             fig.canvas.draw()
             frame = np.asarray(fig.canvas.buffer_rgba())[..., :3]
             writer.append_data(frame)

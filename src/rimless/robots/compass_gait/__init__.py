@@ -32,7 +32,13 @@ import casadi as ca
 import numpy as np
 
 from rimless.model import register_robot
-from rimless.model.mechanics import ImpactResult, slope_normal
+from rimless.model.mechanics import (
+    ImpactResult,
+    inelastic_impact,
+    point_mass_chain,
+    slope_normal,
+)
+from rimless.model.registry import leg_skeleton
 from rimless.params import (
     CODE,
     Config,
@@ -88,7 +94,6 @@ class CompassGait:
         q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
         foot, dfoot = ca.SX.sym("foot", 2), ca.SX.sym("dfoot", 2)
         u, w = ca.SX.sym("u", 1), ca.SX.sym("w", 2)
-        qa, dqa = ca.vertcat(q, foot), ca.vertcat(dq, dfoot)
         st, sw = q[0], q[1]
 
         def along(angle: ca.SX) -> ca.SX:
@@ -98,21 +103,9 @@ class CompassGait:
         com_st = foot + a * along(st)
         com_sw = hip - b * along(sw)
         swing_foot = hip - l * along(sw)
-        masses = ((m_h, hip), (m, com_st), (m, com_sw))
-
-        def vel(p: ca.SX) -> ca.SX:
-            return ca.jtimes(p, qa, dqa)
-
-        T = sum(0.5 * mass * ca.sumsqr(vel(p)) for mass, p in masses)
-        V = sum(mass * g * p[1] for mass, p in masses)
+        chain = point_mass_chain(q, dq, foot, dfoot, [(m_h, hip), (m, com_st), (m, com_sw)], g)
         zero2 = ca.DM.zeros(2)
-        Ma = ca.simplify(ca.hessian(T, dqa)[0])
-        Ma_q = ca.substitute(Ma, foot, zero2)
-        # stance: the foot pinned
-        T_s = ca.substitute(ca.substitute(T, dfoot, zero2), foot, zero2)
-        V_s = ca.substitute(V, foot, zero2)
-        M = ca.simplify(ca.hessian(T_s, dq)[0])
-        h = ca.jtimes(ca.mtimes(M, dq), q, dq) - ca.gradient(T_s, q) + ca.gradient(V_s, q)
+        T_s, V_s, M, h = chain.T_s, chain.V_s, chain.M, chain.h
         B = ca.DM([[-1.0], [1.0]])
         W = ca.DM([[1.0, -1.0], [0.0, 1.0]])
         ddq = ca.solve(M, ca.mtimes(B, u) + ca.mtimes(W, w) - h)
@@ -136,11 +129,9 @@ class CompassGait:
                           ca.if_else((dq[0] < 0.0) * (st < ground.slope), 2, -1))
         self.checks = ca.Function("checks", [x], [rule, rel_hip], ["x"], ["rule", "hub"])
         self.hub = ca.Function("hub", [q], [rel_hip], ["q"], ["r"])
-        # impact at the swing foot: [Ma -J^T; J 0] [dqa+; lambda] = [Ma dqa-; 0]
-        J = ca.substitute(ca.jacobian(swing_foot, qa), foot, zero2)
-        K = ca.blockcat([[Ma_q, -J.T], [J, ca.SX.zeros(2, 2)]])
-        sol = ca.solve(K, ca.vertcat(ca.mtimes(Ma_q, ca.vertcat(dq, zero2)), ca.SX.zeros(2)))
-        dqa_plus, impulse = sol[:4], sol[4:]
+        self.skeleton = leg_skeleton(q, rel_hip, -l * along(sw), size=l)
+        # impact at the swing foot (the floating-base projection)
+        dqa_plus, impulse = inelastic_impact(chain.Ma, swing_foot, q, dq, foot)
         x_plus = ca.vertcat(sw, st, dqa_plus[1], dqa_plus[0])  # the legs swap
         self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
                                       ["dqa_plus", "impulse"])

@@ -44,6 +44,7 @@ import numpy as np
 
 from rimless.model import register_robot
 from rimless.model.mechanics import ImpactResult, slope_normal
+from rimless.model.registry import leg_skeleton
 from rimless.params import Config, GroundParams, RobotParams, SimParams
 from rimless.status import NOT_FINITE, Status, TerminalRule
 
@@ -96,6 +97,7 @@ class SimplestWalker:
         self.checks = ca.Function("checks", [x], [rule, hip], ["x"], ["rule", "hub"])
         self.hub = ca.Function("hub", [x[:2]], [ca.substitute(hip, x[2:], ca.DM.zeros(2))],
                                ["q"], ["r"])
+        self.skeleton = leg_skeleton(x[:2], hip, swing - hip, size=1.0)
         c2 = ca.cos(2 * th)
         dth_p = c2 * dth
         x_plus = ca.vertcat(-th, -2 * th, dth_p, c2 * (1 - c2) * dth)

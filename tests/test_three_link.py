@@ -1,0 +1,163 @@
+"""The three-link biped with a torso (Grizzle, Abba and Plestan 2001), a robot with two inputs
+added as one package (rimless/robots/three_link): its laws, the published mass matrix, and its
+walk under output-zeroing control of two outputs, natively and in Python to the bit."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+from rimless.model import build_model
+from rimless.params import make_config
+
+R = dict(r=1.0, m=5.0, m_h=15.0, m_t=10.0, l=0.5, g=9.81)
+
+
+def _model(**over):
+    cfg = make_config("three-link-biped", over)
+    return cfg, build_model(cfg.model, cfg.robot, cfg.ground)
+
+
+def test_mass_matrix_is_grizzles_closed_form():
+    _, model = _model()
+    r, m, m_h, m_t, l = R["r"], R["m"], R["m_h"], R["m_t"], R["l"]
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q = rng.uniform(-0.8, 0.8, 3)
+        c12, c13 = math.cos(q[0] - q[1]), math.cos(q[0] - q[2])
+        D = np.array([[(1.25 * m + m_h + m_t) * r**2, -0.5 * m * r**2 * c12, m_t * r * l * c13],
+                      [-0.5 * m * r**2 * c12, 0.25 * m * r**2, 0.0],
+                      [m_t * r * l * c13, 0.0, m_t * l**2]])
+        np.testing.assert_allclose(np.asarray(model.mass_matrix(q)), D, atol=1e-12)
+
+
+def _bodies(x):
+    """(mass, position, velocity) of the hip, the stance leg's, the swing leg's and the torso's
+    masses, from the stance foot."""
+    st, sw, th, dst, dsw, dth = x
+    r, l = R["r"], R["l"]
+
+    def p(a):
+        return np.array([np.sin(a), np.cos(a)])
+
+    def v(a, rate):
+        return rate * np.array([np.cos(a), -np.sin(a)])
+
+    hip, vhip = r * p(st), r * v(st, dst)
+    return [(R["m_h"], hip, vhip), (R["m"], 0.5 * r * p(st), 0.5 * r * v(st, dst)),
+            (R["m"], hip - 0.5 * r * p(sw), vhip - 0.5 * r * v(sw, dsw)),
+            (R["m_t"], hip + l * p(th), vhip + l * v(th, dth))]
+
+
+def test_impact_stops_the_new_foot_conserves_momentum_about_it_and_loses_the_impulses_work():
+    _, model = _model()
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        half = rng.uniform(0.2, 0.45)
+        x = np.array([half, -half, rng.uniform(0.0, 0.7), rng.uniform(0.5, 2.0),
+                      rng.uniform(-2.0, 0.0), rng.uniform(-1.0, 1.0)])
+        r = model.impact(x)
+        foot = r.foot_shift  # the new contact (the swing foot, on the ground)
+        before = _bodies(x)
+        new = _bodies(r.x_plus)  # from the new foot: hip, new stance leg, new swing leg, torso
+        np.testing.assert_allclose(new[0][1] + foot, before[0][1], atol=1e-14)
+        np.testing.assert_allclose(new[3][1] + foot, before[3][1], atol=1e-14)
+        after = [(before[0][0], before[0][1], new[0][2]), (before[1][0], before[1][1], new[2][2]),
+                 (before[2][0], before[2][1], new[1][2]), (before[3][0], before[3][1], new[3][2])]
+
+        def L(bodies, about):
+            return sum(mass * ((pos - about)[0] * vel[1] - (pos - about)[1] * vel[0])
+                       for mass, pos, vel in bodies)
+
+        def E(bodies):
+            return sum(0.5 * mass * vel @ vel for mass, _, vel in bodies)
+
+        assert abs(L(after, foot) - L(before, foot)) < 1e-12 * abs(L(before, foot))
+        v_f = before[0][2] - R["r"] * np.array([np.cos(x[1]), -np.sin(x[1])]) * x[4]
+        lost = E(before) - E(after)
+        assert lost > 0 and abs(lost + r.impulse @ v_f / 2) < 1e-11 * lost
+        np.testing.assert_allclose(sum(mm * v for mm, _, v in after)
+                                   - sum(mm * v for mm, _, v in before), r.impulse, atol=1e-11)
+        # the torso's absolute angle continues; the legs swap
+        assert r.x_plus[2] == x[2] and r.x_plus[0] == x[1] and r.x_plus[1] == x[0]
+
+
+def test_unactuated_flow_conserves_energy():
+    from rimless.sim.integrator import build_stepper
+    from rimless.sim.simulator import WalkerHybridSystem
+
+    _, model = _model()
+    system = WalkerHybridSystem(model)
+    step, _ = build_stepper(system, 0.001, 0.0005)
+    xs = np.zeros(6 + 2 + 1)
+    xs[:6] = [-0.3, 0.3, 0.2, 1.0, -0.5, 0.3]
+    E0 = float(np.sum(model.energy(xs[:6])))
+    for _ in range(300):
+        xs = np.asarray(step.fn(xs, np.zeros(2), np.zeros(2), 0.001)[0], float).ravel()
+    assert abs(float(np.sum(model.energy(xs[:6]))) - E0) < 1e-9 * abs(E0)
+
+
+@pytest.mark.slow
+def test_ozc_of_two_outputs_walks_it_natively_as_in_python_and_its_gait_is_stable():
+    """The preset's output-zeroing control (torso at pi/6, swing leg mirroring the stance leg)
+    walks 20 steps on level ground; the native walk equals the Python one to the last bit; the
+    fixed point of its return map has its multipliers inside the unit circle, the exact
+    Jacobian agreeing with central differences."""
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.gait.returnmap import ReturnMap
+    from rimless.native import simulate_native
+    from rimless.sim.simulator import simulate
+
+    cfg = make_config("three-link-biped")
+    a, b = simulate(cfg), simulate_native(cfg)
+
+    def digest(t):
+        return hashlib.sha256(b"".join(np.ascontiguousarray(v, float).tobytes()
+                                       for v in (t.t, t.x, t.u, t.hub, t.foot))).hexdigest()
+
+    assert a.status == b.status == "ok" and len(a.impacts) == 20
+    assert digest(a) == digest(b)
+    s = a.summary()
+    assert s["torso_rms_error_rad"] < 0.05 and 0.7 < s["speed_mps"] < 1.2
+    assert 0.0 < s["specific_resistance"] < 0.3
+    model = build_model(cfg.model, cfg.robot, cfg.ground)
+    misses = [float(model.swing_foot(i.x_minus[:3])[1]) for i in a.impacts[5:]]
+    assert max(abs(v) for v in misses) < 1e-4  # the mirrored swing foot touches the ground
+    assert all(i.foot[1] == 0.0 for i in a.impacts)  # and the ground stays level
+    rmap = ReturnMap(cfg)
+    fp = find_fixed_point(rmap, z0=a.impacts[-1].x_plus)
+    assert fp.status == "ok" and fp.spectral_radius < 1
+    r = rmap.evaluate(fp.z)
+    # sampled at 1 kHz, the map is smooth only between the states whose touchdown crosses a
+    # sample instant; central differences of 1e-5 (about 1e-5 s of touchdown time) stay on the
+    # fixed point's piece and agree with the exact Jacobian to six digits
+    J = r.jacobian
+    D = rmap.fd_jacobian(fp.z, step=1e-5)
+    assert np.max(np.abs(J - D)) < 1e-6 * np.max(np.abs(J))
+    assert 0.4 < fp.spectral_radius < 0.7  # the one-dimensional zero dynamics' multiplier
+
+
+def test_cli_walks_draws_and_animates_it(tmp_path):
+    """``rimless walk --preset three-link-biped`` with its figure (two inputs) and its
+    animation (drawn by the model's skeleton: legs and torso)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from rimless.cli import app
+
+    png, gif = tmp_path / "b.png", tmp_path / "b.gif"
+    r = CliRunner().invoke(app, ["walk", "--preset", "three-link-biped", "--steps", "2",
+                                 "--json", "--plot", str(png), "--animate", str(gif)])
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout)
+    assert s["status"] == "ok" and s["steps"] == 2 and s["torso_rms_error_rad"] < 0.05
+    assert png.stat().st_size > 1000 and gif.stat().st_size > 1000
+    cfg, model = _model()
+    pts = model.skeleton.at(cfg.initial_state()[:3])
+    np.testing.assert_allclose(pts[:, 2], [-2 * math.sin(math.pi / 8), 0.0], atol=1e-15)
+    np.testing.assert_allclose(pts[:, 3] - pts[:, 1], [0.5 * math.sin(math.pi / 6),
+                                                       0.5 * math.cos(math.pi / 6)], atol=1e-15)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rimless.model import build_model
-from rimless.params import make_config
+from rimless.params import ParameterError, make_config
 
 R = dict(r=1.0, m=5.0, m_h=15.0, m_t=10.0, l=0.5, g=9.81)
 
@@ -161,3 +161,23 @@ def test_cli_walks_draws_and_animates_it(tmp_path):
     np.testing.assert_allclose(pts[:, 2], [-2 * math.sin(math.pi / 8), 0.0], atol=1e-15)
     np.testing.assert_allclose(pts[:, 3] - pts[:, 1], [0.5 * math.sin(math.pi / 6),
                                                        0.5 * math.cos(math.pi / 6)], atol=1e-15)
+
+
+@pytest.mark.slow
+def test_cgmres_nmpc_of_two_inputs_walks_it_natively_as_in_python():
+    """The paper's NMPC (the inputs as integrator states, their rates solved by C/GMRES) over
+    the biped's two outputs: 20 steps on level ground, the native walk equal to the Python
+    one to the last bit, the torso held near its set point."""
+    from rimless.native import simulate_native
+    from rimless.sim.simulator import simulate
+
+    cfg = make_config("three-link-biped", {"controller": "nmpc"})
+    a, b = simulate(cfg), simulate_native(cfg)
+    assert a.status == b.status == "ok" and len(a.impacts) == 20
+    for k in ("t", "x", "u", "hub", "foot"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    s = a.summary()
+    assert s["torso_rms_error_rad"] < 0.05 and 0.7 < s["speed_mps"] < 1.2
+    assert np.all(np.isfinite(a.residual)) and np.median(a.residual) < 1.0
+    with pytest.raises(ParameterError, match="nmpc.u_max"):
+        simulate(cfg.replace(**{"nmpc.u_max": 50.0}))

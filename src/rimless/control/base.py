@@ -156,6 +156,8 @@ class ControllerInfo:
     (default: the ``dt`` of its first section).  ``ramps``: whether its plant input ramps
     within a period (du != 0, paper notes 10) for a config (default never).  Its torso target
     is the ``theta2d`` of its first section (:func:`rimless.metrics.controller_target`).
+    ``models``: the robots it is written for (empty: any robot that declares what it needs,
+    e.g. the outputs of output-zeroing control).
     """
 
     name: str
@@ -165,6 +167,7 @@ class ControllerInfo:
     summary: str = ""
     period: Callable[[Config], float] | None = field(default=None, compare=False)
     ramps: Callable[[Config], bool] | None = field(default=None, compare=False)
+    models: tuple[str, ...] = ()
 
     def control_period(self, config: Config) -> float:
         """The control period [s] of this controller under ``config``."""
@@ -194,6 +197,7 @@ def register_controller(name: str, *, sections: tuple[str, ...] | None = None,
                         paths: tuple[str, ...] | frozenset[str] = ("python", "env", "service"),
                         summary: str = "", period: Callable[[Config], float] | None = None,
                         ramps: Callable[[Config], bool] | None = None,
+                        models: tuple[str, ...] = (),
                         ) -> Callable[[ControllerFactory], ControllerFactory]:
     """Decorator: register ``factory(config, model) -> Controller`` under ``name`` with its
     declaration (:class:`ControllerInfo`).
@@ -217,7 +221,7 @@ def register_controller(name: str, *, sections: tuple[str, ...] | None = None,
     def deco(factory: ControllerFactory) -> ControllerFactory:
         CONTROLLERS[name] = ControllerInfo(name=name, factory=factory, sections=secs,
                                            paths=frozenset(paths), summary=summary,
-                                           period=period, ramps=ramps)
+                                           period=period, ramps=ramps, models=tuple(models))
         return factory
 
     return deco
@@ -247,8 +251,14 @@ def require_path(config: Config, path: str, what: str | None = None) -> Controll
 
 
 def make_controller(config: Config, model: Any) -> Controller:
-    """Build the controller named by ``config.controller`` for ``model``."""
-    return controller_info(config.controller).factory(config, model)
+    """Build the controller named by ``config.controller`` for ``model`` (a one-line
+    :class:`ParameterError` when the controller is written for other robots)."""
+    info = controller_info(config.controller)
+    name = getattr(model, "name", config.model)
+    if info.models and name not in info.models:
+        raise ParameterError(f"controller: {info.name!r} is written for model "
+                             f"{', '.join(repr(m) for m in info.models)} only, not {name!r}")
+    return info.factory(config, model)
 
 
 def available_controllers() -> list[str]:

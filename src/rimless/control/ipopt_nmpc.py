@@ -92,6 +92,7 @@ class IpoptNMPCController:
 
 
 @register_controller("nmpc-ipopt", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     models=("rimless-torso",),
                      paths=("python", "env", "vec-env", "service", "walk3d"),
                      summary="the same NMPC solved exactly by IPOPT at every sample")
 def _make_ipopt_nmpc(config: Config, model: Any) -> IpoptNMPCController:

@@ -52,7 +52,7 @@ from rimless.control.base import (
 )
 from rimless.control.cgmres import CGMRESSolver, Horizon, SolverSettings
 from rimless.control.ocp import OptimalControlProblem, residual
-from rimless.params import Config, NMPCParams, section_code_key
+from rimless.params import Config, NMPCParams, ParameterError, section_code_key
 
 __all__ = ["BARRIER_RELAX", "NMPCController", "Prototype", "SampledCGMRES", "U1Integrator",
            "cached_prototype", "horizon", "nmpc_input_ramps", "ocp_parameters", "sample_function",
@@ -96,7 +96,9 @@ def walker_ocp(model: Any, params: NMPCParams | None = None, *,
     instead of NaN.  The two forms have the same stationary points wherever the barrier is
     exact (tested).
     """
-    if not getattr(model, "has_torso", False) or model.n_q != 2 or model.n_u != 1:
+    if not getattr(model, "has_torso", False):
+        return _output_ocp(model, params)
+    if model.n_q != 2 or model.n_u != 1:
         raise ValueError("controller 'nmpc': needs the walker with a torso (model "
                          "'rimless-torso': n_q = 2, n_u = 1)")
     xa = ca.SX.sym("xa", 5)
@@ -122,6 +124,44 @@ def walker_ocp(model: Any, params: NMPCParams | None = None, *,
     barrier = _relaxed_sqrt(umax ** 2 - g ** 2, BARRIER_RELAX * umax ** 2)
     return OptimalControlProblem(x=xa, u=du1, p=p, f=f, L=L - w * barrier, phi=phi,
                                  name="walker_bounded")
+
+
+def _output_ocp(model: Any, params: NMPCParams | None) -> OptimalControlProblem:
+    """The OCP of eqs (19)-(23) for another robot, over the outputs it declares for
+    output-zeroing control (``model.ozc_outputs(q, theta_d) -> y``, one per input).
+
+    xa = [q, dq, u] (the inputs integrator states, as u1 is the paper's), the input their rates
+    du, and the weights of ``[nmpc]`` read in the same five slots as the paper's
+    [theta1, theta2, dtheta1, dtheta2, u1], now [first coordinate, outputs, its rate, the
+    outputs' rates, inputs]:
+
+        e = [q0, y(q, theta_d), dq0, J dq, u],   J = dy/dq,
+        L = 1/2 sum_k Q_k |e_k|^2 + 1/2 R |du|^2,   phi = 1/2 sum_k Sf_k |e_k|^2.
+
+    For the paper's robot (y = theta2 - theta2d) this is its cost; that robot keeps
+    :func:`walker_ocp`'s own expressions.  The torque bound is the paper robot's only."""
+    outputs = getattr(model, "ozc_outputs", None)
+    if outputs is None or model.n_u == 0:
+        raise ParameterError(f"controller: 'nmpc' needs a model with outputs to track, one per "
+                             f"input (model {model.name!r} declares none)")
+    if params is not None and params.u_max is not None:
+        raise ParameterError(f"nmpc.u_max: the torque bound is the paper robot's; model "
+                             f"{model.name!r} takes none (set nmpc.u_max = None)")
+    n_q, n_u = model.n_q, model.n_u
+    xa = ca.SX.sym("xa", 2 * n_q + n_u)
+    du = ca.SX.sym("du", n_u)
+    p = ca.SX.sym("p", 12)
+    theta_d, R, Q, Sf = p[0], p[1], p[2:7], p[7:12]
+    q, dq, u = xa[:n_q], xa[n_q:2 * n_q], xa[2 * n_q:]
+    dx = model.flow(xa[:2 * n_q], u, ca.DM.zeros(model.n_w))
+    f = ca.vertcat(dx, du)
+    y = outputs(q, theta_d)
+    dy = ca.mtimes(ca.jacobian(y, q), dq)
+    parts = (q[0] ** 2, ca.sumsqr(y), dq[0] ** 2, ca.sumsqr(dy), ca.sumsqr(u))
+    L = 0.5 * sum(Q[k] * parts[k] for k in range(5)) + 0.5 * R * ca.sumsqr(du)
+    phi = 0.5 * sum(Sf[k] * parts[k] for k in range(5))
+    return OptimalControlProblem(x=xa, u=du, p=p, f=f, L=L, phi=phi,
+                                 name=f"walker_{model.name.replace('-', '_')}")
 
 
 def ocp_parameters(params: NMPCParams) -> np.ndarray:
@@ -157,11 +197,11 @@ def u1_rule(params: NMPCParams, u1: Any, du1: Any) -> tuple[Any, Any, Any]:
     if params.input_mode == "ramp":
         du = du1 if params.u_max is None else (u1_next - u1) / params.dt
         return u1, du, u1_next
-    return u1_next, ca.SX(0.0), u1_next
+    return u1_next, ca.SX.zeros(u1_next.numel()) if u1_next.numel() > 1 else ca.SX(0.0), u1_next
 
 
 def sample_function(solver: CGMRESSolver, params: NMPCParams,
-                    apply: Literal["current", "updated"]) -> ca.Function:
+                    apply: Literal["current", "updated"], n_u: int = 1) -> ca.Function:
     """One control sample ``(t, x, impact, mem, p) -> (u, du, mem_next, residual)``.
 
     ``mem = [U (dim), dU (dim), S (n_s), u1]`` (S: the multiple-shooting nodes, empty for
@@ -170,15 +210,17 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
     leg switch).  With xa = [x, u1]: (U', dU') = the fused C/GMRES update at (t, xa);
     du1 = U[0] (``apply="current"``) or U'[0] (``"updated"``); residual ||F|| at the applied U;
     then the u1 integrator (paper notes 10): "ramp": u = u1, du = du1, u1' = u1 + dt du1;
-    "step": u1' = u1 + dt du1, u = u1', du = 0.
+    "step": u1' = u1 + dt du1, u = u1', du = 0.  A robot with ``n_u`` inputs has their
+    integrator states at the memory's end and the first stage's ``n_u`` rates applied.
     """
     fused = solver.update_function
     if fused is None:
         raise ValueError("solver: needs the fused update (fused=True)")
-    dim, n_x, n_s = solver.dim, solver.ocp.nx - 1, solver.n_s
+    dim, n_x, n_s = solver.dim, solver.ocp.nx - n_u, solver.n_s
     t, x, impact = ca.SX.sym("t"), ca.SX.sym("x", n_x), ca.SX.sym("impact")
-    mem, p = ca.SX.sym("mem", 2 * dim + n_s + 1), ca.SX.sym("p", solver.ocp.np)
-    U, dU, S, u1 = mem[:dim], mem[dim:2 * dim], mem[2 * dim:2 * dim + n_s], mem[-1]
+    mem, p = ca.SX.sym("mem", 2 * dim + n_s + n_u), ca.SX.sym("p", solver.ocp.np)
+    U, dU, S = mem[:dim], mem[dim:2 * dim], mem[2 * dim:2 * dim + n_s]
+    u1 = mem[-1] if n_u == 1 else mem[-n_u:]
     xa = ca.vertcat(x, u1)
     if n_s:
         if apply != "current":
@@ -187,11 +229,12 @@ def sample_function(solver: CGMRESSolver, params: NMPCParams,
         U_new = ca.vertcat(U_new, S_new)  # the memory's [U, S] parts, in order below
     else:
         U_new, dU_new, F_prior = fused(t, xa, U, dU, p)
+    first = 0 if n_u == 1 else slice(0, n_u)
     if apply == "current":
-        du1, res = U[0], F_prior
+        du1, res = U[first], F_prior
     else:
         F = residual(solver.ocp, solver.N, solver.settings.cost_form)
-        du1, res = U_new[0], ca.norm_2(F(U_new, xa, solver.horizon.length(t), p))
+        du1, res = U_new[first], ca.norm_2(F(U_new, xa, solver.horizon.length(t), p))
     u, du, u1_next = u1_rule(params, u1, du1)
     mem_next = (ca.vertcat(U_new[:dim], dU_new, U_new[dim:], u1_next) if n_s
                 else ca.vertcat(U_new, dU_new, u1_next))
@@ -243,7 +286,7 @@ def _prototype(model: Any, params: NMPCParams, apply: str, compile: bool) -> Pro
     def build() -> tuple[CGMRESSolver, ca.Function]:
         solver = CGMRESSolver(walker_ocp(model, params), N=params.N, horizon=horizon(params),
                               settings=solver_settings(params), compile=compile)
-        return solver, sample_function(solver, params, apply)
+        return solver, sample_function(solver, params, apply, n_u=model.n_u)
 
     return cached_prototype(model, params, ("nmpc", apply), build, compile=compile)
 
@@ -284,12 +327,12 @@ class SampledCGMRES:
     name = "cgmres"
 
     def _setup(self, params: NMPCParams, solver: CGMRESSolver, sample_sx: ca.Function,
-               sample: CompiledFunction, p: np.ndarray) -> None:
-        if int(sample_sx.size1_in(3)) != 2 * solver.dim + solver.n_s + 1:
-            raise ValueError("sample: its memory is not [U, dU, S, u1] of the solver")
+               sample: CompiledFunction, p: np.ndarray, n_u: int = 1) -> None:
+        if int(sample_sx.size1_in(3)) != 2 * solver.dim + solver.n_s + n_u:
+            raise ValueError("sample: its memory is not [U, dU, S, u] of the solver")
         self.params = params
         self.period = params.dt
-        self.n_u = 1
+        self.n_u = n_u
         self.divergence_residual = params.divergence_residual
         self.solver, self._sample_sx = solver, sample_sx
         # its own buffers and work arrays on the shared library: controllers may update
@@ -300,10 +343,10 @@ class SampledCGMRES:
         dim = solver.dim
         self._t0 = 0.0
         self._t = np.zeros(1)
-        self._x = np.zeros(4)
+        self._x = np.zeros(solver.ocp.nx - n_u)
         self._impact = np.zeros(1)
-        self._mem = [np.zeros(2 * dim + solver.n_s + 1) for _ in range(2)]
-        self._u, self._du, self._res = np.zeros(1), np.zeros(1), np.zeros(1)
+        self._mem = [np.zeros(2 * dim + solver.n_s + n_u) for _ in range(2)]
+        self._u, self._du, self._res = np.zeros(n_u), np.zeros(n_u), np.zeros(1)
         self._runs = [sample.bind([self._t, self._x, self._impact, self._mem[k], self.p],
                                   [self._u, self._du, self._mem[1 - k], self._res])
                       for k in (0, 1)]
@@ -328,10 +371,11 @@ class SampledCGMRES:
     def reset(self, t0: float, x0: np.ndarray) -> None:
         """u1 = 0 and Newton-GMRES initialisation of U at (t0, [x0, 0])."""
         x0 = np.asarray(x0, dtype=float)
-        self.solver.init(t0, np.append(x0, 0.0), self.p)
+        zero = np.zeros(self.n_u)
+        self.solver.init(t0, np.concatenate([x0, zero]), self.p)
         self._t0 = float(t0)
         self._k = 0
-        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, self.solver.S, [0.0]])
+        self._mem[0][:] = np.concatenate([self.solver.U, self.solver.dU, self.solver.S, zero])
 
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         """One control sample at ``t`` (the generated sample); ``impact`` is passed on."""
@@ -390,7 +434,7 @@ class NMPCController(SampledCGMRES):
             raise ValueError(f"apply: {apply!r} is not one of 'current', 'updated'")
         self.apply = apply
         solver, sample_sx, sample = _prototype(model, params, apply, compile)
-        self._setup(params, solver, sample_sx, sample, ocp_parameters(params))
+        self._setup(params, solver, sample_sx, sample, ocp_parameters(params), n_u=model.n_u)
 
 
 def nmpc_input_ramps(config: Config) -> bool:

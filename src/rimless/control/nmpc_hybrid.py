@@ -170,6 +170,7 @@ class HybridNMPCController(SampledCGMRES):
 
 
 @register_controller("nmpc-hybrid", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     models=("rimless-torso",),
                      paths=("python", "native", "env", "vec-env", "service", "walk3d", "gait"),
                      summary="impact-aware C/GMRES NMPC (predicts through the touchdown)")
 def _make_nmpc_hybrid(config: Config, model: Any) -> HybridNMPCController:

@@ -112,6 +112,7 @@ class NMPCTrackController(SampledCGMRES):
 
 
 @register_controller("nmpc-track", sections=("nmpc",), ramps=nmpc_input_ramps,
+                     models=("rimless-torso",),
                      paths=("python", "native", "env", "vec-env", "service", "walk3d", "gait"),
                      summary="C/GMRES NMPC tracking a torso reference theta2_ref(theta1)")
 def _make_nmpc_track(config: Config, model: Any) -> NMPCTrackController:

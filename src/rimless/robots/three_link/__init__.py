@@ -51,6 +51,7 @@ from rimless.params import (
     CODE,
     Config,
     GroundParams,
+    NMPCParams,
     OZCParams,
     Section,
     SimParams,
@@ -185,10 +186,14 @@ def _build(robot: ThreeLinkParams, ground: GroundParams) -> ThreeLinkBiped:
 
 def _preset() -> Config:
     # level ground, the torso held 30 degrees forward (the published set point pi / 6), the
-    # outputs zeroed at 1 kHz; started near the limit cycle
+    # outputs zeroed at 1 kHz (or tracked by C/GMRES NMPC at 1 kHz over the paper's 0.05 s
+    # horizon, the weights on the outputs in the paper's slots); started near the limit cycle
     return Config(model="three-link-biped", controller="ozc", robot=ThreeLinkParams(),
                   ground=GroundParams(slope=0.0),
                   ozc=OZCParams(kp=400.0, kd=40.0, theta2d=math.pi / 6, dt=0.001),
+                  nmpc=NMPCParams(Q=(0, 13000, 0, 150, 0), Sf=(0, 15000, 0, 200, 0), R=3e-5,
+                                  Tf=0.05, horizon_alpha=0.9, N=5, dt=0.001, zeta=1000.0,
+                                  kmax=2, fd_step=0.001, tolerance=1e-8, theta2d=math.pi / 6),
                   sim=SimParams(x0=(-math.pi / 8, math.pi / 8, math.pi / 6, 1.2, -1.2, 0.0),
                                 steps=20))
 

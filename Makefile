@@ -27,11 +27,12 @@ walk: setup
 	$(BIN)/rimless walk --preset paper-2d --controller ozc --plot $(OUT)/walk-ozc.png \
 		--animate $(OUT)/walk-ozc.gif
 
-## ruff, the import contracts of pyproject.toml ([tool.importlinter]), then the tests
+## ruff, the import contracts of pyproject.toml ([tool.importlinter]), then the tests on every
+## core (pytest-xdist; a test module's tests stay on one worker, sharing its fixtures)
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/pytest -q -ra
+	$(BIN)/pytest -q -ra -n auto --dist loadscope
 
 test-fast: setup
 	$(BIN)/pytest -q -m "not slow"

@@ -187,5 +187,5 @@ def test_the_gymnasium_environments_walk_it_as_simulate():
     for w in walks:  # no disturbance: both walks are the passive walk
         assert w["status"] == ref["status"] and w["steps"] == ref["steps"]
         assert w["duration_s"] == ref["duration_s"] and w["speed_mps"] == ref["speed_mps"]
-    with pytest.raises(ParameterError, match="two coordinates and one input"):
+    with pytest.raises(ParameterError, match="a robot with an input"):
         gym.make("rimless/Walk2D-v0", preset="simplest-walker")

@@ -181,3 +181,39 @@ def test_cgmres_nmpc_of_two_inputs_walks_it_natively_as_in_python():
     assert np.all(np.isfinite(a.residual)) and np.median(a.residual) < 1.0
     with pytest.raises(ParameterError, match="nmpc.u_max"):
         simulate(cfg.replace(**{"nmpc.u_max": 50.0}))
+
+
+def test_the_gymnasium_environments_walk_it_as_simulate():
+    """Walk2D-v0 and the vector env for a robot with two inputs: the observation its six
+    states, the action both torques; the OZC policy (one walk, and batched over the vector
+    env's walks) gives the walk of ``rimless walk`` to the last bit."""
+    import gymnasium as gym
+
+    import rimless.envs  # noqa: F401 (registers the environments)
+    from rimless.envs.policies import OZCBatchPolicy, controller_policy
+    from rimless.envs.vec2d import Walk2DVectorEnv
+    from rimless.sim.simulator import simulate
+
+    keys = ("status", "steps", "duration_s", "speed_mps", "specific_resistance")
+    cfg = make_config("three-link-biped", {"sim.steps": 2})
+    ref = simulate(cfg).summary()
+    env = gym.make("rimless/Walk2D-v0", config=cfg, torque_limit=None).unwrapped
+    assert env.observation_space.shape == (6,) and env.action_space.shape == (2,)
+    pol = controller_policy(env)
+    obs, info = env.reset(seed=0)
+    pol.reset(obs, info)
+    while True:
+        obs, _, term, trunc, info = env.step(pol(obs, info))
+        if term or trunc:
+            break
+    assert {k: info["walk"][k] for k in keys} == {k: ref[k] for k in keys}
+    venv = Walk2DVectorEnv(num_envs=2, config=cfg, torque_limit=None)
+    batch = OZCBatchPolicy(venv, 2)
+    obs, _ = venv.reset(seed=0)
+    done, walks = np.zeros(2, bool), [None, None]
+    while not done.all():
+        obs, _, term, trunc, info = venv.step(batch(obs))
+        for i in np.flatnonzero((term | trunc) & ~done):
+            walks[i] = {k: info["walk"][k][i] for k in keys}
+        done |= term | trunc
+    assert all(w == {k: ref[k] for k in keys} for w in walks)

@@ -64,10 +64,9 @@ def plant(config: Config, period: float) -> Plant:
     if hit is not None:
         return hit
     model = build_model(config.model, config.robot, config.ground)
-    if (model.n_q, model.n_u) != (2, 1):
-        raise ParameterError(f"model: the environments need a robot with two coordinates and "
-                             f"one input (the action); {config.model!r} has {model.n_q} and "
-                             f"{model.n_u}")
+    if model.n_u < 1:
+        raise ParameterError(f"model: the environments need a robot with an input (the "
+                             f"action); {config.model!r} has none")
     system = WalkerHybridSystem(model)
     stepper, n = build_stepper(system, h_max, sim.substep)
     out = Plant(model=model, system=system, stepper=stepper,

@@ -46,11 +46,11 @@ class ControllerPolicy:
         The environment's action mode.  In ``"hold"`` a sample with du != 0 raises.
     """
 
-    def __init__(self, controller: Any, *, action_mode: str = "hold") -> None:
+    def __init__(self, controller: Any, *, action_mode: str = "hold", n_x: int = 4) -> None:
         self.controller = controller
         self.period = float(controller.period)
         self.action_mode = action_mode
-        self.n_x = 4
+        self.n_x = int(n_x)  # the state's entries at the observation's start
         self._t0, self._k = 0.0, 0
 
     @property
@@ -70,14 +70,15 @@ class ControllerPolicy:
             len(obs) > self.n_x and bool(obs[self.n_x] > 0.5))
         act = self.controller.update(t, np.array(obs[:self.n_x], float), impact=impact)
         self._k += 1
-        u = float(np.asarray(act.u, float).reshape(-1)[0])
-        du = float(np.asarray(act.du, float).reshape(-1)[0])
+        u = np.asarray(act.u, float).reshape(-1)
+        du = np.asarray(act.du, float).reshape(-1)
         if self.action_mode == "ramp":
-            return np.array([u, du])
-        if du != 0.0:
-            raise ValueError(f"policy {self.name!r}: the controller ramps its input (du = {du:g}"
-                             f" N m/s); use the environment's action_mode='ramp'")
-        return np.array([u])
+            return np.concatenate([u, du])
+        if np.any(du != 0.0):
+            raise ValueError(f"policy {self.name!r}: the controller ramps its input (du = "
+                             f"{du[du != 0.0][0]:g} N m/s); use the environment's "
+                             f"action_mode='ramp'")
+        return u.copy()
 
 
 def controller_policy(env: Any, name: str | None = None,
@@ -102,7 +103,8 @@ def controller_policy(env: Any, name: str | None = None,
     if info.input_ramps(cfg) and env.action_mode != "ramp":
         raise ParameterError(f"controller {cfg.controller!r}: its input ramps within a period "
                              f"(paper notes 10); make the environment with action_mode='ramp'")
-    return ControllerPolicy(ctrl, action_mode=env.action_mode)
+    return ControllerPolicy(ctrl, action_mode=env.action_mode,
+                            n_x=int(getattr(env.controller_model, "n_x", 4)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -220,8 +222,10 @@ class OZCBatchPolicy:
         if abs(cfg.ozc.dt - env.period) > 1e-15:
             raise ParameterError(f"controller 'ozc': its period {cfg.ozc.dt:g} s is not the "
                                  f"environment's step {env.period:g} s")
-        law = ozc_law(env.controller_model, cfg.ozc)
-        x = ca.SX.sym("x", 4, n)
+        model = env.controller_model
+        law = ozc_law(model, cfg.ozc)
+        self.n_x, self.n_u = int(model.n_x), int(model.n_u)
+        x = ca.SX.sym("x", self.n_x, n)
         self._fn = CompiledFunction(ca.Function("ozc_batch", [x], [law.map(n)(x)]))
         self.n = n
         self.ramp = env.action_mode == "ramp"
@@ -230,8 +234,8 @@ class OZCBatchPolicy:
         pass
 
     def __call__(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> np.ndarray:
-        x = np.ascontiguousarray(np.asarray(obs, float)[:, :4])
-        u = self._fn.call_into((x.reshape(-1),))[0]  # column-major (4, n): row i is walk i
-        out = np.zeros((self.n, 2 if self.ramp else 1))
-        out[:, 0] = u
+        x = np.ascontiguousarray(np.asarray(obs, float)[:, :self.n_x])
+        u = self._fn.call_into((x.reshape(-1),))[0]  # column-major (n_x, n): row i is walk i
+        out = np.zeros((self.n, 2 * self.n_u if self.ramp else self.n_u))
+        out[:, :self.n_u] = np.asarray(u, float).reshape(self.n, self.n_u)
         return out

@@ -144,7 +144,8 @@ int rl_vec_reset(long long n, const double *cfg_d, const long long *cfg_i, doubl
 }
 
 /*
- * One environment step of the walks with mask[i] != 0: act (n x (1 or 2)) the actions; writes
+ * One environment step of the walks with mask[i] != 0: act (n x NW_NU, or n x 2 NW_NU with the
+ * rates) the actions; writes
  * obs (n x n_obs), rew (n), ends (n x 3: terminated, truncated, touchdowns in the step).
  * Returns 0, or an error code (< 0) with *bad the index of the walk that failed.
  */
@@ -162,19 +163,23 @@ int rl_vec_step(long long n, const double *cfg_d, const long long *cfg_i, double
     double *s = st + i * VE_ND;
     long long *q = si + i * VE_NI;
     const double *a = act + i * n_act;
-    double u = a[0], du = c.ramp ? a[1] : 0.0, L = c.L;
-    if (!(isfinite(u) && isfinite(du))) { *bad = i; nw_free(&m); return NW_ERR_EVAL; }
-    if (isfinite(L)) {
-      u = u > L ? L : u < -L ? -L : u;
-      if (c.ramp) {
-        double lo = (-L - u) / c.loop.dt_c, hi = (L - u) / c.loop.dt_c;
-        du = du > hi ? hi : du < lo ? lo : du;
+    double u[NW_NU], du[NW_NU], L = c.L;
+    for (int k = 0; k < NW_NU; ++k) {
+      u[k] = a[k];
+      du[k] = c.ramp ? a[NW_NU + k] : 0.0;
+      if (!(isfinite(u[k]) && isfinite(du[k]))) { *bad = i; nw_free(&m); return NW_ERR_EVAL; }
+      if (isfinite(L)) {
+        u[k] = u[k] > L ? L : u[k] < -L ? -L : u[k];
+        if (c.ramp) {
+          double lo = (-L - u[k]) / c.loop.dt_c, hi = (L - u[k]) / c.loop.dt_c;
+          du[k] = du[k] > hi ? hi : du[k] < lo ? lo : du[k];
+        }
       }
     }
     double hub_before = s[VE_S_HUB], work_before = s[NW_S_XS + NW_NXS - 1];
     long long steps_before = q[NW_I_STEPS];
     if (q[VE_I_STATUS] < 0) {
-      nw_hold(s, q, &u, &du);
+      nw_hold(s, q, u, du);
       q[VE_I_IMPACT] = 0;
       rc = ve_advance(&m, &c, s, q, dist + i * n_rows * NW_NW);
       if (rc) { *bad = i; nw_free(&m); return rc; }

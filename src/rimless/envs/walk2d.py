@@ -20,7 +20,9 @@ Spaces (float64, so that a classical controller sees the simulator's numbers exa
   the reset [s] (``observe_time_since_impact``).  Angles are bounded by +-pi, rates and the
   time unbounded.
 * **action**, ``action_mode="hold"``: ``[u1]``, the hip torque [N m] held over the period
-  (zero-order hold), in +-``torque_limit``.  ``action_mode="ramp"``: ``[u1, du1]``, the torque
+  (zero-order hold), in +-``torque_limit`` (a robot with more inputs: all of them, e.g. the
+  three-link biped's ``[u1, u2]``, and its observation its whole state [q, dq]).
+  ``action_mode="ramp"``: ``[u1, du1]`` (``[u..., du...]``), the torque
   at the sample [N m] and its rate [N m/s] until the next sample, u(t) = u1 + du1 (t - t_k)
   (the ramp of the NMPC's u1 integrator, paper notes 10); u1 in +-``torque_limit`` and du1 in
   +-2 ``torque_limit`` / period, clipped further so that the ramp stays within the limit.
@@ -128,20 +130,23 @@ def step_outcome(env: Any, dx: float, dw: float) -> tuple[float, bool, bool]:
 
 
 def walker_spaces(observe_impact: bool, observe_time: bool, torque_limit: float | None,
-                  period: float, action_mode: str) -> tuple[spaces.Box, spaces.Box]:
-    """The observation and action spaces of the planar state (both environments): the state
-    [rad, rad, rad/s, rad/s] with the optional impact flag and time since the touchdown [s];
-    u1 [N m] (``hold``) or u1 and its rate du1 [N m/s] (``ramp``) within ``torque_limit``."""
+                  period: float, action_mode: str, n_q: int = 2, n_u: int = 1
+                  ) -> tuple[spaces.Box, spaces.Box]:
+    """The observation and action spaces of a planar walker's state (both environments): the
+    state [q (rad), dq (rad/s)] of ``n_q`` coordinates with the optional impact flag and time
+    since the touchdown [s]; the ``n_u`` inputs u [N m] (``hold``) or u and their rates du
+    [N m/s] (``ramp``: [u..., du...]) within ``torque_limit``."""
     inf, pi = math.inf, math.pi
-    low, high = [-pi, -pi, -inf, -inf], [pi, pi, inf, inf]
+    low, high = [-pi] * n_q + [-inf] * n_q, [pi] * n_q + [inf] * n_q
     if observe_impact:
         low, high = [*low, 0.0], [*high, 1.0]
     if observe_time:
         low, high = [*low, 0.0], [*high, inf]
     L = inf if torque_limit is None else torque_limit
     if action_mode == "hold":
-        return _box(low, high), _box([-L], [L])
-    return _box(low, high), _box([-L, -2 * L / period], [L, 2 * L / period])
+        return _box(low, high), _box([-L] * n_u, [L] * n_u)
+    return _box(low, high), _box([-L] * n_u + [-2 * L / period] * n_u,
+                                 [L] * n_u + [2 * L / period] * n_u)
 
 
 class Walk2DEnv(gym.Env):
@@ -243,7 +248,8 @@ class Walk2DEnv(gym.Env):
         self._offs = terrain_offsets(cfg.ground, sim.steps)
 
         self.observation_space, self.action_space = walker_spaces(
-            self.observe_impact, self.observe_time, self.torque_limit, _period, action_mode)
+            self.observe_impact, self.observe_time, self.torque_limit, _period, action_mode,
+            n_q=self.system.n_x // 2, n_u=self.system.n_u)
 
         # the one hybrid loop (cuts, touchdowns, clocks), on the plant's RK4 interval
         self._n_x = self.system.n_x
@@ -321,22 +327,23 @@ class Walk2DEnv(gym.Env):
         loop = self._loop
         return float(self.system.base_position(loop.xs[:self._n_x], loop.foot)[0])
 
-    def _action(self, action: Any) -> tuple[float, float]:
+    def _action(self, action: Any) -> tuple[np.ndarray, np.ndarray]:
         a = np.asarray(action, dtype=float).reshape(-1)
-        n = 1 if self.action_mode == "hold" else 2
+        n_u = self.system.n_u
+        n = n_u if self.action_mode == "hold" else 2 * n_u
         if a.size != n:
             raise ValueError(f"action: expected {n} values ({self.action_mode} mode), got "
                              f"{a.size}")
-        u = float(a[0])
-        du = float(a[1]) if n == 2 else 0.0
-        if not (math.isfinite(u) and math.isfinite(du)):
+        u = a[:n_u].copy()
+        du = a[n_u:].copy() if n == 2 * n_u else np.zeros(n_u)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(du))):
             raise ValueError(f"action: must be finite, got {a.tolist()}")
         L = self.torque_limit
         if L is not None:
-            u = L if u > L else -L if u < -L else u
-            if n == 2:
+            u = np.where(u > L, L, np.where(u < -L, -L, u))
+            if n == 2 * n_u:
                 lo, hi = (-L - u) / self.period, (L - u) / self.period
-                du = hi if du > hi else lo if du < lo else du
+                du = np.where(du > hi, hi, np.where(du < lo, lo, du))
         return u, du
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

@@ -217,3 +217,29 @@ def test_the_gymnasium_environments_walk_it_as_simulate():
             walks[i] = {k: info["walk"][k][i] for k in keys}
         done |= term | trunc
     assert all(w == {k: ref[k] for k in keys} for w in walks)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["ozc", "nmpc"])
+def test_export_c_of_two_inputs_computes_the_python_controller(controller, tmp_path):
+    """``rimless export-c`` for the biped: the exported C, compiled and run on the recorded
+    states, gives both inputs (and rates) of the Python controller at every sample."""
+    import shutil
+
+    from processes import run_export
+    from rimless.control import make_controller
+    from rimless.native.export import export_c
+
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    cfg, model = _model(controller=controller)
+    export_c(cfg, tmp_path, samples=150)
+    states = np.loadtxt(tmp_path / "states.txt")
+    assert states.shape == (150, 7)
+    printed = run_export(tmp_path, controller)
+    ctrl = make_controller(cfg, model)
+    ctrl.reset(states[0, 0], states[0, 1:].copy())
+    want = np.array([[*a.u, *a.du] for a in
+                     (ctrl.update(float(r[0]), r[1:].copy()) for r in states)])
+    assert want.shape == (150, 4) and np.ptp(want[:, 0]) > 1.0
+    np.testing.assert_allclose(printed[:, 1:5], want, rtol=1e-9, atol=1e-9)

@@ -12,9 +12,11 @@ Files written to ``DIR``::
 
     rimless_<c>.h     the interface (sizes, defaults, state struct, init/update)
     rimless_<c>.c     generated code + the interface's implementation; needs only <math.h>
-    example_main.c    runs the controller on states.txt and prints t, u, du (and ||F||)
+    example_main.c    runs the controller on states.txt and prints t, u, du (and ||F||); a
+                      robot with several inputs: t, u1..un, du1..dun
     states.txt        the states the Python controller saw at its samples in a walk of the
-                      configuration (``t theta1 theta2 dtheta1 dtheta2`` per line)
+                      configuration (``t x1 .. xn`` per line: for the paper's robot
+                      ``t theta1 theta2 dtheta1 dtheta2``)
     README.txt        how to build and run it
 
 Every file is written to a temporary name and renamed into place.
@@ -46,13 +48,14 @@ _CODEGEN_OPTIONS = {"with_header": False, "casadi_int": "int", "casadi_real": "d
 
 
 def record_states(config: Config, samples: int) -> np.ndarray:
-    """``(k, 5)`` array [t, x] of the first ``samples`` samples of a Python walk of ``config``
-    (k < samples if the walk ends first)."""
+    """``(k, 1 + n_x)`` array [t, x] of the first ``samples`` samples of a Python walk of
+    ``config`` (k < samples if the walk ends first)."""
     model = build_model(config.model, config.robot, config.ground)
     rec = RecordingController(make_controller(config, model))
     cfg = config.replace(**{"sim.steps": None, "sim.duration": samples * rec.period})
     simulate(cfg, controller=rec)
-    return np.array([[s.t, *s.x] for s in rec.samples[:samples]], float).reshape(-1, 5)
+    return np.array([[s.t, *s.x] for s in rec.samples[:samples]],
+                    float).reshape(-1, 1 + model.n_x)
 
 
 def _dense(fn: ca.Function, name: str) -> ca.Function:
@@ -106,17 +109,23 @@ def _nmpc_files(config: Config, model: Any) -> dict[str, str]:
                                       ["U", "x0", "T", "p"], ["S"]), "rimless_nmpc_nodes"))
     sz = _work_sizes(fns)
     params = np.asarray(ctrl.p, float)
-    nx = model.n_x
+    nx, nu = model.n_x, model.n_u
+    robot = ("the rimless wheel with a torso (Hanazawa, Nishinami, Sagara, Robotica 42\n"
+             " * (2024), eqs 18-26; Ohtsuka's continuation/GMRES method)" if model.has_torso else
+             f"the robot {model.name!r} over its outputs (the paper's NMPC, Hanazawa et\n"
+             f" * al. 2024 eqs 18-26; Ohtsuka's continuation/GMRES method)")
+    state = ("x = [theta1, theta2, dtheta1, dtheta2] (rad, rad/s).  It returns the hip\n"
+             " * torque u [N m]" if model.has_torso else
+             f"x = [{', '.join(model.state_names)}].  It returns the {nu} input(s)\n"
+             f" * u [N m]")
     header = f"""#ifndef RIMLESS_NMPC_H
 #define RIMLESS_NMPC_H
 /* rimless NMPC controller, exported by `rimless export-c --controller nmpc`.
  *
- * C/GMRES NMPC of the rimless wheel with a torso (Hanazawa, Nishinami, Sagara, Robotica 42
- * (2024), eqs 18-26; Ohtsuka's continuation/GMRES method).  Call rimless_nmpc_init once at the
+ * C/GMRES NMPC of {robot}.  Call rimless_nmpc_init once at the
  * first sample, then rimless_nmpc_update at every sample t_k = t0 + k RIMLESS_NMPC_DT with the
- * measured state x = [theta1, theta2, dtheta1, dtheta2] (rad, rad/s).  It returns the hip
- * torque u [N m] at the sample and its rate du [N m/s] until the next sample: the plant input
- * is u + du (t - t_k) (input_mode "ramp") or u held (du = 0, input_mode "step").
+ * measured state {state} at the sample and its rate du [N m/s] until the next sample: the
+ * plant input is u + du (t - t_k) (input_mode "ramp") or u held (du = 0, input_mode "step").
  *
  * Settings baked in: N = {solver.N}, kmax = {solver.settings.kmax}, zeta = \
 {solver.settings.zeta!r} 1/s,
@@ -130,6 +139,7 @@ apply "{info["apply"]}",
  */
 
 #define RIMLESS_NMPC_NX {nx}
+#define RIMLESS_NMPC_NU {nu}
 #define RIMLESS_NMPC_DIM {info["dim"]}
 #define RIMLESS_NMPC_NS {solver.n_s}
 #define RIMLESS_NMPC_NP {info["n_p"]}
@@ -146,7 +156,7 @@ typedef struct {{
   double U[RIMLESS_NMPC_DIM];  /* the solution [du1_0, ..., du1_(N-1)] over the horizon */
   double dU[RIMLESS_NMPC_DIM]; /* its rate dU/dt (the GMRES warm start) */
   double S[RIMLESS_NMPC_NS + 1]; /* multiple shooting: nodes [x_1..x_N, lambda_1..lambda_N] */
-  double u1;                   /* the integrator state: the hip torque [N m] */
+  double u[RIMLESS_NMPC_NU];   /* the integrator states: the inputs [N m] (the paper's u1) */
   double t0;                   /* time of the initialisation [s] */
   double p[RIMLESS_NMPC_NP];   /* parameters [theta2d, R, Q (5), Sf (5)] */
   double residual;             /* ||F|| reported with the last update (or the init) */
@@ -156,12 +166,13 @@ typedef struct {{
   double w[RIMLESS_NMPC_SZ_W];
 }} rimless_nmpc;
 
-/* Load the default parameters, set u1 = 0 and solve F(U, [x0, 0], T(0)) = 0 by Newton-GMRES
+/* Load the default parameters, set u = 0 and solve F(U, [x0, 0], T(0)) = 0 by Newton-GMRES
  * with backtracking (as the Python solver's init).  Returns the Newton iterations, or -1 if
  * ||F|| stayed above the tolerance. */
 int rimless_nmpc_init(rimless_nmpc *c, double t0, const double x0[RIMLESS_NMPC_NX]);
 
-/* One C/GMRES update at the sample t [s] in the state x; writes the input u and its rate du. */
+/* One C/GMRES update at the sample t [s] in the state x; writes the inputs u and their rates du
+ * (RIMLESS_NMPC_NU each). */
 void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_NX], double *u,
                          double *du);
 
@@ -177,20 +188,29 @@ def _ozc_files(config: Config, model: Any) -> dict[str, str]:
     law = _dense(ozc_law(model, config.ozc), "rimless_ozc_law")
     sz = _work_sizes([law])
     o = config.ozc
+    law_text = (
+        "Input-output linearisation of y = theta2 - theta2d (Hanazawa et al. 2024, eqs 27-32):"
+        "\n * u1 = -(Lf^2 h - v) / (Lg Lf h), v = -Kp (theta2 - theta2d) - Kd dtheta2, evaluated"
+        " at each\n * sample (every RIMLESS_OZC_DT s) and held.  x = [theta1, theta2, dtheta1, "
+        "dtheta2] (rad,\n * rad/s), u the hip torque [N m]."
+        if model.has_torso else
+        f"Input-output linearisation of the outputs y(q) of the robot {model.name!r} (one per "
+        f"input;\n * Hanazawa et al. 2024, eqs 27-32): u = (Lg Lf h)^-1 (v - Lf^2 h), v = -Kp y"
+        f" - Kd dy,\n * evaluated at each sample (every RIMLESS_OZC_DT s) and held.  x = "
+        f"[{', '.join(model.state_names)}],\n * u the {model.n_u} input(s) [N m].")
     header = f"""#ifndef RIMLESS_OZC_H
 #define RIMLESS_OZC_H
 /* rimless output-zeroing controller, exported by `rimless export-c --controller ozc`.
  *
- * Input-output linearisation of y = theta2 - theta2d (Hanazawa et al. 2024, eqs 27-32):
- * u1 = -(Lf^2 h - v) / (Lg Lf h), v = -Kp (theta2 - theta2d) - Kd dtheta2, evaluated at each
- * sample (every RIMLESS_OZC_DT s) and held.  x = [theta1, theta2, dtheta1, dtheta2] (rad,
- * rad/s), u the hip torque [N m].  Kp = {o.kp!r}, Kd = {o.kd!r}, theta2d = {o.theta2d!r}, \
+ * {law_text}  Kp = {o.kp!r}, Kd = {o.kd!r}, theta2d = {o.theta2d!r}, \
 u_max = {o.u_max!r}.
  */
 
 #define RIMLESS_OZC_NX {model.n_x}
+#define RIMLESS_OZC_NU {model.n_u}
 #define RIMLESS_OZC_DT {o.dt!r}
 
+/* the inputs u (RIMLESS_OZC_NU) at the state x */
 void rimless_ozc_update(const double x[RIMLESS_OZC_NX], double *u);
 
 #endif
@@ -239,9 +259,9 @@ def export_c(config: Config, out: str | Path, *, samples: int = 400) -> list[Pat
         raise ParameterError(f"--samples: expected an integer >= 1, got {samples!r}")
     out = prepare_output_dir(out)
     model = build_model(config.model, config.robot, config.ground)
-    if not model.has_torso:
-        raise ParameterError(f"model: controller {config.controller!r} needs the model "
-                             f"'rimless-torso'")
+    if model.n_u < 1:
+        raise ParameterError(f"model: {config.model!r} has no input; the C export is a "
+                             f"controller's")
     files = WRITERS[config.controller](config, model)
     states = record_states(config, samples)
     files["states.txt"] = "".join(" ".join(repr(float(v)) for v in row) + "\n"

@@ -7,7 +7,8 @@
 
 #define NW_DIM RIMLESS_NMPC_DIM
 #define NW_NS RIMLESS_NMPC_NS
-#define NW_NMEM (2 * NW_DIM + NW_NS + 1) /* the sample's memory [U, dU, S, u1] */
+#define NW_NU RIMLESS_NMPC_NU
+#define NW_NMEM (2 * NW_DIM + NW_NS + NW_NU) /* the sample's memory [U, dU, S, u] */
 
 static void rn_residual(rimless_nmpc *c, const double *U, const double *xa, double T,
                         double *F) {
@@ -96,15 +97,15 @@ static void rn_gmres(rimless_nmpc *c, const double *U, const double *xa, double 
 }
 
 int rimless_nmpc_init(rimless_nmpc *c, double t0, const double x0[RIMLESS_NMPC_NX]) {
-  double xa[RIMLESS_NMPC_NX + 1], U[NW_DIM], F[NW_DIM], step[NW_DIM], trial[NW_DIM],
+  double xa[RIMLESS_NMPC_NX + NW_NU], U[NW_DIM], F[NW_DIM], step[NW_DIM], trial[NW_DIM],
       Ft[NW_DIM], mF[NW_DIM], T = 0.0, zero = 0.0;
   const double p0[RIMLESS_NMPC_NP] = RIMLESS_NMPC_P_DEFAULT;
   int it = 0;
   for (int i = 0; i < RIMLESS_NMPC_NP; ++i) c->p[i] = p0[i];
   c->t0 = t0;
-  c->u1 = 0.0;
+  for (int k = 0; k < NW_NU; ++k) c->u[k] = 0.0;
   for (int i = 0; i < RIMLESS_NMPC_NX; ++i) xa[i] = x0[i];
-  xa[RIMLESS_NMPC_NX] = 0.0;
+  for (int k = 0; k < NW_NU; ++k) xa[RIMLESS_NMPC_NX + k] = 0.0;
   c->arg[0] = &zero;
   c->res[0] = &T;
   rimless_nmpc_T(c->arg, c->res, c->iw, c->w, 0); /* T(t0 - t0) */
@@ -151,7 +152,7 @@ int rimless_nmpc_init(rimless_nmpc *c, double t0, const double x0[RIMLESS_NMPC_N
 
 void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_NX], double *u,
                          double *du) {
-  /* the generated sample: (t, x, impact, [U, dU, S, u1], p) -> (u, du, [U, dU, S, u1]', ||F||)
+  /* the generated sample: (t, x, impact, [U, dU, S, u], p) -> (u, du, [U, dU, S, u]', ||F||)
    * (S: the multiple-shooting nodes, none for single shooting) */
   double mem[NW_NMEM], mem_next[NW_NMEM], t_rel = t - c->t0, impact = 0.0;
   for (int i = 0; i < NW_DIM; ++i) {
@@ -159,7 +160,7 @@ void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_
     mem[NW_DIM + i] = c->dU[i];
   }
   for (int i = 0; i < NW_NS; ++i) mem[2 * NW_DIM + i] = c->S[i];
-  mem[NW_NMEM - 1] = c->u1;
+  for (int k = 0; k < NW_NU; ++k) mem[NW_NMEM - NW_NU + k] = c->u[k];
   c->arg[0] = &t_rel;
   c->arg[1] = x;
   c->arg[2] = &impact;
@@ -175,5 +176,5 @@ void rimless_nmpc_update(rimless_nmpc *c, double t, const double x[RIMLESS_NMPC_
     c->dU[i] = mem_next[NW_DIM + i];
   }
   for (int i = 0; i < NW_NS; ++i) c->S[i] = mem_next[2 * NW_DIM + i];
-  c->u1 = mem_next[NW_NMEM - 1];
+  for (int k = 0; k < NW_NU; ++k) c->u[k] = mem_next[NW_NMEM - NW_NU + k];
 }

@@ -98,7 +98,7 @@ def test_failing_run_is_an_error_row_and_the_sweep_goes_on(tmp_path):
     rows = {r["id"]: r for r in read_runs(tmp_path)}
     assert res.n_done == 2 and res.n_failed == 1
     assert rows[good[0].id]["status"] == "ok"
-    assert rows[bad[0].id]["status"] == "error" and "torso" in rows[bad[0].id]["error"]
+    assert rows[bad[0].id]["status"] == "error" and "outputs to zero" in rows[bad[0].id]["error"]
 
 
 def test_resume_reruns_error_rows_and_keeps_each_id_once(tmp_path, monkeypatch):

@@ -88,7 +88,7 @@ def test_saved_trajectories_and_a_bad_group_in_a_batch(tmp_path):
     batch = [(r.id, r.settings) for r in good + bad]
     rows = batch2d.run_batch2d(batch, str(tmp_path))
     assert [r["status"] for r in rows[:2]] == ["ok", "ok"]
-    assert rows[2]["status"] == "error" and "torso" in rows[2]["error"]
+    assert rows[2]["status"] == "error" and "outputs to zero" in rows[2]["error"]
     for r in good:
         tr = Trajectory.load(tmp_path / f"{r.id}.npz")
         ref = simulate_native(from_flat(r.settings))

@@ -245,3 +245,35 @@ def test_a_robot_without_disturbance_inputs_walks_on_both_paths():
     assert a.status == b.status == "ok" and a.w.shape == (len(a.t), 0)
     assert _digest(a) == _digest(b)
     assert a.summary()["impacts"][0]["dtheta_pre"] < 0
+
+
+def test_an_installed_package_registers_its_robot_through_the_entry_point_group(tmp_path):
+    """A package that declares ``[project.entry-points."rimless.robots"]`` (here: its
+    installed metadata written by hand, a dist-info directory on the path) gets its robot
+    registered with no --plugin: ``rimless models`` lists it and ``rimless walk`` walks it;
+    a plug-in that fails to import is named in a warning and the others still load."""
+    import os
+    import shutil
+    from pathlib import Path
+
+    example = Path(__file__).parents[1] / "examples" / "my_walker.py"
+    shutil.copy(example, tmp_path / "rimless_user_walker.py")
+    (tmp_path / "broken_walker.py").write_text("raise ImportError('a broken plug-in')\n")
+    meta = tmp_path / "rimless_user_walker-0.1.dist-info"
+    meta.mkdir()
+    (meta / "METADATA").write_text("Metadata-Version: 2.1\nName: rimless-user-walker\n"
+                                   "Version: 0.1\n")
+    (meta / "entry_points.txt").write_text("[rimless.robots]\nmy-walker = rimless_user_walker\n"
+                                           "broken = broken_walker\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    env.pop("RIMLESS_PLUGINS", None)
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "models"], capture_output=True,
+                       text=True, timeout=120, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "my-walker:" in r.stdout and "simplest-walker:" in r.stdout
+    assert "broken" in r.stderr and "a broken plug-in" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "walk", "--preset", "my-walker",
+                        "--steps", "2", "--json"], capture_output=True, text=True, timeout=120,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["steps"] == 2

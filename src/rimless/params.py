@@ -40,6 +40,7 @@ import math
 import os
 import re
 import tomllib
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -431,7 +432,11 @@ def discover_robots() -> None:
     _DISCOVERED.append(True)
     importlib.import_module("rimless.robots")
     for ep in importlib.metadata.entry_points(group="rimless.robots"):
-        ep.load()
+        try:
+            ep.load()
+        except Exception as e:  # an installed plug-in that is broken must not stop the others
+            warnings.warn(f"rimless: the robot plug-in {ep.name!r} ({ep.value}) did not load: "
+                          f"{type(e).__name__}: {e}", RuntimeWarning, stacklevel=2)
     for item in os.environ.get(PLUGINS_ENV, "").split(","):
         if item.strip():
             load_plugin(item.strip(), export=False)

@@ -126,7 +126,8 @@ def test_ozc_of_two_outputs_walks_it_natively_as_in_python_and_its_gait_is_stabl
     model = build_model(cfg.model, cfg.robot, cfg.ground)
     misses = [float(model.swing_foot(i.x_minus[:3])[1]) for i in a.impacts[5:]]
     assert max(abs(v) for v in misses) < 1e-4  # the mirrored swing foot touches the ground
-    assert all(i.foot[1] == 0.0 for i in a.impacts)  # and the ground stays level
+    feet = np.array([i.foot[1] for i in a.impacts])  # it steps down or up by the miss
+    assert np.max(np.abs(np.diff(feet))) < 1e-4
     rmap = ReturnMap(cfg)
     fp = find_fixed_point(rmap, z0=a.impacts[-1].x_plus)
     assert fp.status == "ok" and fp.spectral_radius < 1

@@ -24,7 +24,8 @@ REPLAY_KP, REPLAY_KD = 20.0, 2.0
 class EnergyBalance:
     """Energy over one optimal step, each term computed on its own.
 
-    ``net_work``: int u1 (dtheta2 - dtheta1) dt from the collocation points; ``impact_loss``:
+    ``net_work``: int u1 (dtheta2 - dtheta1) dt (every input's power) from the collocation
+    points; ``impact_loss``:
     T(x-) - T(x+) from the model's energy function before and after the impact map;
     ``pe_released``: the drop of the potential energy M g z over the step, from the world
     heights of hub and torso at the start of the step and at the start of the next one (the
@@ -48,21 +49,29 @@ class EnergyBalance:
 
 
 def energy_balance(model: WalkerModel, sol: GaitSolution) -> EnergyBalance:
-    r = model.robot
     x_minus = sol.x[-1]
     res = model.impact(x_minus)
     T_minus = float(model.energy(x_minus)[0])
     T_plus = float(model.energy(res.x_plus)[0])
+    n_q = model.n_x // 2
 
-    def pe(q: np.ndarray, foot: np.ndarray) -> float:
-        hub = foot + np.asarray(model.hub(q)).ravel()
-        torso = foot + np.asarray(model.torso_com(q)).ravel()
-        return r.m1 * r.g * hub[1] + r.m2 * r.g * torso[1]
+    if getattr(model, "has_torso", False):
+        r = model.robot
+
+        def pe(x: np.ndarray, foot: np.ndarray) -> float:
+            q = x[:n_q]
+            hub = foot + np.asarray(model.hub(q)).ravel()
+            torso = foot + np.asarray(model.torso_com(q)).ravel()
+            return r.m1 * r.g * hub[1] + r.m2 * r.g * torso[1]
+    else:
+        def pe(x: np.ndarray, foot: np.ndarray) -> float:
+            # the stance energy V(x) is measured from the stance foot: add M g of its height
+            return float(model.energy(x)[1]) + sol.total_mass * sol.g * float(foot[1])
 
     foot0 = np.zeros(2)
     foot1 = foot0 + res.foot_shift
-    pe0 = pe(sol.x[0, :2], foot0)
-    pe1 = pe(res.x_plus[:2], foot1)
+    pe0 = pe(sol.x[0], foot0)
+    pe1 = pe(res.x_plus, foot1)
     mgD = sol.total_mass * sol.g * sol.step_length
     return EnergyBalance(net_work=sol.net_work(), impact_loss=T_minus - T_plus,
                          pe_released=pe0 - pe1, absolute_work=sol.specific_resistance * mgD,

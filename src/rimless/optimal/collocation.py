@@ -85,10 +85,13 @@ class GaitSettings:
 class GaitSolution:
     """One solved (or failed) mesh.
 
-    ``t`` (N+1,) node times, ``x`` (N+1, 4) node states (``x[0]`` the post-impact start,
-    ``x[-1]`` the pre-impact end), ``u`` (N,) torque per interval, ``xc`` (N, d, 4) states at the
-    collocation points, ``tau`` (d,) collocation points in [0, 1], ``pp``/``pm`` (N, d) the
-    power slacks.  ``status``: "ok", "infeasible" or "failed"; ``solver_status``: IPOPT's."""
+    ``t`` (N+1,) node times, ``x`` (N+1, n_x) node states (``x[0]`` the post-impact start,
+    ``x[-1]`` the pre-impact end), ``u`` (N,) torque per interval (a robot with n_u > 1 inputs:
+    (N, n_u)), ``xc`` (N, d, n_x) states at the collocation points, ``tau`` (d,) collocation
+    points in [0, 1], ``pp``/``pm`` (N, d) the power slacks ((N, d n_u), input fastest, for
+    several inputs).  ``B``: the input matrix (n_q, n_u) of a robot with several inputs (the
+    power of input i is u_i (B^T dq)_i; None: the paper's u1 (dtheta2 - dtheta1)).
+    ``status``: "ok", "infeasible" or "failed"; ``solver_status``: IPOPT's."""
 
     status: str
     solver_status: str
@@ -112,6 +115,7 @@ class GaitSolution:
     total_mass: float
     g: float
     info: dict[str, Any] = field(default_factory=dict)
+    B: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -122,8 +126,17 @@ class GaitSolution:
         return len(self.u)
 
     def power_at_colloc(self) -> np.ndarray:
-        """Signed hip power u1 (dtheta2 - dtheta1) at the collocation points (N, d)."""
-        return self.u[:, None] * (self.xc[:, :, 3] - self.xc[:, :, 2])
+        """Signed hip power u1 (dtheta2 - dtheta1) at the collocation points (N, d); several
+        inputs: (N, d, n_u), u_i (B^T dq)_i."""
+        if self.B is None:
+            return self.u[:, None] * (self.xc[:, :, 3] - self.xc[:, :, 2])
+        n_q = self.B.shape[0]
+        rates = self.xc[:, :, n_q:] @ self.B  # (N, d, n_u)
+        return self.u[:, None, :] * rates
+
+    def _per_point(self, p: np.ndarray) -> np.ndarray:
+        """(N, d): a power over the collocation points, summed over several inputs."""
+        return p if p.ndim == 2 else p.sum(axis=2)
 
     def quad_weights(self) -> np.ndarray:
         """Quadrature weights (d,) of the collocation points on [0, 1]."""
@@ -136,18 +149,19 @@ class GaitSolution:
     def net_work(self) -> float:
         """Signed actuator work int u1 (dtheta2 - dtheta1) dt over the step [J]."""
         h = self.period / self.n_intervals
-        return float(h * np.sum(self.power_at_colloc() @ self.quad_weights()))
+        return float(h * np.sum(self._per_point(self.power_at_colloc()) @ self.quad_weights()))
 
     def absolute_work(self) -> float:
         """int |u1 (dtheta2 - dtheta1)| dt over the step [J] (from the collocation points)."""
         h = self.period / self.n_intervals
-        return float(h * np.sum(np.abs(self.power_at_colloc()) @ self.quad_weights()))
+        return float(h * np.sum(self._per_point(np.abs(self.power_at_colloc()))
+                                @ self.quad_weights()))
 
     def negative_work(self) -> float:
         """int max(0, -p) dt over the step [J] (>= 0)."""
         h = self.period / self.n_intervals
         p = self.power_at_colloc()
-        return float(h * np.sum(np.maximum(-p, 0.0) @ self.quad_weights()))
+        return float(h * np.sum(self._per_point(np.maximum(-p, 0.0)) @ self.quad_weights()))
 
     def dense(self, per_interval: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t, x, u) sampled from the collocation polynomials, ``per_interval`` points each."""
@@ -156,7 +170,7 @@ class GaitSolution:
         nodes = np.concatenate([[0.0], self.tau])
         ts, xs, us = [], [], []
         for k in range(self.n_intervals):
-            pts = np.vstack([self.x[k], self.xc[k]])  # (d+1, 4)
+            pts = np.vstack([self.x[k], self.xc[k]])  # (d+1, n_x)
             for s in np.linspace(0.0, 1.0, per_interval, endpoint=False):
                 ell = np.array([np.prod([(s - nodes[m]) / (nodes[j] - nodes[m])
                                          for m in range(len(nodes)) if m != j])
@@ -227,59 +241,93 @@ def reset_state(model: WalkerModel, x: Any) -> Any:
     return model.reset_map(x)[0]
 
 
+def torso_coordinate(model: Any) -> int | None:
+    """The coordinate the torso bounds apply to (the model's ``torso_index``; none: no
+    bound)."""
+    return getattr(model, "torso_index", None)
+
+
 class _Problem:
     """The NLP of one mesh as a ``casadi.nlpsol`` (interval functions mapped over N)."""
 
     def __init__(self, model: WalkerModel, s: GaitSettings) -> None:
         self.model, self.s = model, s
-        N, d, nx = s.n_intervals, s.degree, 4
+        paper = bool(getattr(model, "has_torso", False))  # the paper's robot: its expressions
+        nx, nu = model.n_x, model.n_u
+        nq = nx // 2
+        N, d = s.n_intervals, s.degree
         C, D, B = _coefficients(d)
-        self.N, self.d = N, d
-        # one interval: (x_k, Xc (4 x d), u, pp (d), pm (d), h) -> defects, x_end, cost, split
+        self.N, self.d, self.nu = N, d, nu
+        # one interval: (x_k, Xc (n_x x d), u, pp, pm, h) -> defects, x_end, cost, split
         xk = ca.SX.sym("xk", nx)
         Xc = ca.SX.sym("Xc", nx, d)
-        u = ca.SX.sym("u")
-        pp = ca.SX.sym("pp", d)
-        pm = ca.SX.sym("pm", d)
+        u = ca.SX.sym("u", nu)
+        pp = ca.SX.sym("pp", d * nu)
+        pm = ca.SX.sym("pm", d * nu)
         h = ca.SX.sym("h")
-        w0 = ca.SX.zeros(2)
+        w0 = ca.SX.zeros(model.n_w)
+        Bm = None if paper else ca.DM(model.symbols["B"])
+        self.B = None if paper else np.asarray(Bm, float).reshape(nq, nu)
         pts = ca.horzcat(xk, Xc)
         defects, split = [], []
         for r in range(1, d + 1):
             xdot = ca.mtimes(pts, ca.DM(C[:, r]))
             f = model.flow(Xc[:, r - 1], u, w0)
             defects.append(xdot - h * f)
-            split.append(pp[r - 1] - pm[r - 1] - u * (Xc[3, r - 1] - Xc[2, r - 1]))
+            if paper:
+                split.append(pp[r - 1] - pm[r - 1] - u * (Xc[3, r - 1] - Xc[2, r - 1]))
+            else:
+                rates = ca.mtimes(Bm.T, Xc[nq:, r - 1])
+                for i in range(nu):
+                    k = (r - 1) * nu + i
+                    split.append(pp[k] - pm[k] - u[i] * rates[i])
         x_end = ca.mtimes(pts, ca.DM(D))
-        cost = h * ca.dot(ca.DM(B), pp + pm)
+        if paper:
+            cost = h * ca.dot(ca.DM(B), pp + pm)
+        else:
+            cost = h * ca.dot(ca.DM(np.repeat(B, nu)), pp + pm)
         fint = ca.Function("interval", [xk, Xc, u, pp, pm, h],
                            [ca.vertcat(*defects), x_end, cost, ca.vertcat(*split)])
-        n = ca.DM(model.ground_normal())
         xs = ca.SX.sym("x", nx)
-        self.guard = ca.Function("guard", [xs], [ca.dot(n, model.front_foot(xs[:2]))])
-        self.advance = ca.Function("advance", [xs], [model.front_foot(xs[:2])[0]])
+        if paper:
+            n = ca.DM(model.ground_normal())
+            self.guard = ca.Function("guard", [xs], [ca.dot(n, model.front_foot(xs[:2]))])
+            self.advance = ca.Function("advance", [xs], [model.front_foot(xs[:2])[0]])
+        else:  # the model's guard; the advance is the new stance foot's horizontal offset
+            self.guard = ca.Function("guard", [xs], [model.guard(xs)])
+            self.advance = ca.Function("advance", [xs], [model.reset_map(xs)[2][0]])
         self.reset = ca.Function("reset", [xs], [reset_state(model, xs)])
         # decision variables
         X = ca.MX.sym("X", nx, N + 1)
         XC = ca.MX.sym("XC", nx, N * d)
-        U = ca.MX.sym("U", 1, N)
-        PP = ca.MX.sym("PP", d, N)
-        PM = ca.MX.sym("PM", d, N)
+        U = ca.MX.sym("U", nu, N)
+        PP = ca.MX.sym("PP", d * nu, N)
+        PM = ca.MX.sym("PM", d * nu, N)
         T = ca.MX.sym("T")
-        self.shapes = [("X", (nx, N + 1)), ("XC", (nx, N * d)), ("U", (1, N)), ("PP", (d, N)),
-                       ("PM", (d, N)), ("T", (1, 1))]
+        self.shapes = [("X", (nx, N + 1)), ("XC", (nx, N * d)), ("U", (nu, N)),
+                       ("PP", (d * nu, N)), ("PM", (d * nu, N)), ("T", (1, 1))]
         hk = T / N
         Fm = fint.map(N)
         defs, xend, costs, splits = Fm(X[:, :N], XC, U, PP, PM, ca.repmat(hk, 1, N))
-        r = robot = model.robot
-        mg = robot.total_mass * r.g
+        mg = (model.robot.total_mass * model.robot.g if paper
+              else float(model.total_mass) * float(model.g))
         D_adv = self.advance(X[:, N])
         J = ca.sum2(costs) / (mg * D_adv)
         g_interior = self.guard.map(N)(X[:, :N])
         g = [ca.vec(defs), ca.vec(xend - X[:, 1:]), ca.vec(splits), self.guard(X[:, N]),
              X[:, 0] - self.reset(X[:, N])]
-        lbg = [np.zeros(nx * d * N), np.zeros(nx * N), np.zeros(d * N), [0.0], np.zeros(nx)]
-        ubg = [np.zeros(nx * d * N), np.zeros(nx * N), np.zeros(d * N), [0.0], np.zeros(nx)]
+        lbg = [np.zeros(nx * d * N), np.zeros(nx * N), np.zeros(d * N * nu), [0.0],
+               np.zeros(nx)]
+        ubg = [np.zeros(nx * d * N), np.zeros(nx * N), np.zeros(d * N * nu), [0.0],
+               np.zeros(nx)]
+        if not paper:
+            # the new stance foot on the ground line: a periodic step on the ground, not a
+            # guard that ends the step with the swing foot off the ground (the paper's
+            # guard is the front foot's height itself)
+            n_g = ca.DM(model.ground_normal())
+            g.append(ca.dot(n_g, model.reset_map(X[:, N])[2]))
+            lbg.append([0.0])
+            ubg.append([0.0])
         v_par = ca.MX.sym("v")  # the asked speed, a parameter (one NLP for every speed)
         if s.speed is not None:
             g.append(D_adv - v_par * T)
@@ -291,7 +339,7 @@ class _Problem:
         g.append(D_adv)
         lbg.append([1e-3])
         ubg.append([np.inf])
-        self.n_defects = nx * d * N + nx * N + d * N
+        self.n_defects = nx * d * N + nx * N + d * N * nu
         w = ca.vertcat(ca.vec(X), ca.vec(XC), ca.vec(U), ca.vec(PP), ca.vec(PM), T)
         self.nlp = {"x": w, "p": v_par, "f": J, "g": ca.vertcat(*g)}
         self.lbg = np.concatenate([np.ravel(a) for a in lbg])
@@ -300,12 +348,18 @@ class _Problem:
         inf = np.inf
         lo, hi = s.torso_bounds
         Umax = inf if s.torque_limit is None else s.torque_limit
-        xlo = np.array([-inf, lo, 0.0, -inf])
-        xhi = np.array([inf, hi, inf, inf])
-        self.lbx = np.concatenate([np.tile(xlo, N + 1), np.tile(xlo, N * d), np.full(N, -Umax),
-                                   np.zeros(2 * d * N), [s.period_bounds[0]]])
-        self.ubx = np.concatenate([np.tile(xhi, N + 1), np.tile(xhi, N * d), np.full(N, Umax),
-                                   np.full(2 * d * N, inf), [s.period_bounds[1]]])
+        # the torso's angle within its bounds, the stance leg rotating forward
+        xlo, xhi = np.full(nx, -inf), np.full(nx, inf)
+        torso = torso_coordinate(model)
+        if torso is not None:
+            xlo[torso], xhi[torso] = lo, hi
+        xlo[nq] = 0.0
+        self.lbx = np.concatenate([np.tile(xlo, N + 1), np.tile(xlo, N * d),
+                                   np.full(N * nu, -Umax), np.zeros(2 * d * N * nu),
+                                   [s.period_bounds[0]]])
+        self.ubx = np.concatenate([np.tile(xhi, N + 1), np.tile(xhi, N * d),
+                                   np.full(N * nu, Umax), np.full(2 * d * N * nu, inf),
+                                   [s.period_bounds[1]]])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.tol": s.tol, "ipopt.max_iter": s.max_iter,
                 "ipopt.mu_strategy": "adaptive"}
@@ -330,8 +384,8 @@ class Guess:
     """An initial guess: a state trajectory over one step and the torque, on time t in [0, T]."""
 
     t: np.ndarray
-    x: np.ndarray  # (n, 4)
-    u: np.ndarray  # (n,)
+    x: np.ndarray  # (n, n_x)
+    u: np.ndarray  # (n,), or (n, n_u) for several inputs
     source: str = ""
 
     @property
@@ -365,22 +419,35 @@ def solve_gait(model: WalkerModel, settings: GaitSettings, guess: Guess) -> Gait
         # scale the guess's time to the asked speed (same path, different pace)
         adv = float(prob.advance(guess.x[-1]))
         T0 = float(np.clip(adv / s.speed, *s.period_bounds))
+    nx, nu = model.n_x, model.n_u
+    nq = nx // 2
     tg = (guess.t - guess.t[0]) / guess.period
     tn = np.linspace(0.0, 1.0, N + 1)
     tc = ((np.arange(N)[:, None] + tau[None, :]) / N).ravel()
     Xn = _interp(tg, tn, guess.x)
     Xc = _interp(tg, tc, guess.x)
     scale = guess.period / T0
-    Xn[:, 2:] *= scale
-    Xc[:, 2:] *= scale
-    Ug = np.interp((np.arange(N) + 0.5) / N, tg, guess.u)
+    Xn[:, nq:] *= scale
+    Xc[:, nq:] *= scale
+    ug = np.asarray(guess.u, float).reshape(len(guess.t), -1)
+    Ug = np.column_stack([np.interp((np.arange(N) + 0.5) / N, tg, ug[:, i])
+                          for i in range(nu)])  # (N, n_u)
     Umax = np.inf if s.torque_limit is None else s.torque_limit
     Ug = np.clip(Ug, -Umax, Umax)
-    Xn[:, 1] = np.clip(Xn[:, 1], lo, hi)
-    Xc[:, 1] = np.clip(Xc[:, 1], lo, hi)
-    p = np.repeat(Ug, d) * (Xc[:, 3] - Xc[:, 2])
-    PP = np.maximum(p, 0.0).reshape(N, d).T
-    PM = np.maximum(-p, 0.0).reshape(N, d).T
+    torso = torso_coordinate(model)
+    if torso is not None:
+        Xn[:, torso] = np.clip(Xn[:, torso], lo, hi)
+        Xc[:, torso] = np.clip(Xc[:, torso], lo, hi)
+    if prob.B is None:
+        p = np.repeat(Ug[:, 0], d) * (Xc[:, 3] - Xc[:, 2])
+        PP = np.maximum(p, 0.0).reshape(N, d).T
+        PM = np.maximum(-p, 0.0).reshape(N, d).T
+        Ug = Ug[:, 0]
+    else:
+        p = np.repeat(Ug, d, axis=0) * (Xc[:, nq:] @ prob.B)  # (N d, n_u)
+        PP = np.maximum(p, 0.0).reshape(N, d * nu).T
+        PM = np.maximum(-p, 0.0).reshape(N, d * nu).T
+        Ug = Ug.T  # (n_u, N)
     w0 = prob.pack(Xn.T, Xc.T, Ug, PP, PM, T0)
     w0 = np.clip(w0, prob.lbx, prob.ubx)
     try:
@@ -402,19 +469,20 @@ def solve_gait(model: WalkerModel, settings: GaitSettings, guess: Guess) -> Gait
     else:
         status = "failed"
     X = v["X"].T
-    XC = v["XC"].T.reshape(N, d, 4)
+    XC = v["XC"].T.reshape(N, d, nx)
     T = float(v["T"][0, 0])
     adv = float(prob.advance(X[-1]))
     x_reset = np.asarray(prob.reset(X[-1])).ravel()
     sr = float(res["f"])
     return GaitSolution(
         status=status, solver_status=rs, settings=s, specific_resistance=sr, period=T,
-        step_length=adv, speed=adv / T, t=np.linspace(0.0, T, N + 1), x=X, u=v["U"].ravel(),
+        step_length=adv, speed=adv / T, t=np.linspace(0.0, T, N + 1), x=X,
+        u=v["U"].ravel() if nu == 1 else v["U"].T.copy(),
         xc=XC, tau=tau, pp=v["PP"].T, pm=v["PM"].T, max_defect=max_defect,
         periodicity_error=float(np.max(np.abs(X[0] - x_reset))),
         guard_end=float(prob.guard(X[-1])), iterations=int(stats.get("iter_count", -1)),
-        wall_s=time.perf_counter() - t_start, total_mass=model.robot.total_mass,
-        g=model.robot.g, info={"constraint_violation": viol, "guess": guess.source})
+        wall_s=time.perf_counter() - t_start, total_mass=_total_mass(model), g=_g(model),
+        info={"constraint_violation": viol, "guess": guess.source}, B=prob.B)
 
 
 _PROBLEMS: dict[tuple, _Problem] = {}
@@ -435,14 +503,24 @@ def _problem(model: WalkerModel, s: GaitSettings) -> _Problem:
 def _failed(model: WalkerModel, s: GaitSettings, status: str, why: str, t_start: float,
             tau: np.ndarray) -> GaitSolution:
     N, d = s.n_intervals, s.degree
+    nx, nu = model.n_x, model.n_u
     nan = float("nan")
     return GaitSolution(
         status=status, solver_status=why, settings=s, specific_resistance=nan, period=nan,
-        step_length=nan, speed=nan, t=np.full(N + 1, nan), x=np.full((N + 1, 4), nan),
-        u=np.full(N, nan), xc=np.full((N, d, 4), nan), tau=tau, pp=np.full((N, d), nan),
-        pm=np.full((N, d), nan), max_defect=nan, periodicity_error=nan, guard_end=nan,
-        iterations=0, wall_s=time.perf_counter() - t_start, total_mass=model.robot.total_mass,
-        g=model.robot.g)
+        step_length=nan, speed=nan, t=np.full(N + 1, nan), x=np.full((N + 1, nx), nan),
+        u=np.full(N if nu == 1 else (N, nu), nan), xc=np.full((N, d, nx), nan), tau=tau,
+        pp=np.full((N, d * nu), nan), pm=np.full((N, d * nu), nan), max_defect=nan,
+        periodicity_error=nan, guard_end=nan, iterations=0,
+        wall_s=time.perf_counter() - t_start, total_mass=_total_mass(model), g=_g(model))
+
+
+def _total_mass(model: Any) -> float:
+    """M of the specific resistance (the paper's robot: its section's m1 + m2)."""
+    return model.robot.total_mass if getattr(model, "has_torso", False) else model.total_mass
+
+
+def _g(model: Any) -> float:
+    return model.robot.g if getattr(model, "has_torso", False) else model.g
 
 
 # ------------------------------------------------------------------------------ start
@@ -459,7 +537,8 @@ def guess_from_walk(config: Config, controller: str = "ozc", steps: int = 20) ->
     a, b = traj.impacts[-2].index + 1, traj.impacts[-1].index
     t = traj.t[a:b + 1]
     keep = np.concatenate([[True], np.diff(t) > 1e-12])
-    return Guess(t=t[keep], x=traj.x[a:b + 1][keep], u=traj.u[a:b + 1, 0][keep],
+    u = traj.u[a:b + 1, 0] if traj.u.shape[1] == 1 else traj.u[a:b + 1]
+    return Guess(t=t[keep], x=traj.x[a:b + 1][keep], u=u[keep],
                  source=f"{controller} walk, step {len(traj.impacts)}")
 
 
@@ -577,12 +656,14 @@ def optimal_gait(config: Config, settings: GaitSettings | None = None, *,
     "not_converged", with the reason; ``sol`` is the finest mesh's solution, not an optimum."""
     s = settings or GaitSettings()
     s.check()
-    if config.model != "rimless-torso":
-        raise ParameterError("model: the optimal gait needs the torso model 'rimless-torso'")
     model = model or build_model(config.model, config.robot, config.ground)
+    if model.n_u < 1:
+        raise ParameterError(f"model: the optimal gait needs an actuated robot; "
+                             f"{config.model!r} has no input")
     if guess is None:
         lo, hi = s.torso_bounds
-        if lo <= hi and not lo <= config.ozc.theta2d <= hi:
+        if torso_coordinate(model) is not None and lo <= hi \
+                and not lo <= config.ozc.theta2d <= hi:
             # start from a walk that holds the torso inside the bounds
             from rimless.params import apply_overrides
 

@@ -24,7 +24,7 @@ import numpy as np
 from rimless.control.base import ControlAction
 from rimless.hybrid import WalkerHybridSystem
 from rimless.model import WalkerModel, build_model
-from rimless.optimal.collocation import GaitSolution
+from rimless.optimal.collocation import GaitSolution, torso_coordinate
 from rimless.params import Config
 from rimless.sim import run
 
@@ -35,15 +35,24 @@ class PlaybackController:
     name = "optimal-playback"
 
     def __init__(self, sol: GaitSolution, *, kp: float = 0.0, kd: float = 0.0,
-                 torque_limit: float | None = None) -> None:
+                 torque_limit: float | None = None, torso: int | None = 1) -> None:
         self.u_ff = np.asarray(sol.u, float)
         self.x_ref = np.asarray(sol.x, float)
         self.period = sol.period / sol.n_intervals
-        self.n_u = 1
+        self.n_u = 1 if self.u_ff.ndim == 1 else self.u_ff.shape[1]
         self.kp, self.kd = float(kp), float(kd)
         self.limit = torque_limit
         self.t0 = 0.0
-        self._zero = np.zeros(1)
+        self._zero = np.zeros(self.n_u)
+        # a robot with several inputs: the torso feedback as the smallest inputs that give it
+        # as the torque on the torso coordinate, B[torso]^T / |B[torso]|^2 (one input: 1)
+        self._torso = torso
+        self._n_q = self.x_ref.shape[1] // 2
+        if sol.B is not None and torso is not None:
+            row = np.asarray(sol.B, float)[torso]
+            self._split = row / float(row @ row)
+        else:
+            self._split = None
 
     def reset(self, t0: float, x0: np.ndarray) -> None:
         self.t0 = float(t0)
@@ -52,10 +61,18 @@ class PlaybackController:
         k = int(round((t - self.t0) / self.period))
         k = min(max(k, 0), len(self.u_ff) - 1)
         ref = self.x_ref[k]
-        u = self.u_ff[k] + self.kp * (ref[1] - x[1]) + self.kd * (ref[3] - x[3])
+        if self.n_u == 1:
+            u = self.u_ff[k] + self.kp * (ref[1] - x[1]) + self.kd * (ref[3] - x[3])
+            if self.limit is not None:
+                u = min(max(u, -self.limit), self.limit)
+            return ControlAction(u=np.array([u]), du=self._zero)
+        u = np.array(self.u_ff[k], float)
+        if self._split is not None and (self.kp or self.kd):
+            j, nq = self._torso, self._n_q
+            u = u + self._split * (self.kp * (ref[j] - x[j]) + self.kd * (ref[nq + j] - x[nq + j]))
         if self.limit is not None:
-            u = min(max(u, -self.limit), self.limit)
-        return ControlAction(u=np.array([u]), du=self._zero)
+            u = np.clip(u, -self.limit, self.limit)
+        return ControlAction(u=u, du=self._zero)
 
 
 @dataclass
@@ -95,7 +112,8 @@ def replay(config: Config, sol: GaitSolution, *, steps: int = 1, kp: float = 0.0
     """Walk ``steps`` steps of the optimal gait in the simulator (undisturbed) from x*(0)."""
     model = model or build_model(config.model, config.robot, config.ground)
     system = WalkerHybridSystem(model)
-    ctrl = PlaybackController(sol, kp=kp, kd=kd, torque_limit=sol.settings.torque_limit)
+    ctrl = PlaybackController(sol, kp=kp, kd=kd, torque_limit=sol.settings.torque_limit,
+                              torso=torso_coordinate(model))
     sim = replace(config.sim, steps=1, duration=None, disturbance_std_contact=0.0,
                   disturbance_std_hip=0.0, max_duration=max(10.0, 5 * sol.period))
     x = np.asarray(sol.x[0], float)
@@ -103,14 +121,14 @@ def replay(config: Config, sol: GaitSolution, *, steps: int = 1, kp: float = 0.0
     work, hub0, hub1 = 0.0, None, None
     xp, ts, xs, us = [], [], [], []
     status, reason, sr1 = "ok", "", float("nan")
-    mg = model.robot.total_mass * model.robot.g
+    mg = sol.total_mass * sol.g
     for k in range(steps):
         traj = run(system, ctrl, x0=x, sim=sim, t0=t0, foot0=foot)
         if hub0 is None:
             hub0 = traj.hub[0, 0]
         ts.append(traj.t)
         xs.append(traj.x)
-        us.append(traj.u[:, 0])
+        us.append(traj.u[:, 0] if traj.u.shape[1] == 1 else traj.u)
         work += float(traj.work[-1] - traj.work[0])
         if traj.status != "ok" or not traj.impacts:
             status, reason = str(traj.status), traj.reason or "no touchdown"
@@ -127,7 +145,7 @@ def replay(config: Config, sol: GaitSolution, *, steps: int = 1, kp: float = 0.0
     dist = float(hub1 - hub0) if (hub1 is not None and hub0 is not None) else math.nan
     speed = dist / dur if n and dur > 0 else math.nan
     sr = work / (mg * dist) if n and dist > 0 else math.nan
-    xp_arr = np.array(xp).reshape(-1, 4)
+    xp_arr = np.array(xp).reshape(-1, model.n_x)
     x0 = np.asarray(sol.x[0])
     per = float(np.max(np.abs(xp_arr[0] - x0))) if n else math.nan
     drift = float(np.max(np.abs(xp_arr[-1] - x0))) if n else math.nan

@@ -21,9 +21,10 @@ derived with CasADi from the energies of the four point masses in the augmented 
   the model's definition), so the step ends where the stance leg reaches ``robot.step_angle``
   from the slope normal, g = step_angle - (st - slope); there the mirrored swing foot touches
   down.  A swing leg that does not mirror the stance leg at that moment touches down where it
-  is, r (cos st - cos sw) off the ground line (the miss).  The new stance foot is put on the
-  ground line below it, so that the ground stays the ground; the miss is the model's error
-  (under the preset's output-zeroing control about 3e-5 m, which a test bounds);
+  is, r (cos st - cos sw) off the ground line (the miss): the new stance foot is there, so the
+  walk steps up or down by the miss, with its potential energy (under the preset's
+  output-zeroing control about 3e-5 m per step, which a test bounds; the optimal gait asks
+  for no miss);
 * reset: a perfectly inelastic impact at the swing foot (the floating-base projection in KKT
   form; the old stance foot leaves the ground), then the legs swap, the torso continues and the
   stance foot moves to the swing foot;
@@ -157,9 +158,7 @@ class ThreeLinkBiped:
         x_plus = ca.vertcat(sw, st, th, dqa_plus[1], dqa_plus[0], dqa_plus[2])
         self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
                                       ["dqa_plus", "impulse"])
-        # the new stance foot: on the ground line below the swing foot
-        shift = rel_swing - n * ca.dot(n, rel_swing)
-        self.reset_map = ca.Function("reset", [x], [x_plus, impulse, shift],
+        self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
                                      ["x"], ["x_plus", "impulse", "foot_shift"])
 
     @property

@@ -244,3 +244,30 @@ def test_export_c_of_two_inputs_computes_the_python_controller(controller, tmp_p
                      (ctrl.update(float(r[0]), r[1:].copy()) for r in states)])
     assert want.shape == (150, 4) and np.ptp(want[:, 0]) > 1.0
     np.testing.assert_allclose(printed[:, 1:5], want, rtol=1e-9, atol=1e-9)
+
+
+def test_optimal_gait_of_two_inputs_is_below_ozc_at_its_speed_and_replays_in_the_simulator():
+    """Direct collocation for a robot with two inputs, at the OZC gait's speed on a coarse
+    mesh: IPOPT solves it, the swing foot touches the ground at the end of the step (the new
+    stance foot on the ground line), the work balances the impact loss, the specific
+    resistance is below OZC's, and the simulator's replay of the step (each interval's two
+    torques held) comes back to the start and measures the same SR."""
+    from rimless.optimal.check import energy_balance
+    from rimless.optimal.collocation import GaitSettings, guess_from_walk, solve_gait
+    from rimless.optimal.replay import replay
+    from rimless.sim.simulator import simulate
+
+    cfg, model = _model()
+    ozc = simulate(cfg).summary()  # the preset's 20-step OZC walk
+    ozc_sr, ozc_speed = ozc["specific_resistance"], ozc["speed_mps"]
+    sol = solve_gait(model, GaitSettings(torque_limit=100.0, n_intervals=20, speed=ozc_speed),
+                     guess_from_walk(cfg, "ozc"))
+    assert sol.ok, sol.solver_status
+    assert sol.u.shape == (20, 2) and abs(sol.speed - ozc_speed) < 1e-9
+    assert abs(float(model.swing_foot(sol.x[-1, :3])[1])) < 1e-9
+    b = energy_balance(model, sol)
+    assert abs(b.balance_error) < 1e-4 * b.impact_loss
+    assert 0.0 < sol.specific_resistance < 0.8 * ozc_sr
+    r = replay(cfg, sol, steps=1, model=model)
+    assert r.status == "ok" and r.periodicity_error < 1e-5
+    assert abs(r.specific_resistance / sol.specific_resistance - 1) < 0.05

@@ -737,8 +737,11 @@ def optimal_gait(
         if replay_steps < 0:
             raise UsageError(f"--replay-steps: must be >= 0, got {replay_steps}")
         cfg = build_config(preset, config, set_, {})
-        if cfg.model != "rimless-torso":
-            raise UsageError("model: the optimal gait needs the torso model 'rimless-torso'")
+        from rimless.model import robot_info
+
+        if not robot_info(cfg.model).actuated:
+            raise UsageError(f"model: the optimal gait needs an actuated robot; {cfg.model!r} "
+                             f"has no input")
         settings = _gait_settings(speed, torque_limit, torso_min, torso_max, intervals, degree)
         if out is not None:
             from rimless.outputs import prepare_output_dir

@@ -50,6 +50,20 @@ TRAJ_COLUMNS = ["t_s", "theta1_rad", "theta2_rad", "dtheta1_rad_s", "dtheta2_rad
 
 
 # ------------------------------------------------------------------------------ one gait
+def columns_inputs(sol: GaitSolution) -> int:
+    """The number of inputs of an optimal gait."""
+    return 1 if np.ndim(sol.u) == 1 else int(np.shape(sol.u)[1])
+
+
+def trajectory_columns(sol: GaitSolution) -> list[str]:
+    """The CSV columns of an optimal gait: time, the coordinates [rad], their rates [rad/s],
+    the inputs [N m] (the paper's robot: :data:`TRAJ_COLUMNS`)."""
+    names = list(sol.state_names)
+    n_q = len(names) // 2
+    return (["t_s"] + [f"{n}_rad" for n in names[:n_q]] + [f"{n}_rad_s" for n in names[n_q:]]
+            + [f"u{i + 1}_nm" for i in range(columns_inputs(sol))])
+
+
 def write_gait(out: Path, checked: CheckedGait) -> list[str]:
     """``gait.csv`` (the collocation polynomial, dense), ``gait_nodes.csv``, ``gait.npz``,
     ``gait.json`` and ``fig_optimal_gait.png`` into ``out``; the names written."""
@@ -62,9 +76,11 @@ def write_gait(out: Path, checked: CheckedGait) -> list[str]:
     if not sol.ok:
         return names
     t, x, u = sol.dense(10)
-    write_csv(out / "gait.csv", TRAJ_COLUMNS, np.column_stack([t, x, u]).tolist())
-    write_csv(out / "gait_nodes.csv", TRAJ_COLUMNS,
-              np.column_stack([sol.t, sol.x, np.append(sol.u, np.nan)]).tolist())
+    columns = trajectory_columns(sol)
+    write_csv(out / "gait.csv", columns, np.column_stack([t, x, u]).tolist())
+    u_nodes = np.vstack([sol.u.reshape(len(sol.u), -1), np.full((1, columns_inputs(sol)), np.nan)])
+    write_csv(out / "gait_nodes.csv", columns,
+              np.column_stack([sol.t, sol.x, u_nodes]).tolist())
     buf = io.BytesIO()
     np.savez_compressed(buf, t=sol.t, x=sol.x, u=sol.u, xc=sol.xc, tau=sol.tau, pp=sol.pp,
                         pm=sol.pm, period=sol.period, speed=sol.speed,
@@ -72,11 +88,12 @@ def write_gait(out: Path, checked: CheckedGait) -> list[str]:
     atomic_write_bytes(out / "gait.npz", buf.getvalue())
     names += ["gait.csv", "gait_nodes.csv", "gait.npz"]
     rp = checked.replay_open
-    optimal_figs.gait(out / "fig_optimal_gait.png", t, x, u,
+    optimal_figs.gait(out / "fig_optimal_gait.png", t, x, u, names=sol.state_names,
                       replay=(rp.t[:-1], rp.x[:-1], rp.u[:-1]) if rp is not None else None,
                       torque_limit=sol.settings.torque_limit,
                       title=f"Optimal step: v = {sol.speed:.3f} m/s, SR = "
-                            f"{sol.specific_resistance:.4f}, |u1| <= "
+                            f"{sol.specific_resistance:.4f}, "
+                            f"|u{'1' if columns_inputs(sol) == 1 else ''}| <= "
                             f"{sol.settings.torque_limit} N m")
     names.append("fig_optimal_gait.png")
     return names

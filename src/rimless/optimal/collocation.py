@@ -116,6 +116,7 @@ class GaitSolution:
     g: float
     info: dict[str, Any] = field(default_factory=dict)
     B: np.ndarray | None = None
+    state_names: tuple[str, ...] = ("theta1", "theta2", "dtheta1", "dtheta2")
 
     @property
     def ok(self) -> bool:
@@ -482,7 +483,8 @@ def solve_gait(model: WalkerModel, settings: GaitSettings, guess: Guess) -> Gait
         periodicity_error=float(np.max(np.abs(X[0] - x_reset))),
         guard_end=float(prob.guard(X[-1])), iterations=int(stats.get("iter_count", -1)),
         wall_s=time.perf_counter() - t_start, total_mass=_total_mass(model), g=_g(model),
-        info={"constraint_violation": viol, "guess": guess.source}, B=prob.B)
+        info={"constraint_violation": viol, "guess": guess.source}, B=prob.B,
+        state_names=tuple(model.state_names))
 
 
 _PROBLEMS: dict[tuple, _Problem] = {}

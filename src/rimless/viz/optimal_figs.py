@@ -57,33 +57,45 @@ def frontier(path: str | Path, curve: Sequence[dict[str, Any]],
 
 def gait(path: str | Path, t: np.ndarray, x: np.ndarray, u: np.ndarray, *, title: str,
          replay: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-         torque_limit: float | None = None) -> None:
-    """One optimal step: theta1, theta2 and their rates, and the hip torque u1 against time;
-    the simulator's replay (t, x, u) dashed on top when given."""
+         torque_limit: float | None = None,
+         names: tuple[str, ...] = ("theta1", "theta2", "dtheta1", "dtheta2")) -> None:
+    """One optimal step: the coordinates and their rates (the paper's robot: theta1, theta2),
+    and the input(s) against time; the simulator's replay (t, x, u) dashed on top when
+    given."""
     fig, axes = plt.subplots(3, 1, figsize=(6.0, 6.4), sharex=True)
     for ax in axes:
         paper_style(ax)
     a0, a1, a2 = axes
-    a0.plot(t, x[:, 0], "b-", lw=1.2, label=r"$\theta_1$")
-    a0.plot(t, x[:, 1], "r-", lw=1.2, label=r"$\theta_2$")
-    a1.plot(t, x[:, 2], "b-", lw=1.2, label=r"$\dot\theta_1$")
-    a1.plot(t, x[:, 3], "r-", lw=1.2, label=r"$\dot\theta_2$")
-    a2.step(t, u, where="post", color="k", lw=1.2, label="$u_1$ (optimal)")
+    n_q = x.shape[1] // 2
+    u = np.asarray(u, float).reshape(len(t), -1)
+    tex = {"theta1": r"$\theta_1$", "theta2": r"$\theta_2$", "dtheta1": r"$\dot\theta_1$",
+           "dtheta2": r"$\dot\theta_2$"}
+    colours = ["b", "r", "g", "m", "c"]
+    for j in range(n_q):
+        a0.plot(t, x[:, j], f"{colours[j % 5]}-", lw=1.2, label=tex.get(names[j], names[j]))
+        a1.plot(t, x[:, n_q + j], f"{colours[j % 5]}-", lw=1.2,
+                label=tex.get(names[n_q + j], names[n_q + j]))
+    for i in range(u.shape[1]):
+        a2.step(t, u[:, i], where="post", color="k" if i == 0 else "0.45", lw=1.2,
+                label=f"$u_{i + 1}$ (optimal)")
     if replay is not None:
         tr, xr, ur = replay
         tr = tr - tr[0]
         keep = tr <= t[-1] + 1e-9
-        a0.plot(tr[keep], xr[keep, 0], "c--", lw=0.9, label="replay")
-        a0.plot(tr[keep], xr[keep, 1], "m--", lw=0.9)
-        a1.plot(tr[keep], xr[keep, 2], "c--", lw=0.9, label="replay")
-        a1.plot(tr[keep], xr[keep, 3], "m--", lw=0.9)
-        a2.plot(tr[keep], ur[keep], "g--", lw=0.9, label="replay")
+        ur = np.asarray(ur, float).reshape(len(tr), -1)
+        for j in range(min(n_q, 2)):
+            a0.plot(tr[keep], xr[keep, j], "c--" if j == 0 else "m--", lw=0.9,
+                    label="replay" if j == 0 else None)
+            a1.plot(tr[keep], xr[keep, n_q + j], "c--" if j == 0 else "m--", lw=0.9,
+                    label="replay" if j == 0 else None)
+        for i in range(ur.shape[1]):
+            a2.plot(tr[keep], ur[keep, i], "g--", lw=0.9, label="replay" if i == 0 else None)
     if torque_limit is not None:
         for s in (-1, 1):
             a2.axhline(s * torque_limit, color="0.6", ls=":", lw=0.8)
     a0.set_ylabel("Angle [rad]")
     a1.set_ylabel("Rate [rad/s]")
-    a2.set_ylabel("Hip torque [N m]")
+    a2.set_ylabel("Hip torque [N m]" if u.shape[1] == 1 else "Hip torques [N m]")
     a2.set_xlabel("Time since touchdown [s]")
     for ax in axes:
         ax.legend(frameon=False, fontsize=8, loc="best")

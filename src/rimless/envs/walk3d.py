@@ -25,7 +25,6 @@ perturbation (``init_noise``); the terrain is the config's (``mujoco.terrain``).
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any
 
 import gymnasium as gym
@@ -36,13 +35,7 @@ from rimless.metrics import specific_resistance
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim.loop import SampleClock
 from rimless.sim3d.builder import build_robot
-from rimless.sim3d.estimator import StateEstimator
-from rimless.sim3d.loop import (
-    _check_fall,
-    controller_model,
-    initial_state,
-)
-from rimless.status import COMPLETED, ROLLED_BACK, Stop, time_stop
+from rimless.sim3d.loop import MujocoLoop, controller_model
 
 __all__ = ["Walk3DEnv"]
 
@@ -128,17 +121,8 @@ class Walk3DEnv(gym.Env):
         self.render_mode = render_mode
         self._size = (int(height), int(width))
         self._renderer: Any = None
-        sim = cfg.sim
-        self._t_stop = sim.duration if sim.duration is not None else sim.max_duration
-        self._has_duration = sim.duration is not None
-        self._n_phys = int(round(self._t_stop / h))
-        self._steps_target = sim.steps if sim.duration is None else None
-        self._delay = int(round(mj.sensing_delay / h))
-        # what the per-physics-step code reads, looked up once
-        self._terrain = None if self.robot.terrain.is_flat else self.robot.terrain
-        self._mjp = mj
-        self._xpos = self.data.xpos
-        self._wheel = self.robot.wheel_body
+        # the one MuJoCo loop (physics steps, estimate, touchdowns, terminal rules, torque)
+        self._loop = MujocoLoop(cfg, self.robot, self.data, torque_limit=self.torque_limit)
         self.observation_space, self.action_space = walker_spaces(
             self.observe_impact, self.observe_time, self.torque_limit, self.period, action_mode)
         self._ready = False
@@ -155,19 +139,13 @@ class Walk3DEnv(gym.Env):
         if self.init_noise > 0:
             x0 = x0 + self.init_noise * self.np_random.standard_normal(x0.shape)
         self.x0 = x0
-        initial_state(self.robot, self.data, x0)
-        self._est = StateEstimator(self.robot, stance=0)
-        self._buf: deque = deque(maxlen=self._delay + 1)
+        loop = self._loop
+        loop.start(x0)
         self._clock = SampleClock(0.0, self.period)
-        self._i = 0
-        self._u = self._du = self._t_k = 0.0
-        self._work = 0.0
         self.steps = 0
         self.n_steps = 0
         self._impact_flag = False
         self._t_impact = 0.0
-        self._stop: Stop | None = None
-        self._hub_x = 0.0
         self._measure()
         self.hub0 = self._hub_x
         self._clock.advance()  # the sample at t = 0 is the first action's
@@ -175,35 +153,17 @@ class Walk3DEnv(gym.Env):
         return self._obs(), {"t": 0.0, "impact": False}
 
     def _measure(self) -> None:
-        """run_walk3d's loop body at physics step i up to the control sample: measurement,
-        touchdowns (counted at the switch of the stance spoke, as run_walk3d counts them
-        towards ``sim.steps``), fall and stop rules."""
-        i = self._i
-        t = i * self.h
-        if i:
-            self._mj.mj_step1(self.model, self.data)
-        e = self._est.measure(self.data)
-        hub_x, hub_y, _ = self._xpos[self._wheel].tolist()
-        stop = None
-        if e.switched:
-            self.steps += 1
-            if e.switched > 0:
-                self._t_impact = t
-            else:
-                stop = Stop.of(ROLLED_BACK)
-        if stop is None:
-            stop = _check_fall(e, hub_x, hub_y, self._terrain, self._mjp)
-            if stop is None:
-                if self._steps_target is not None and self.steps >= self._steps_target:
-                    stop = Stop.of(COMPLETED)
-                elif i >= self._n_phys:
-                    stop = time_stop(t, self._t_stop, self._has_duration) or Stop.of(COMPLETED)
-        buf = self._buf
-        buf.append(e.x)
-        self._x_seen = buf[0]
-        self._hub_x = hub_x
-        self._t = t
-        self._stop = stop
+        """The loop's top of a physics step (:meth:`rimless.sim3d.loop.MujocoLoop.measure`),
+        and the time of the last forward touchdown."""
+        loop = self._loop
+        loop.measure()
+        self.steps = loop.switches
+        if loop.e.switched > 0:
+            self._t_impact = loop.t
+        self._x_seen = loop.x_seen
+        self._hub_x = loop.hub[0]
+        self._t = loop.t
+        self._stop = loop.stop
 
     def _obs(self) -> np.ndarray:
         x = list(self._x_seen)
@@ -220,24 +180,15 @@ class Walk3DEnv(gym.Env):
         n = 1 if self.action_mode == "hold" else 2
         if a.size != n or not np.all(np.isfinite(a)):
             raise ValueError(f"action: expected {n} finite values, got {a.tolist()}")
-        L = self.torque_limit
         # the torque is clipped where it is applied (run_walk3d's rule), not the action
         u = float(a[0])
         du = float(a[1]) if n == 2 else 0.0
-        hub_before, work_before = self._hub_x, self._work
-        self._u, self._du, self._t_k = u, du, self._t
-        model, data, h = self.model, self.data, self.h
-        hip_v = self.robot.hip_joint_qvel
-        qvel, ctrl = data.qvel, data.ctrl
+        loop = self._loop
+        hub_before, work_before = self._hub_x, loop.work
+        loop.hold(u, du)
         impacts_before = self.steps
         while True:
-            # the torque over this physics step, as run_walk3d applies it
-            tau = min(L, max(-L, self._u + self._du * (self._t + 0.5 * h - self._t_k)))
-            ctrl[0] = tau
-            v0 = qvel[hip_v]
-            self._mj.mj_step2(model, data)
-            self._work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
-            self._i += 1
+            loop.step(loop.torque())  # the torque over this physics step, as run_walk3d's
             self._measure()
             if self._stop is not None:
                 break
@@ -248,7 +199,7 @@ class Walk3DEnv(gym.Env):
                 break
         self._impact_flag = self.steps > impacts_before
         self.n_steps += 1
-        dx, dw = self._hub_x - hub_before, self._work - work_before
+        dx, dw = self._hub_x - hub_before, loop.work - work_before
         reward, terminated, truncated = step_outcome(self, dx, dw)
         info: dict[str, Any] = {"t": self._t, "impact": self._impact_flag, "steps": self.steps}
         if terminated or truncated:
@@ -260,15 +211,16 @@ class Walk3DEnv(gym.Env):
         """The walk so far (status, steps, duration [s], speed along x [m/s], SR, mean power
         [W]), as :meth:`rimless.sim.Trajectory.summary` computes them for ``run_walk3d``."""
         T = float(self._t)
+        work = self._loop.work
         speed = float((self._hub_x - self.hub0) / T) if T > 0 else float("nan")
-        power = float(self._work / T) if T > 0 else float("nan")
+        power = float(work / T) if T > 0 else float("nan")
         stop = self._stop
         return {"status": "running" if stop is None else stop.status.value,
                 "reason": "" if stop is None else stop.reason, "steps": self.steps,
                 "duration_s": T, "speed_mps": speed,
                 "specific_resistance": specific_resistance(power, self.total_mass, self.g,
                                                            speed),
-                "mean_power_w": power, "work_j": self._work, "env_steps": self.n_steps}
+                "mean_power_w": power, "work_j": work, "env_steps": self.n_steps}
 
     # ------------------------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

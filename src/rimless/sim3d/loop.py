@@ -97,6 +97,101 @@ def initial_state(robot: Robot3D, data: mujoco.MjData, x0: np.ndarray) -> None:
     mujoco.mj_forward(robot.model, data)
 
 
+class MujocoLoop:
+    """The one MuJoCo loop: a 3D walk's physics steps, resumable, shared by :func:`run_walk3d`
+    and ``rimless/Walk3D-v0`` (which add the controller's samples and the rows, or the action
+    and the reward).
+
+    * :meth:`start`: the robot at x0 (spoke 0 standing at the origin), a fresh estimator;
+    * :meth:`measure`: at physics step ``i`` (time ``t = i h``), ``mj_step1`` (after the first),
+      the state estimate (delayed by ``mujoco.sensing_delay``: :attr:`x_seen`), the touchdowns
+      (counted at the switch of the stance spoke, :attr:`switches`), then the terminal rules in
+      order: rolled back (a switch backwards), the 3D rules (:data:`RULES_3D`), ``sim.steps``
+      touchdowns, the end of the time;
+    * :meth:`hold`: the input from now on, u + du (t - t_k);
+    * :meth:`torque` and :meth:`step`: the torque over the physics step (the input at its
+      middle, clipped to +-``torque_limit``), ``mj_step2`` and the actuator work |tau * hip
+      velocity| h (mean of the velocities at both ends of the step).
+
+    Attributes read by the callers: ``i``, ``t``, ``e`` (the estimate), ``hub`` (x, y, z),
+    ``x_seen``, ``switches``, ``stop``, ``work``, ``u``, ``du``, ``t_k``."""
+
+    def __init__(self, config: Config, robot: Robot3D, data: mujoco.MjData, *,
+                 torque_limit: float | None = None) -> None:
+        mj, sim = config.mujoco, config.sim
+        self.config, self.robot, self.data = config, robot, data
+        self.model = robot.model
+        self.h = float(self.model.opt.timestep)
+        self.limit = float(mj.torque_limit if torque_limit is None else torque_limit)
+        self.t_stop = sim.duration if sim.duration is not None else sim.max_duration
+        self.has_duration = sim.duration is not None
+        self.n_phys = int(round(self.t_stop / self.h))
+        self.delay = int(round(mj.sensing_delay / self.h))
+        self.steps_target = sim.steps if sim.duration is None else None
+        self._mj = mj
+        self._terrain = None if robot.terrain.is_flat else robot.terrain
+        self._xpos, self._qvel, self._ctrl = data.xpos, data.qvel, data.ctrl
+        self._wheel, self._hip_v = robot.wheel_body, robot.hip_joint_qvel
+
+    def start(self, x0: np.ndarray) -> None:
+        """The robot at ``x0`` at t = 0, before the first :meth:`measure`."""
+        initial_state(self.robot, self.data, x0)
+        self.est = StateEstimator(self.robot, stance=0)
+        self._buf: deque = deque(maxlen=self.delay + 1)
+        self.i = 0
+        self.t = 0.0
+        self.work = 0.0
+        self.switches = 0
+        self.u = self.du = self.t_k = 0.0
+        self.stop: Stop | None = None
+
+    def measure(self) -> None:
+        """The top of physics step ``i`` (class docstring); sets ``stop`` when the walk ends
+        here."""
+        i = self.i
+        t = self.t = i * self.h
+        if i:
+            # mj_step1: kinematics and contacts of the current state (after mj_step, xpos and
+            # xmat would still be those of the state before the step); mj_step2 integrates.
+            mujoco.mj_step1(self.model, self.data)
+        e = self.e = self.est.measure(self.data)
+        self.hub = hub_x, hub_y, _ = self._xpos[self._wheel].tolist()
+        stop = None
+        if e.switched:
+            self.switches += 1
+            if e.switched < 0:
+                stop = Stop.of(ROLLED_BACK)
+        if stop is None:
+            stop = _check_fall(e, hub_x, hub_y, self._terrain, self._mj)
+        if stop is None and self.steps_target is not None \
+                and self.switches >= self.steps_target:
+            stop = Stop.of(COMPLETED)
+        if stop is None and i >= self.n_phys:
+            stop = time_stop(t, self.t_stop, self.has_duration) or Stop.of(COMPLETED)
+        self._buf.append(e.x)
+        self.x_seen = self._buf[0]
+        self.stop = stop
+
+    def hold(self, u: float, du: float) -> None:
+        """The input of a control sample now: u from here on, ramping by du."""
+        self.u, self.du, self.t_k = u, du, self.t
+
+    def torque(self) -> float:
+        """The torque over the coming physics step (the input at its middle, clipped)."""
+        lim = self.limit
+        return min(lim, max(-lim, self.u + self.du * (self.t + 0.5 * self.h - self.t_k)))
+
+    def step(self, tau: float) -> None:
+        """Physics step ``i`` with the torque ``tau``: ``mj_step2`` and the work; then
+        ``i + 1``."""
+        qvel, hv = self._qvel, self._hip_v
+        self._ctrl[0] = tau
+        v0 = qvel[hv]
+        mujoco.mj_step2(self.model, self.data)
+        self.work += abs(tau * 0.5 * (v0 + qvel[hv])) * self.h
+        self.i += 1
+
+
 def run_walk3d(config: Config, *, controller: Controller | None = None,
                robot: Robot3D | None = None,
                on_step: Callable[[mujoco.MjData, int], None] | None = None) -> Trajectory:
@@ -138,51 +233,30 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     if controller is None:
         require_path(config, "walk3d", "the MuJoCo walk")
         controller = make_controller(config, controller_model(config))
-    mj, sim, r = config.mujoco, config.sim, config.robot
-    model = robot.model
-    data = mujoco.MjData(model)
+    mj, r = config.mujoco, config.robot
+    data = mujoco.MjData(robot.model)
     x0 = config.initial_state()
-    initial_state(robot, data, x0)
+    loop = MujocoLoop(config, robot, data)
+    loop.start(x0)
     loop0 = time.perf_counter()
-    est = StateEstimator(robot, stance=0)
-
-    h = model.opt.timestep
-    t_stop = sim.duration if sim.duration is not None else sim.max_duration
-    n_steps = int(round(t_stop / h))
-    delay_steps = int(round(mj.sensing_delay / h))
-    lim = mj.torque_limit
-    hip_v = robot.hip_joint_qvel
-    l1 = r.l1
+    n_steps, l1 = loop.n_phys, r.l1
     # one row per physics step: t, x (4), tau, work, hub x, hub z, roll, yaw
     rec = np.zeros((n_steps + 1, 11))
     impacts: list[Impact] = []
     open_impact: dict | None = None
     sampler = ControlSampler(controller, t0=0.0, n_u=1)
-    t_k = 0.0
-    work = 0.0
     heading_dist = 0.0
-    stop: Stop | None = None
-    buf: deque[tuple] = deque(maxlen=delay_steps + 1)
-    xpos = data.xpos
     qvel = data.qvel
-    ctrl = data.ctrl
-    wheel = robot.wheel_body
-    terrain = robot.terrain
-    check_terrain = not terrain.is_flat
-    steps_target = sim.steps if sim.duration is None else None
     sampler.reset(0.0, x0)
     if on_step is not None:
         on_step(data, 0)
     row = 0
-    for i in range(n_steps + 1):
-        t = i * h
-        if i:
-            # mj_step1: kinematics and contacts of the current state (after mj_step, xpos and
-            # xmat would still be those of the state before the step); mj_step2 integrates.
-            mujoco.mj_step1(model, data)
-        e = est.measure(data)
+    while True:
+        loop.measure()
+        t, e, stop = loop.t, loop.e, loop.stop
         x = e.x
-        hub_x, hub_y, hub_z = xpos[wheel].tolist()
+        hub_x, _, hub_z = loop.hub
+        # the soft impacts, from the new foot's first touch to the old foot's lift-off
         if e.switched:
             if open_impact is not None:
                 impacts.append(_close(open_impact, x))
@@ -191,37 +265,25 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
                            "foot": (hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0]))}
             if e.switched > 0:
                 sampler.note_impact()
-            else:
-                stop = Stop.of(ROLLED_BACK)
         elif open_impact is not None and (e.n_contact <= 1
                                           or t - open_impact["t"] >= PLUS_WINDOW_S):
             impacts.append(_close(open_impact, x))
             open_impact = None
-        if stop is None:
-            stop = _check_fall(e, hub_x, hub_y, terrain if check_terrain else None, mj)
-        if stop is None and steps_target is not None \
-                and len(impacts) + (open_impact is not None) >= steps_target:
-            stop = Stop.of(COMPLETED)
-        buf.append(x)
-        if stop is None and i < n_steps and sampler.due(t):
-            stop = sampler.sample(t, np.array(buf[0]))
-            t_k = t
+        if stop is None and sampler.due(t):
+            stop = sampler.sample(t, np.array(loop.x_seen))
+            loop.hold(float(sampler.u[0]), float(sampler.du[0]))
             while sampler.due(t):  # a control period shorter than the physics step
                 sampler.clock.advance()
-        u_k, du_k = float(sampler.u[0]), float(sampler.du[0])
-        tau = min(lim, max(-lim, u_k + du_k * (t + 0.5 * h - t_k)))
-        rec[row] = (t, *x, tau, work, hub_x, hub_z, e.roll, e.yaw)
+        tau = loop.torque()
+        rec[row] = (t, *x, tau, loop.work, hub_x, hub_z, e.roll, e.yaw)
         row += 1
-        if stop is not None or i == n_steps:
+        if stop is not None:
             break
-        ctrl[0] = tau
-        v0 = qvel[hip_v]
-        mujoco.mj_step2(model, data)
-        work += abs(tau * 0.5 * (v0 + qvel[hip_v])) * h
+        loop.step(tau)
         # progress along the robot's own heading (the free joint's linear velocity is in world)
-        heading_dist += (qvel[0] * math.cos(e.yaw) + qvel[1] * math.sin(e.yaw)) * h
+        heading_dist += (qvel[0] * math.cos(e.yaw) + qvel[1] * math.sin(e.yaw)) * loop.h
         if on_step is not None:
-            on_step(data, i + 1)
+            on_step(data, loop.i)
     rec = rec[:row]
     if open_impact is not None:
         impacts.append(_close(open_impact, tuple(rec[-1, 1:5])))
@@ -229,9 +291,6 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     wall, loop_s = end - wall0, end - loop0
     X, hub = rec[:, 1:5], rec[:, 7:9]
     foot = hub - l1 * np.column_stack([np.sin(X[:, 0]), np.cos(X[:, 0])])
-    if stop is None:  # the whole duration (or max_duration before sim.steps impacts)
-        stop = time_stop(float(rec[-1, 0]), t_stop, sim.duration is not None) \
-            or Stop.of(COMPLETED)
     traj = Trajectory(
         t=rec[:, 0].copy(), x=X.copy(), u=rec[:, 5:6].copy(), w=np.zeros((row, 2)),
         work=rec[:, 6].copy(), hub=hub.copy(), foot=foot, impacts=impacts,

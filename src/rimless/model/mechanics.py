@@ -100,7 +100,41 @@ class ImpactResult:
     foot_shift: np.ndarray  # new stance foot minus old stance foot [m]
 
 
-class WalkerModel:
+def numeric_impact(model, x: np.ndarray) -> ImpactResult:
+    """A model's touchdown at ``x`` with numbers: its ``reset_map`` and, for the augmented
+    velocities, its ``impact_map(q, dq) -> (dq_a+, impulse)`` (a chain standing on one foot:
+    :func:`inelastic_impact`)."""
+    x = np.asarray(x, float)
+    nq = x.size // 2
+    x_plus, impulse, shift = (np.asarray(v, float).ravel() for v in model.reset_map(x))
+    dqa_plus = np.asarray(model.impact_map(x[:nq], x[nq:])[0], float).ravel()
+    return ImpactResult(x_plus=x_plus, dqa_minus=np.concatenate([x[nq:], [0.0, 0.0]]),
+                        dqa_plus=dqa_plus, impulse=impulse, foot_shift=shift)
+
+
+class ChainRobot:
+    """What a robot built with :func:`point_mass_chain` shares: its ground normal (from
+    ``self.ground``), its symbols (``self._sym``) and its numeric impact
+    (:func:`numeric_impact`)."""
+
+    ground: GroundParams
+    _sym: dict[str, ca.SX]
+
+    @property
+    def symbols(self) -> dict[str, ca.SX]:
+        """The symbolic expressions behind the functions (q, dq, M, h, B, ...)."""
+        return dict(self._sym)
+
+    def ground_normal(self) -> np.ndarray:
+        """Upward unit normal of the ground line (slope positive downhill)."""
+        return slope_normal(self.ground.slope)
+
+    def impact(self, x: np.ndarray) -> ImpactResult:
+        """Touchdown at ``x``: the reset with numbers (the function the native walk runs)."""
+        return numeric_impact(self, x)
+
+
+class WalkerModel(ChainRobot):
     """Symbolic model of a rimless wheel; every numerical function is a ``casadi.Function``.
 
     Attributes (all ``casadi.Function``, callable with numbers or with CasADi symbols):
@@ -285,15 +319,6 @@ class WalkerModel:
         self.nominal_step_length = 2.0 * r.l1 * math.sin(0.5 * a)
 
     # ----------------------------------------------------------------------------------------
-    @property
-    def symbols(self) -> dict[str, ca.SX]:
-        """The symbolic expressions behind the functions (q, dq, u, w, x, M, h, B, W, T, V)."""
-        return dict(self._sym)
-
-    def ground_normal(self) -> np.ndarray:
-        """Upward unit normal of the ground line (slope positive downhill)."""
-        return slope_normal(self.ground.slope)
-
     def impact(self, x: np.ndarray) -> ImpactResult:
         """Touchdown of the front foot at state ``x`` (eqs 2-5 and leg relabelling)."""
         nq = self.n_q

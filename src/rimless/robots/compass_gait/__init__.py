@@ -29,14 +29,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from rimless.model import register_robot
 from rimless.model.mechanics import (
-    ImpactResult,
+    ChainRobot,
     inelastic_impact,
     point_mass_chain,
-    slope_normal,
 )
 from rimless.model.registry import leg_skeleton
 from rimless.params import (
@@ -75,7 +73,7 @@ class CompassParams(Section):
                                  f"got {self.b}")
 
 
-class CompassGait:
+class CompassGait(ChainRobot):
     """The symbolic model of the compass gait with ``robot`` on ``ground`` (module docstring)."""
 
     name = "compass-gait"
@@ -137,18 +135,6 @@ class CompassGait:
                                       ["dqa_plus", "impulse"])
         self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
                                      ["x"], ["x_plus", "impulse", "foot_shift"])
-
-    def ground_normal(self) -> np.ndarray:
-        """Upward unit normal of the slope."""
-        return slope_normal(self.ground.slope)
-
-    def impact(self, x: np.ndarray) -> ImpactResult:
-        """Heelstrike at ``x``: the reset with numbers (the function the native walk runs)."""
-        x = np.asarray(x, float)
-        x_plus, impulse, shift = (np.asarray(v, float).ravel() for v in self.reset_map(x))
-        dqa_plus = np.asarray(self.impact_map(x[:2], x[2:])[0], float).ravel()
-        return ImpactResult(x_plus=x_plus, dqa_minus=np.concatenate([x[2:], [0.0, 0.0]]),
-                            dqa_plus=dqa_plus, impulse=impulse, foot_shift=shift)
 
 
 def _build(robot: CompassParams, ground: GroundParams) -> CompassGait:

@@ -38,14 +38,12 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from rimless.model import register_robot
 from rimless.model.mechanics import (
-    ImpactResult,
+    ChainRobot,
     inelastic_impact,
     point_mass_chain,
-    slope_normal,
 )
 from rimless.model.registry import leg_skeleton
 from rimless.params import (
@@ -85,7 +83,7 @@ class ThreeLinkParams(Section):
                                   "touchdown [rad]", 0.0, 1.5, lo_open=True, role=CODE)
 
 
-class ThreeLinkBiped:
+class ThreeLinkBiped(ChainRobot):
     """The symbolic model of the three-link biped with ``robot`` on ``ground`` (module
     docstring)."""
 
@@ -160,23 +158,6 @@ class ThreeLinkBiped:
                                       ["dqa_plus", "impulse"])
         self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
                                      ["x"], ["x_plus", "impulse", "foot_shift"])
-
-    @property
-    def symbols(self) -> dict[str, ca.SX]:
-        """The symbolic expressions behind the functions (q, dq, u, w, x, M, h, B, W, T, V)."""
-        return dict(self._sym)
-
-    def ground_normal(self) -> np.ndarray:
-        """Upward unit normal of the ground line."""
-        return slope_normal(self.ground.slope)
-
-    def impact(self, x: np.ndarray) -> ImpactResult:
-        """Touchdown at ``x``: the reset with numbers (the function the native walk runs)."""
-        x = np.asarray(x, float)
-        x_plus, impulse, shift = (np.asarray(v, float).ravel() for v in self.reset_map(x))
-        dqa_plus = np.asarray(self.impact_map(x[:3], x[3:])[0], float).ravel()
-        return ImpactResult(x_plus=x_plus, dqa_minus=np.concatenate([x[3:], [0.0, 0.0]]),
-                            dqa_plus=dqa_plus, impulse=impulse, foot_shift=shift)
 
 
 def _build(robot: ThreeLinkParams, ground: GroundParams) -> ThreeLinkBiped:

@@ -133,6 +133,20 @@ class ChainRobot:
         """Touchdown at ``x``: the reset with numbers (the function the native walk runs)."""
         return numeric_impact(self, x)
 
+    def _leg_swap_reset(self, chain: PointMassChain, contact: ca.SX, q: ca.SX, dq: ca.SX,
+                        foot: ca.SX, order: tuple[int, ...]) -> None:
+        """``impact_map`` and ``reset_map`` of a perfectly inelastic impact at ``contact`` (a
+        point in terms of q and the stance foot), after which the coordinates are relabelled
+        (new coordinate k is old ``order[k]``: the legs swap) and the stance foot moves to the
+        contact point."""
+        dqa_plus, impulse = inelastic_impact(chain.Ma, contact, q, dq, foot)
+        x_plus = ca.vertcat(*(q[k] for k in order), *(dqa_plus[k] for k in order))
+        shift = ca.substitute(contact, foot, ca.DM.zeros(2))
+        self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
+                                      ["dqa_plus", "impulse"])
+        self.reset_map = ca.Function("reset", [ca.vertcat(q, dq)], [x_plus, impulse, shift],
+                                     ["x"], ["x_plus", "impulse", "foot_shift"])
+
 
 class WalkerModel(ChainRobot):
     """Symbolic model of a rimless wheel; every numerical function is a ``casadi.Function``.

@@ -290,13 +290,10 @@ class _Problem:
         fint = ca.Function("interval", [xk, Xc, u, pp, pm, h],
                            [ca.vertcat(*defects), x_end, cost, ca.vertcat(*split)])
         xs = ca.SX.sym("x", nx)
-        if paper:
-            n = ca.DM(model.ground_normal())
-            self.guard = ca.Function("guard", [xs], [ca.dot(n, model.front_foot(xs[:2]))])
-            self.advance = ca.Function("advance", [xs], [model.front_foot(xs[:2])[0]])
-        else:  # the model's guard; the advance is the new stance foot's horizontal offset
-            self.guard = ca.Function("guard", [xs], [model.guard(xs)])
-            self.advance = ca.Function("advance", [xs], [model.reset_map(xs)[2][0]])
+        # the model's guard; the advance is the new stance foot's horizontal offset (the
+        # paper's robot: its front foot's)
+        self.guard = ca.Function("guard", [xs], [model.guard(xs)])
+        self.advance = ca.Function("advance", [xs], [model.reset_map(xs)[2][0]])
         self.reset = ca.Function("reset", [xs], [reset_state(model, xs)])
         # decision variables
         X = ca.MX.sym("X", nx, N + 1)
@@ -310,8 +307,7 @@ class _Problem:
         hk = T / N
         Fm = fint.map(N)
         defs, xend, costs, splits = Fm(X[:, :N], XC, U, PP, PM, ca.repmat(hk, 1, N))
-        mg = (model.robot.total_mass * model.robot.g if paper
-              else float(model.total_mass) * float(model.g))
+        mg = _total_mass(model) * _g(model)
         D_adv = self.advance(X[:, N])
         J = ca.sum2(costs) / (mg * D_adv)
         g_interior = self.guard.map(N)(X[:, :N])

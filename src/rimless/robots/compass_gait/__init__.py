@@ -33,7 +33,6 @@ import casadi as ca
 from rimless.model import register_robot
 from rimless.model.mechanics import (
     ChainRobot,
-    inelastic_impact,
     point_mass_chain,
 )
 from rimless.model.registry import leg_skeleton
@@ -128,13 +127,8 @@ class CompassGait(ChainRobot):
         self.checks = ca.Function("checks", [x], [rule, rel_hip], ["x"], ["rule", "hub"])
         self.hub = ca.Function("hub", [q], [rel_hip], ["q"], ["r"])
         self.skeleton = leg_skeleton(q, rel_hip, -l * along(sw), size=l)
-        # impact at the swing foot (the floating-base projection)
-        dqa_plus, impulse = inelastic_impact(chain.Ma, swing_foot, q, dq, foot)
-        x_plus = ca.vertcat(sw, st, dqa_plus[1], dqa_plus[0])  # the legs swap
-        self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
-                                      ["dqa_plus", "impulse"])
-        self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
-                                     ["x"], ["x_plus", "impulse", "foot_shift"])
+        # impact at the swing foot (the floating-base projection), then the legs swap
+        self._leg_swap_reset(chain, swing_foot, q, dq, foot, order=(1, 0))
 
 
 def _build(robot: CompassParams, ground: GroundParams) -> CompassGait:

@@ -42,7 +42,6 @@ import casadi as ca
 from rimless.model import register_robot
 from rimless.model.mechanics import (
     ChainRobot,
-    inelastic_impact,
     point_mass_chain,
 )
 from rimless.model.registry import leg_skeleton
@@ -151,13 +150,8 @@ class ThreeLinkBiped(ChainRobot):
             ca.if_else(ca.cos(th - gam) <= 0.0, 2,
                        ca.if_else((dq[0] < 0.0) * (st < gam), 3, -1)))
         self.checks = ca.Function("checks", [x], [rule, rel_hip], ["x"], ["rule", "hub"])
-        dqa_plus, impulse = inelastic_impact(chain.Ma, swing_foot, q, dq, foot)
-        # the legs swap, the torso continues
-        x_plus = ca.vertcat(sw, st, th, dqa_plus[1], dqa_plus[0], dqa_plus[2])
-        self.impact_map = ca.Function("impact", [q, dq], [dqa_plus, impulse], ["q", "dq"],
-                                      ["dqa_plus", "impulse"])
-        self.reset_map = ca.Function("reset", [x], [x_plus, impulse, rel_swing],
-                                     ["x"], ["x_plus", "impulse", "foot_shift"])
+        # impact at the swing foot; the legs swap, the torso continues
+        self._leg_swap_reset(chain, swing_foot, q, dq, foot, order=(1, 0, 2))
 
 
 def _build(robot: ThreeLinkParams, ground: GroundParams) -> ThreeLinkBiped:

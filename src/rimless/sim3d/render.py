@@ -176,9 +176,6 @@ def render_stills(config: Config, path: str | Path, *, times: Sequence[float],
     pose to each of ``times`` is drawn), or, without ``qpos``, those of a fresh walk of
     ``config`` simulated up to the last time.  Returns the times drawn [s].
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     if qpos is None:

@@ -148,9 +148,6 @@ def save_preview(terrain: Heightfield, path: str | Path, *, path_xy: np.ndarray 
                  title: str | None = None) -> None:
     """PNG of the heightfield (top view, colour = height), optionally with the hub's path."""
     # matplotlib (~0.5 s) only for a preview: the 3D walks that build terrains never draw
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     path = Path(path)

@@ -11,15 +11,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import imageio.v2 as imageio
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import imageio.v2 as imageio  # noqa: E402
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from rimless.model.registry import Skeleton  # noqa: E402
-from rimless.outputs import atomic_path  # noqa: E402
+from rimless.model.registry import Skeleton
+from rimless.outputs import atomic_path
 
 
 def animate_walk(traj, path: str | Path, *, skeleton: Skeleton, slope: float = 0.0,

@@ -4,12 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from rimless.outputs import atomic_path  # noqa: E402
+from rimless.outputs import atomic_path
 
 
 def paper_style(ax) -> None:

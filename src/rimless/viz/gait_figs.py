@@ -5,14 +5,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.colors import ListedColormap
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import ListedColormap  # noqa: E402
-
-from rimless.viz.figures import paper_style, save_figure  # noqa: E402
+from rimless.viz.figures import paper_style, save_figure
 
 #: Colours of the basin classes (converged, other, fell, stalled, solver_diverged, time_limit).
 CLASS_COLOURS = ("#4c9a2a", "#bbbbbb", "#c0392b", "#e3a33b", "#6c3483", "#2e86c1")

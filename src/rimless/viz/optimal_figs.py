@@ -8,13 +8,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from rimless.viz.figures import paper_style, save_figure  # noqa: E402
+from rimless.viz.figures import paper_style, save_figure
 
 MARKERS = {"ozc": ("tab:blue", "o"), "nmpc": ("tab:red", "s")}
 

@@ -16,14 +16,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from rimless.outputs import write_csv  # noqa: E402
-from rimless.viz.figures import paper_style, save_figure  # noqa: E402
+from rimless.outputs import write_csv
+from rimless.viz.figures import paper_style, save_figure
 
 COLORS = {"ozc": "tab:blue", "nmpc": "tab:red", "paper": "k"}
 LABELS = {"ozc": "Output-zeroing control", "nmpc": "NMPC"}

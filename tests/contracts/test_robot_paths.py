@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import summary_of, walk_hash
-from rimless.model import ROBOTS
+from rimless.model import ROBOTS, build_model
 from rimless.params import discover_robots, make_config
 
 discover_robots()
@@ -29,7 +29,11 @@ def robot_cases() -> list:
 def config_of(name: str, steeper: bool = False, seed: int = 3):
     preset = sorted(ROBOTS[name].presets)[0]
     base = make_config(preset)
-    sigma = 0.002 if base.model == "simplest-walker" else 0.5  # N m, or M g l
+    # the disturbance's scale from the robot itself, never from its name: 0.2% of M g L, with
+    # L the hub's distance from the stance foot at the start (a plug-in gets the same share)
+    model = build_model(base.model, base.robot, base.ground)
+    hub = np.asarray(model.checks(np.asarray(base.sim.x0, float))[1], float).ravel()
+    sigma = 0.002 * model.total_mass * model.g * float(np.linalg.norm(hub))
     slope = base.ground.slope + (0.002 if steeper else 0.0)  # rad
     return make_config(preset, {**BASE, "sim.seed": seed, "ground.slope": slope,
                                 "sim.disturbance_std_contact": sigma,
@@ -54,7 +58,9 @@ def test_native_walk_batch_and_sweep_rows_equal_the_python_walk(name, tmp_path):
         for seed in (3, 4):
             cfg = config_of(name, steeper, seed)
             ref = refs[cfg.ground.slope, seed] = simulate(cfg)
-            assert len(ref.impacts) >= 1, (name, ref.status, ref.reason)
+            # the whole walk is compared: all three steps, not a fall after the first
+            assert ref.status.value == "ok" and len(ref.impacts) == 3, (
+                name, ref.status, ref.reason)
             assert walk_hash(simulate_native(cfg)) == walk_hash(ref), (name, steeper, seed)
         batch = program(cfg).run_batch(cfg, [3, 4], trajectories=True)
         for traj, seed in zip(batch.trajectories, (3, 4), strict=True):

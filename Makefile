@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 SEEDS  ?= 20
 
-.PHONY: setup reproduce walk test test-fast lint bench clean
+.PHONY: setup reproduce walk test test-fast lint docs bench clean
 
 $(BIN)/rimless: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,7 +28,8 @@ walk: setup
 		--animate $(OUT)/walk-ozc.gif
 
 ## ruff, the import contracts of pyproject.toml ([tool.importlinter]), then the tests on every
-## core (pytest-xdist; a test module's tests stay on one worker, sharing its fixtures)
+## core (pytest-xdist; a test module's tests stay on one worker, sharing its fixtures); the tests
+## include the documentation site's strict build with its tutorials executed (tests/test_docs.py)
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
@@ -41,8 +42,12 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
 
+## the documentation site into site/ (strict: a warning fails it; the tutorials run)
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
 bench: setup
 	$(BIN)/rimless bench
 
 clean:
-	rm -rf $(VENV) $(OUT) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) $(OUT) build site dist *.egg-info src/*.egg-info

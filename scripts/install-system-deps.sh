@@ -6,12 +6,15 @@
 #                     rasteriser) + libopengl0 / libgl1 (GL entry points PyOpenGL loads)
 #   MUJOCO_GL=osmesa  libosmesa6 (the fallback rimless.sim3d.render tries when EGL fails)
 # MP4 encoding needs no system package: imageio-ffmpeg ships its ffmpeg binary.
+# The documentation site's browser check (tests/test_docs.py) opens the built site in Debian's
+#   chromium (headless), with fonts-liberation and fonts-dejavu-core for its text.
 #
 # Idempotent and quiet: installs only what is missing (one apt-get update, then
 # apt-get install --no-install-recommends); prints one line.
 set -euo pipefail
 
-PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1 libgl1-mesa-dri libopengl0 libosmesa6)
+PACKAGES=(libegl1 libegl-mesa0 libgbm1 libgl1 libgl1-mesa-dri libopengl0 libosmesa6
+          chromium fonts-liberation fonts-dejavu-core)
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -20,7 +23,7 @@ for p in "${PACKAGES[@]}"; do
     fi
 done
 if [ ${#missing[@]} -eq 0 ]; then
-    echo "install-system-deps: rendering libraries present (${PACKAGES[*]})"
+    echo "install-system-deps: present (${PACKAGES[*]})"
     exit 0
 fi
 if ! command -v apt-get >/dev/null 2>&1; then

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def disturbance_sequence(seed: int, n: int, sigma_contact: float, sigma_hip: float) -> np.ndarray:
-    """Return an ``(n, 2)`` array of [tau_c, tau_h] [N m], row k held on [k dt_d, (k+1) dt_d)."""
+    """Return an ``(n, 2)`` array of (tau_c, tau_h) [N m], row k held on [k dt_d, (k+1) dt_d)."""
     if n < 0:
         raise ValueError(f"n: must be >= 0, got {n}")
     z = np.random.default_rng(seed).standard_normal((n, 2))

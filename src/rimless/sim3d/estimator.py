@@ -34,7 +34,7 @@ ROLLBACK_S = 0.03  # [s] stance foot off the ground before a backward switch is 
 
 @dataclass(slots=True)
 class Estimate:
-    """One measurement.  ``x`` = [theta1, theta2, dtheta1, dtheta2] [rad, rad/s]."""
+    """One measurement.  ``x`` = (theta1, theta2, dtheta1, dtheta2) in rad and rad/s."""
 
     x: tuple[float, float, float, float]
     stance: int  # spoke index of the stance leg

@@ -277,3 +277,40 @@ def test_an_installed_package_registers_its_robot_through_the_entry_point_group(
                        env=env)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["steps"] == 2
+
+
+def test_a_robot_registered_again_walks_natively_as_its_new_model():
+    """The per-process cache of native programs is keyed by the robot's registration too: a
+    robot registered again under its name (an edited model reloaded in a notebook) walks
+    natively as the new model, equal to its Python walk, not as the first version's program."""
+    import dataclasses
+
+    from rimless.model import register_robot
+    from rimless.model.registry import MODEL_STATES, REGISTRATIONS
+    from rimless.native import simulate_native
+    from rimless.params import PRESETS
+    from rimless.robots.simplest_walker import STATES, SimplestWalker, _preset
+    from rimless.sim.simulator import simulate
+
+    name = "walker-registered-twice"
+
+    def preset():
+        return dataclasses.replace(_preset(), model=name)
+
+    def register(slope_factor: float) -> None:
+        register_robot(name, states=STATES, summary="a test robot", presets={name: preset},
+                       build=lambda robot, ground: SimplestWalker(
+                           dataclasses.replace(ground, slope=ground.slope * slope_factor)))
+
+    try:
+        walks = []
+        for factor in (1.0, 1.2):
+            register(factor)
+            cfg = make_config(name, {"sim.steps": 3})
+            py, nat = simulate(cfg), simulate_native(cfg)
+            assert _digest(py) == _digest(nat), factor
+            walks.append(_digest(py))
+        assert walks[0] != walks[1]  # the second model is another walk
+    finally:
+        for table in (ROBOTS, MODEL_STATES, REGISTRATIONS, PRESETS):
+            table.pop(name, None)

@@ -131,6 +131,10 @@ class RobotInfo:
 
 #: name -> RobotInfo, in registration order
 ROBOTS: dict[str, RobotInfo] = {}
+#: name -> how many times it was registered in this process: part of the key of every
+#: per-process cache of generated code, so that a robot registered again under the same name
+#: (an edited model reloaded in a notebook) is never served the first version's compiled walk
+REGISTRATIONS: dict[str, int] = {}
 
 
 def register_robot(name: str, *, build: Callable[[RobotParams, GroundParams], Any],
@@ -152,6 +156,7 @@ def register_robot(name: str, *, build: Callable[[RobotParams, GroundParams], An
     info = RobotInfo(name, build, states, summary, dict(presets or {}), actuated, tuple(axes),
                      params or RobotParams)
     ROBOTS[name] = info
+    REGISTRATIONS[name] = REGISTRATIONS.get(name, 0) + 1
     MODEL_STATES[name] = info.states
     if params is not None:
         ROBOT_SECTIONS[name] = params

@@ -42,6 +42,7 @@ from rimless.control import controller_info, make_controller, require_path
 from rimless.hybrid import WalkerHybridSystem
 from rimless.metrics import controller_target, specific_resistance, torso_rms_error
 from rimless.model import build_model, robot_info
+from rimless.model.registry import REGISTRATIONS
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.sim.integrator import build_stepper
@@ -124,8 +125,10 @@ _SECTIONS = ("robot", "ground", "sim")
 
 def _program_key(config: Config) -> tuple:
     """The settings that change the generated code (:func:`rimless.params.code_key`): run-time
-    settings (seeds, disturbance, x0, stop rules, the NMPC weights...) share one program."""
-    return code_key(config, _SECTIONS + controller_info(config.controller).sections)
+    settings (seeds, disturbance, x0, stop rules, the NMPC weights...) share one program; and
+    the robot's registration count (a robot registered again is another model)."""
+    return (code_key(config, _SECTIONS + controller_info(config.controller).sections),
+            REGISTRATIONS.get(config.model, 0))
 
 
 @dataclass(frozen=True)
@@ -245,6 +248,40 @@ class NativeProgram:
             dist = self._disturbance(config.sim, min(plan.n_dist, _FIRST_DRAW))
         rc, bufs = self._walk(plan, dist, config.sim.seed)
         return self._trajectory(plan, rc, bufs, config.to_dict())
+
+    def last_impacts(self, config: Config, starts: np.ndarray, disturbances: np.ndarray, *,
+                     memory: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Walks of ``config`` from every row of ``starts``, walk k under the disturbance rows
+        ``disturbances[k]`` and from the controller memory ``memory``: the post-impact state of
+        each walk's last impact (a NaN row for a walk that did not end "ok" or had no impact)
+        and each walk's status code (:meth:`rimless.status.Status.from_code`).
+
+        The numbers of :meth:`run` with ``x0=starts[k]``, ``memory=memory`` and
+        ``disturbance=disturbances[k]``, without a Trajectory per walk: one plan and one set
+        of buffers serve every walk (the Markov chain's one-step transitions)."""
+        starts = np.asarray(starts, float)
+        n_x, n_w = self.layout.n_x, self.layout.n_w
+        if starts.ndim != 2 or starts.shape[1] != n_x:
+            raise ValueError(f"starts: an (n, {n_x}) array, got shape {starts.shape}")
+        if len(disturbances) != len(starts):
+            raise ValueError(f"disturbances: one sequence per start, got {len(disturbances)} "
+                             f"for {len(starts)}")
+        out = np.full(starts.shape, np.nan)
+        codes = np.zeros(len(starts), np.int64)
+        if not len(starts):
+            return out, codes
+        plan = self._plan(config, memory=memory, x0=starts[0])
+        bufs = None
+        for k in range(len(starts)):
+            plan.x0[:] = starts[k]
+            dist = np.ascontiguousarray(np.asarray(disturbances[k], float)[:, :n_w])
+            plan.cfg_i[2] = plan.n_dist = len(dist)
+            rc, bufs = self._walk(plan, dist, config.sim.seed, bufs)
+            codes[k] = rc
+            n_imp = int(bufs.counts[1])
+            if Status.from_code(rc) == Status.OK and n_imp:
+                out[k] = bufs.imp[n_imp - 1, 1 + n_x:1 + 2 * n_x]
+        return out, codes
 
     def run_batch(self, config: Config, seeds: Any, *, trajectories: bool = False,
                   _key: tuple | None = None) -> NativeBatch:

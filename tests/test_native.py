@@ -106,6 +106,34 @@ def test_native_draws_more_disturbance_when_needed(monkeypatch):
     assert_same_walk(simulate(cfg), native.simulate_native(cfg))
 
 
+@pytest.mark.parametrize("controller", ["ozc", "nmpc"])
+def test_last_impacts_are_the_runs_last_post_impact_states(controller):
+    """The Markov chain's batched one-step walks (one plan, one set of buffers for all) give
+    what a Trajectory per walk gives: the last post-impact state of an "ok" walk to the bit, a
+    NaN row and the status code of a walk that failed."""
+    from rimless.native.walk import program
+    from rimless.status import Status
+
+    cfg = make_config("paper-2d", {"controller": controller, "sim.steps": 1,
+                                   "sim.sample_clock": "impact", "sim.max_duration": 3.0})
+    prog = program(cfg)
+    rng = np.random.default_rng(5)
+    x0 = np.asarray(cfg.initial_state(), float)
+    starts = x0 + rng.normal(0.0, 0.05, (6, 4)) * [0, 1, 1, 1]
+    memory = np.asarray(prog.run(cfg, x0=x0).metadata["memory"], float)
+    dists = rng.normal(0.0, [[6.0, 6.0]], (6, 700, 2))
+    starts[-1, 2] = 0.3  # too slow to vault over the stance spoke: it stalls
+    x_plus, codes = prog.last_impacts(cfg, starts, dists, memory=memory)
+    for k in range(len(starts)):
+        traj = prog.run(cfg, x0=starts[k], memory=memory, disturbance=dists[k])
+        assert codes[k] == traj.status.code, k
+        if traj.status == Status.OK:
+            assert np.array_equal(x_plus[k], traj.impacts[-1].x_plus), k
+        else:
+            assert np.all(np.isnan(x_plus[k])), k
+    assert Status.from_code(int(codes[-1])) != Status.OK
+
+
 def test_native_support_and_dispatch(monkeypatch):
     assert not native.native_supported(make_config("paper-2d", {"controller": "nmpc-ipopt"}))
     cfg = make_config("paper-2d", {"controller": "nmpc-ipopt"})

@@ -44,7 +44,6 @@ from rimless.gait.fixedpoint import FixedPoint
 from rimless.gait.returnmap import analysis_config
 from rimless.native.walk import program
 from rimless.params import Config, ParameterError
-from rimless.status import Status
 
 __all__ = ["MFPTResult", "MarkovChain", "markov_chain", "mfpt_from_walks", "mfpt_markov"]
 
@@ -135,12 +134,11 @@ def _destinations(cfg: Config, memory: np.ndarray, starts: np.ndarray, samples: 
     n_rows = int(2 * (math.ceil(STEP_TIME_LIMIT / cfg.sim.disturbance_dt) + 2))
     out = np.full((len(starts), samples, starts.shape[1]), np.nan)
     for k, x0 in enumerate(starts):
+        # the rows of sample j are the j-th block of the start's stream (as drawn one by one)
         rng = np.random.default_rng([seed, first + k])
-        for j in range(samples):
-            dist = rng.standard_normal((n_rows, 2))[:, :n_w] * sig
-            traj = prog.run(cfg, x0=x0, memory=memory, disturbance=dist)
-            if traj.status == Status.OK and traj.impacts:
-                out[k, j] = traj.impacts[-1].x_plus
+        dist = rng.standard_normal((samples, n_rows, 2))[:, :, :n_w] * sig
+        out[k], _ = prog.last_impacts(cfg, np.repeat(x0[None, :], samples, axis=0), dist,
+                                      memory=memory)
     return out
 
 

@@ -94,10 +94,10 @@ def test_unactuated_flow_conserves_energy():
     step, _ = build_stepper(system, 0.001, 0.0005)
     xs = np.zeros(6 + 2 + 1)
     xs[:6] = [-0.3, 0.3, 0.2, 1.0, -0.5, 0.3]
-    E0 = float(np.sum(model.energy(xs[:6])))
+    E0 = float(np.sum(np.asarray(model.energy(xs[:6]))))
     for _ in range(300):
         xs = np.asarray(step.fn(xs, np.zeros(2), np.zeros(2), 0.001)[0], float).ravel()
-    assert abs(float(np.sum(model.energy(xs[:6]))) - E0) < 1e-9 * abs(E0)
+    assert abs(float(np.sum(np.asarray(model.energy(xs[:6])))) - E0) < 1e-9 * abs(E0)
 
 
 @pytest.mark.slow

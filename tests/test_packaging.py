@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -31,8 +32,15 @@ def _run(cmd, **kw) -> subprocess.CompletedProcess:
 
 def test_sdist_and_wheel_install_into_a_clean_venv_and_run(tmp_path):
     dist = tmp_path / "dist"
+    # a copy of the source tree, so that building writes nothing into the checkout (its
+    # egg-info is the editable install's, read by the tests running beside this one)
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "out", "site", "build", "dist", "*.egg-info", "__pycache__",
+        ".pytest_cache", ".ruff_cache", ".hypothesis", "*.so"))
     # the sdist, then the wheel built from the unpacked sdist (what `python -m build` does)
-    r = _run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist), str(ROOT)])
+    r = _run([sys.executable, "-m", "build", "--no-isolation", "--outdir", str(dist),
+              str(source)])
     assert "deprecat" not in (r.stdout + r.stderr).lower(), r.stdout + r.stderr
     v = rimless.__version__
     sdist, = dist.glob(f"rimless-{v}.tar.gz")

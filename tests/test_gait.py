@@ -118,6 +118,31 @@ def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
     assert chain.detail["kernel"] == "gaussian"
 
 
+def test_monte_carlo_reports_the_first_passage_values_of_whole_walks(tmp_path):
+    """Beside the MFPT, the work and distance per failure and the SR of all the walks together
+    (failing walks in full): each is the sum over the stored rows, the walks' own metrics."""
+    from rimless.experiments import read_runs
+    from rimless.experiments.gait_study import mfpt_montecarlo
+
+    cfg = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
+    fp = find_fixed_point(cfg)
+    mc = mfpt_montecarlo(cfg, fp, 10.0, walks=8, max_steps=30, workers=1, out=tmp_path / "w")
+    rows = read_runs(tmp_path / "w")
+    d = mc.detail
+    work = sum(r["mean_power_w"] * r["duration_s"] for r in rows)
+    dist = sum(r["speed_mps"] * r["duration_s"] for r in rows)
+    assert d["failures"] >= 1 and math.isclose(d["work_J"], work, rel_tol=1e-12)
+    assert math.isclose(d["work_to_failure_J"], work / d["failures"], rel_tol=1e-12)
+    assert math.isclose(d["distance_to_failure_m"], dist / d["failures"], rel_tol=1e-12)
+    assert math.isclose(d["specific_resistance_whole_walks"], work / (3.0 * 9.8 * dist),
+                        rel_tol=1e-12)  # M = m1 + m2 = 3 kg
+    # each walk's own SR is its work over M g times its distance: the whole-walk SR is their
+    # distance-weighted mean, inside their range
+    if all(r["speed_mps"] > 0 for r in rows):
+        srs = [r["specific_resistance"] for r in rows]
+        assert min(srs) <= d["specific_resistance_whole_walks"] <= max(srs)
+
+
 def test_gait_cli_contract_and_bad_options(tmp_path):
     import json
     import subprocess

@@ -65,7 +65,7 @@ def main() -> None:
                    "states_by_mesh": [m["states"] for m in r.mesh],
                    "wall_by_mesh_s": [m["wall_s"] for m in r.mesh],
                    "relative_change_by_refinement": changes, "chain_wall_s": t_chain,
-                   "montecarlo": mc.to_json()}
+                   "chain": r.to_json(), "montecarlo": mc.to_json()}
     out["loadavg_end"] = os.getloadavg()[0]
     out["targets"] = {
         "nmpc_fixed_point_under_2s": out["nmpc_fixed_point"]["total_s"] < 2.0,
@@ -89,6 +89,10 @@ def main() -> None:
           f"{changes[-1] if changes else float('nan'):.3f}, {t_chain:.0f} s; Monte Carlo "
           f"{mc.mfpt_steps:.2f} steps, 95% CI {mc.interval[0]:.2f}-{mc.interval[1]:.2f} "
           f"({mc.detail['walks']} walks)")
+    fp_keys = ("specific_resistance_whole_walks", "work_to_failure_J", "distance_to_failure_m")
+    print("first-passage values (SR of whole walks, J and m per failure): chain "
+          + ", ".join(f"{r.detail[k]:.4g}" for k in fp_keys) + "; Monte Carlo "
+          + ", ".join(f"{mc.detail[k]:.4g}" for k in fp_keys))
     print(f"load average {out['loadavg_start']:.2f} -> {out['loadavg_end']:.2f}; targets: "
           f"{out['targets']}")
 

@@ -103,7 +103,8 @@ def test_basin_classifies_the_fixed_point_as_converged_and_a_slow_start_as_stall
 
 def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
     """The retuned OZC at sigma = 10 N m fails within tens of steps: the chain's MFPT lies in
-    the Monte Carlo estimate's 95% interval (censored walks through the sweep engine)."""
+    the Monte Carlo estimate's 95% interval (censored walks through the sweep engine), and its
+    first-passage values (work, distance, SR of whole walks) agree with the walks'."""
     from rimless.experiments.gait_study import mfpt_montecarlo
     from rimless.gait.mfpt import mfpt_markov
 
@@ -116,6 +117,12 @@ def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
     assert lo <= chain.mfpt_steps <= hi, (chain.mfpt_steps, mc.interval)
     assert chain.to_json()["method"] == "markov" and chain.detail["mesh_size"] > 100
     assert chain.detail["kernel"] == "gaussian"
+    # the first-passage values agree too: the SR of whole walks to failure (measured: 0.310
+    # by Monte Carlo, 0.315 by the chain) and the work and distance per failure
+    sr_mc, sr_ch = (r.detail["specific_resistance_whole_walks"] for r in (mc, chain))
+    assert abs(sr_ch - sr_mc) < 0.05 * sr_mc, (sr_ch, sr_mc)
+    for key in ("work_to_failure_J", "distance_to_failure_m"):
+        assert abs(chain.detail[key] - mc.detail[key]) < 0.15 * mc.detail[key], key
 
 
 def test_monte_carlo_reports_the_first_passage_values_of_whole_walks(tmp_path):

@@ -110,7 +110,7 @@ def test_native_draws_more_disturbance_when_needed(monkeypatch):
 def test_last_impacts_are_the_runs_last_post_impact_states(controller):
     """The Markov chain's batched one-step walks (one plan, one set of buffers for all) give
     what a Trajectory per walk gives: the last post-impact state of an "ok" walk to the bit, a
-    NaN row and the status code of a walk that failed."""
+    NaN row and the status code of a walk that failed, and every walk's work and advance."""
     from rimless.native.walk import program
     from rimless.status import Status
 
@@ -123,10 +123,12 @@ def test_last_impacts_are_the_runs_last_post_impact_states(controller):
     memory = np.asarray(prog.run(cfg, x0=x0).metadata["memory"], float)
     dists = rng.normal(0.0, [[6.0, 6.0]], (6, 700, 2))
     starts[-1, 2] = 0.3  # too slow to vault over the stance spoke: it stalls
-    x_plus, codes = prog.last_impacts(cfg, starts, dists, memory=memory)
+    x_plus, codes, work, advance = prog.last_impacts(cfg, starts, dists, memory=memory)
     for k in range(len(starts)):
         traj = prog.run(cfg, x0=starts[k], memory=memory, disturbance=dists[k])
         assert codes[k] == traj.status.code, k
+        assert work[k] == traj.work[-1] - traj.work[0] and work[k] > 0, k
+        assert advance[k] == traj.hub[-1, 0] - traj.hub[0, 0], k
         if traj.status == Status.OK:
             assert np.array_equal(x_plus[k], traj.impacts[-1].x_plus), k
         else:

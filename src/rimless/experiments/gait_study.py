@@ -22,9 +22,8 @@ from rimless.experiments.engine import read_runs, run_sweep
 from rimless.experiments.spec import Run
 from rimless.gait.basin import CLASSES, BasinResult, basin_slice, check_axes, default_axes
 from rimless.gait.fixedpoint import FixedPoint, find_fixed_point
-from rimless.gait.mfpt import MFPTResult, mfpt_from_walks, mfpt_markov
+from rimless.gait.mfpt import MFPTResult, first_passage_values, mfpt_from_walks, mfpt_markov
 from rimless.gait.returnmap import analysis_config
-from rimless.model import build_model
 from rimless.outputs import atomic_path, atomic_write_text, write_csv, write_json
 from rimless.params import Config, ParameterError, make_config
 from rimless.sim import simulate
@@ -125,30 +124,17 @@ def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int 
     failed = np.array([r["status"] != "ok" for r in rows])
     res = mfpt_from_walks(steps, failed, sigma, wall_s=time.perf_counter() - start)
     res.detail["max_steps"] = max_steps
-    res.detail.update(first_passage_values(base, rows, int(failed.sum())))
+    # the first-passage values: every walk whole (the failing ones up to their failure)
+    duration = np.array([float(r["duration_s"] or 0.0) for r in rows])
+    work = float(np.sum(np.nan_to_num(
+        np.array([r["mean_power_w"] for r in rows], float)) * duration))
+    distance = float(np.sum(np.nan_to_num(
+        np.array([r["speed_mps"] for r in rows], float)) * duration))
+    k = int(failed.sum())
+    res.detail.update({"work_J": work, "distance_m": distance,
+                       **first_passage_values(base, work, distance, 1.0 / k if k else None)})
     res.detail["reasons"] = sorted({str(r["reason"]) for r in rows if r["status"] != "ok"})
     return res
-
-
-def first_passage_values(config: Config, rows: list[dict[str, Any]], failures: int
-                         ) -> dict[str, float | None]:
-    """The first-passage values of censored walks (rows of the sweep engine, every walk whole:
-    the ones that failed up to their failure, the others up to the step limit): the actuator
-    work [J] and the distance [m] per failure (exposure over failures, as the MFPT's steps), and
-    the specific resistance of all the walks together, W / (M g D).  A failing walk's work
-    counts in full, so failures cannot flatter this SR as they flatter a mean over survivors.
-    """
-    def column(name: str) -> np.ndarray:
-        return np.array([float(r[name]) if r[name] is not None else math.nan for r in rows])
-
-    duration = np.nan_to_num(column("duration_s"))
-    work = float(np.sum(np.nan_to_num(column("mean_power_w")) * duration))
-    distance = float(np.sum(np.nan_to_num(column("speed_mps")) * duration))
-    model = build_model(config.model, config.robot, config.ground)
-    sr = work / (model.total_mass * model.g * distance) if distance > 0 else None
-    return {"work_J": work, "distance_m": distance, "specific_resistance_whole_walks": sr,
-            "work_to_failure_J": work / failures if failures else None,
-            "distance_to_failure_m": distance / failures if failures else None}
 
 
 def mfpt(config: Config, sigma: float, *, method: str = "markov", fp: FixedPoint | None = None,

@@ -42,10 +42,12 @@ from scipy.stats import chi2
 
 from rimless.gait.fixedpoint import FixedPoint
 from rimless.gait.returnmap import analysis_config
+from rimless.model import build_model
 from rimless.native.walk import program
 from rimless.params import Config, ParameterError
 
-__all__ = ["MFPTResult", "MarkovChain", "markov_chain", "mfpt_from_walks", "mfpt_markov"]
+__all__ = ["MFPTResult", "MarkovChain", "first_passage_values", "markov_chain",
+           "mfpt_from_walks", "mfpt_markov"]
 
 #: A step longer than this [s], or than this many periods of the gait when that is longer (a
 #: slow robot, or one in other time units), counts as a failure (the robot has all but stopped).
@@ -72,6 +74,12 @@ class MarkovChain:
     samples: int
     wall_s: float
     capped: bool  # the mesh reached max_states
+    # per vertex: the expected actuator work [J] and hub advance [m] of one step from it
+    # (a failing step's up to its failure); per step in the quasi-stationary distribution
+    work: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    advance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    work_per_step: float = math.nan
+    advance_per_step: float = math.nan
 
     @property
     def n_states(self) -> int:
@@ -125,21 +133,23 @@ def _cloud(config: Config, fp: FixedPoint, sigma: float, steps: int, seed: int) 
 
 
 def _destinations(cfg: Config, memory: np.ndarray, starts: np.ndarray, samples: int,
-                  seed: int, first: int) -> np.ndarray:
+                  seed: int, first: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``samples`` one-step walks from each start (mesh indices from ``first``): the post-impact
-    plant states, NaN rows for a step that failed (any non-ok status)."""
+    plant states, NaN rows for a step that failed (any non-ok status); each walk's actuator work
+    [J] and hub advance [m]."""
     prog = program(cfg)
     n_w = prog.layout.n_w
     sig = np.array([cfg.sim.disturbance_std_contact, cfg.sim.disturbance_std_hip])[:n_w]
     n_rows = int(2 * (math.ceil(STEP_TIME_LIMIT / cfg.sim.disturbance_dt) + 2))
     out = np.full((len(starts), samples, starts.shape[1]), np.nan)
+    work, advance = np.zeros((len(starts), samples)), np.zeros((len(starts), samples))
     for k, x0 in enumerate(starts):
         # the rows of sample j are the j-th block of the start's stream (as drawn one by one)
         rng = np.random.default_rng([seed, first + k])
         dist = rng.standard_normal((samples, n_rows, 2))[:, :, :n_w] * sig
-        out[k], _ = prog.last_impacts(cfg, np.repeat(x0[None, :], samples, axis=0), dist,
-                                      memory=memory)
-    return out
+        out[k], _, work[k], advance[k] = prog.last_impacts(
+            cfg, np.repeat(x0[None, :], samples, axis=0), dist, memory=memory)
+    return out, work, advance
 
 
 def _perron(Q: sp.csr_matrix, fail: np.ndarray, iters: int = 20000, tol: float = 1e-13
@@ -218,6 +228,8 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     rows: list[int] = []
     cols_t: list[int] = []
     fail_count: list[float] = [0.0]
+    work: list[float] = [0.0]
+    advance: list[float] = [0.0]
     fits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     done = 0
 
@@ -236,6 +248,8 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             states.append(y.copy())
             keys.append(key)
             fail_count.append(0.0)
+            work.append(0.0)
+            advance.append(0.0)
             j = len(states) - 1
         return j
     try:
@@ -243,17 +257,19 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             batch = np.array(states[done:done + 64 * workers])
             first = done
             if pool is None:
-                dest = _destinations(cfg, memory, batch, samples, seed, first)
+                dest, w_k, a_k = _destinations(cfg, memory, batch, samples, seed, first)
             else:
                 parts = np.array_split(np.arange(len(batch)), workers)
                 futs = [pool.submit(_destinations, cfg, memory, batch[c], samples, seed,
                                     first + int(c[0])) for c in parts if len(c)]
-                dest = np.concatenate([f.result() for f in futs])
+                res = [f.result() for f in futs]
+                dest, w_k, a_k = (np.concatenate([r[m] for r in res]) for m in range(3))
             done += len(batch)
             for k in range(len(batch)):
                 i = first + k
                 ok = np.isfinite(dest[k][:, 0])
                 fail_count[i] = float(np.sum(~ok))
+                work[i], advance[i] = float(np.mean(w_k[k])), float(np.mean(a_k[k]))
                 for y in dest[k][ok]:
                     j = add(y, y[cols] / std)
                     if kernel == "empirical":
@@ -302,7 +318,9 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             if i not in fits:
                 fail[i] = 1.0
     Q = sp.coo_matrix((vals, (rows, cols_t)), shape=(n, n)).tocsr()
-    one_minus, _ = _perron(Q, fail)
+    one_minus, pi = _perron(Q, fail)
+    r_work, r_adv = np.array(work), np.array(advance)
+    weight = pi / pi.sum() if pi.sum() > 0 else np.full(n, 1.0 / n)
     mfpt = 1.0 / one_minus if one_minus > 0 else math.inf
     m_fp = math.inf
     if fail.sum() > 0 and Q.nnz <= _MAX_DIRECT_NNZ:  # a direct solve; SuperLU fails on more
@@ -313,7 +331,24 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     return MarkovChain(radius=radius, coords=tuple(coords), scale=np.asarray(std), Q=Q,
                        fail=fail, mfpt_steps=mfpt, mfpt_from_fixed_point=m_fp,
                        lam=1.0 - one_minus, samples=samples, wall_s=time.perf_counter() - start,
-                       capped=n >= max_states)
+                       capped=n >= max_states, work=r_work, advance=r_adv,
+                       work_per_step=float(weight @ r_work),
+                       advance_per_step=float(weight @ r_adv))
+
+
+def first_passage_values(config: Config, work: float, distance: float,
+                         per_failure: float | None) -> dict[str, float | None]:
+    """The first-passage values (Byl and Tedrake's MFPT generalised to what a walk accumulates
+    before it fails): ``work`` [J] and ``distance`` [m] accumulated over some exposure (Monte
+    Carlo: all the walks; the chain: one step in its quasi-stationary distribution), and
+    ``per_failure`` the factor that makes them per failure (1 / failures; the MFPT in steps;
+    None where it is not resolved).  Their ratio over M g is the specific resistance of whole
+    walks to failure: a failing walk's work counts in full, so failures cannot flatter it."""
+    model = build_model(config.model, config.robot, config.ground)
+    return {"work_to_failure_J": work * per_failure if per_failure is not None else None,
+            "distance_to_failure_m": distance * per_failure if per_failure is not None else None,
+            "specific_resistance_whole_walks":
+                work / (model.total_mass * model.g * distance) if distance > 0 else None}
 
 
 def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
@@ -346,7 +381,10 @@ def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
            if len(vals) > 1 and math.isfinite(vals[-1]) and vals[-1] > 0 else math.nan)
     detail = {"mesh_size": chains[-1].n_states, "kernel": kernel,
               "coordinates": [fp.state_names[i] for i in chains[-1].coords],
-              "relative_change_last_refinement": num(rel)}
+              "relative_change_last_refinement": num(rel),
+              **first_passage_values(
+                  config, chains[-1].work_per_step, chains[-1].advance_per_step,
+                  vals[-1] if math.isfinite(vals[-1]) and vals[-1] <= MFPT_RESOLVED else None)}
     return MFPTResult(mfpt_steps=est, interval=interval, method="markov", sigma=sigma, mesh=mesh,
                       wall_s=time.perf_counter() - start, detail=detail)
 

@@ -250,11 +250,14 @@ class NativeProgram:
         return self._trajectory(plan, rc, bufs, config.to_dict())
 
     def last_impacts(self, config: Config, starts: np.ndarray, disturbances: np.ndarray, *,
-                     memory: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     memory: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Walks of ``config`` from every row of ``starts``, walk k under the disturbance rows
         ``disturbances[k]`` and from the controller memory ``memory``: the post-impact state of
-        each walk's last impact (a NaN row for a walk that did not end "ok" or had no impact)
-        and each walk's status code (:meth:`rimless.status.Status.from_code`).
+        each walk's last impact (a NaN row for a walk that did not end "ok" or had no impact),
+        each walk's status code (:meth:`rimless.status.Status.from_code`), and each walk's
+        actuator work (the integral of the absolute power [J]) and the hub's advance along x
+        [m], up to its end however it ended.
 
         The numbers of :meth:`run` with ``x0=starts[k]``, ``memory=memory`` and
         ``disturbance=disturbances[k]``, without a Trajectory per walk: one plan and one set
@@ -268,8 +271,9 @@ class NativeProgram:
                              f"for {len(starts)}")
         out = np.full(starts.shape, np.nan)
         codes = np.zeros(len(starts), np.int64)
+        work, advance = np.zeros(len(starts)), np.zeros(len(starts))
         if not len(starts):
-            return out, codes
+            return out, codes, work, advance
         plan = self._plan(config, memory=memory, x0=starts[0])
         bufs = None
         for k in range(len(starts)):
@@ -278,10 +282,12 @@ class NativeProgram:
             plan.cfg_i[2] = plan.n_dist = len(dist)
             rc, bufs = self._walk(plan, dist, config.sim.seed, bufs)
             codes[k] = rc
-            n_imp = int(bufs.counts[1])
+            n_rows, n_imp = int(bufs.counts[0]), int(bufs.counts[1])
+            work[k] = bufs.rows["e"][n_rows - 1] - bufs.rows["e"][0]
+            advance[k] = bufs.rows["hub"][n_rows - 1, 0] - bufs.rows["hub"][0, 0]
             if Status.from_code(rc) == Status.OK and n_imp:
                 out[k] = bufs.imp[n_imp - 1, 1 + n_x:1 + 2 * n_x]
-        return out, codes
+        return out, codes, work, advance
 
     def run_batch(self, config: Config, seeds: Any, *, trajectories: bool = False,
                   _key: tuple | None = None) -> NativeBatch:

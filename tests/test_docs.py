@@ -52,7 +52,7 @@ def test_the_site_builds_strict_with_every_tutorial_executed(site):
 
 
 class _Quiet(http.server.SimpleHTTPRequestHandler):
-    def log_message(self, *args):  # noqa: D102 - keep the test's output clean
+    def log_message(self, *args):  # keep the test's output clean
         pass
 
 

@@ -42,6 +42,7 @@ from scipy.stats import chi2
 
 from rimless.gait.fixedpoint import FixedPoint
 from rimless.gait.returnmap import analysis_config
+from rimless.metrics import specific_resistance
 from rimless.model import build_model
 from rimless.native.walk import program
 from rimless.params import Config, ParameterError
@@ -345,10 +346,11 @@ def first_passage_values(config: Config, work: float, distance: float,
     None where it is not resolved).  Their ratio over M g is the specific resistance of whole
     walks to failure: a failing walk's work counts in full, so failures cannot flatter it."""
     model = build_model(config.model, config.robot, config.ground)
+    # eq 33 on totals: the work over M g times the distance (same exposure for both)
+    sr = specific_resistance(work, model.total_mass, model.g, distance)
     return {"work_to_failure_J": work * per_failure if per_failure is not None else None,
             "distance_to_failure_m": distance * per_failure if per_failure is not None else None,
-            "specific_resistance_whole_walks":
-                work / (model.total_mass * model.g * distance) if distance > 0 else None}
+            "specific_resistance_whole_walks": sr if math.isfinite(sr) else None}
 
 
 def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
@@ -382,9 +384,8 @@ def mfpt_markov(config: Config, fp: FixedPoint, sigma: float, *,
     detail = {"mesh_size": chains[-1].n_states, "kernel": kernel,
               "coordinates": [fp.state_names[i] for i in chains[-1].coords],
               "relative_change_last_refinement": num(rel),
-              **first_passage_values(
-                  config, chains[-1].work_per_step, chains[-1].advance_per_step,
-                  vals[-1] if math.isfinite(vals[-1]) and vals[-1] <= MFPT_RESOLVED else None)}
+              **first_passage_values(config, chains[-1].work_per_step,
+                                     chains[-1].advance_per_step, num(est))}
     return MFPTResult(mfpt_steps=est, interval=interval, method="markov", sigma=sigma, mesh=mesh,
                       wall_s=time.perf_counter() - start, detail=detail)
 

@@ -217,6 +217,12 @@ class NativeProgram:
                                  sim.disturbance_std_contact, sim.disturbance_std_hip)
         return np.ascontiguousarray(d[:, :self.layout.n_w])
 
+    def _check_key(self, config: Config, key: tuple | None = None) -> None:
+        """Refuse a config that needs other generated code than this program's."""
+        if (key or _program_key(config)) != self.key:
+            raise ValueError("config: differs from the program's in settings that change the "
+                             "generated code; build its own program")
+
     def run(self, config: Config, *, disturbance: np.ndarray | None = None,
             memory: np.ndarray | None = None, converge: tuple[np.ndarray, float] | None = None,
             x0: np.ndarray | None = None, _key: tuple | None = None) -> Trajectory:
@@ -235,9 +241,7 @@ class NativeProgram:
         the first touchdown whose post-impact state is within ``tol`` of ``x_target`` in every
         component.
         """
-        if (_key or _program_key(config)) != self.key:
-            raise ValueError("config: differs from the program's in settings that change the "
-                             "generated code; build its own program")
+        self._check_key(config, _key)
         plan = self._plan(config, memory=memory, converge=converge, x0=x0)
         if disturbance is not None:
             dist = np.ascontiguousarray(np.asarray(disturbance, float)[:, :self.layout.n_w])
@@ -262,6 +266,7 @@ class NativeProgram:
         The numbers of :meth:`run` with ``x0=starts[k]``, ``memory=memory`` and
         ``disturbance=disturbances[k]``, without a Trajectory per walk: one plan and one set
         of buffers serve every walk (the Markov chain's one-step transitions)."""
+        self._check_key(config)
         starts = np.asarray(starts, float)
         n_x, n_w = self.layout.n_x, self.layout.n_w
         if starts.ndim != 2 or starts.shape[1] != n_x:
@@ -302,9 +307,7 @@ class NativeProgram:
         None), and with ``trajectories`` its :class:`~rimless.sim.Trajectory` (equal to
         :meth:`run` of the config with that seed).
         """
-        if (_key or _program_key(config)) != self.key:
-            raise ValueError("config: differs from the program's in settings that change the "
-                             "generated code; build its own program")
+        self._check_key(config, _key)
         seeds = [int(s) for s in seeds]
         plan = self._plan(config)
         params = config.to_dict() if trajectories else None

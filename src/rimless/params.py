@@ -375,7 +375,25 @@ class MujocoParams(_Validated):
     roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2, role=RUNTIME)
     roughness_correlation: float = _f(0.20, "terrain correlation length lc [m]: covariance "
                                       "rms^2 exp(-r^2/lc^2)", 0.001, 10.0, role=RUNTIME)
-    sensing_delay: float = _f(0.0, "delay of the state measurement [s]", 0.0, 0.1, role=RUNTIME)
+    sensing_delay: float = _f(0.0, "the link's measurement-to-actuation delay: the controller "
+                              "sees each measurement this much later [s] (between physics steps: "
+                              "interpolated, see rimless.sim3d.link)",
+                              0.0, 0.1, role=RUNTIME)
+    link_period: float = _f(0.0, "period at which the link delivers a measurement to the "
+                            "controller [s] (whole physics steps; 0: every physics step); the "
+                            "controller keeps its own sample period and between deliveries "
+                            "sees the last one", 0.0, 0.1, role=RUNTIME)
+    estimate: Literal["estimator", "finite_difference"] = field(
+        default="estimator", metadata={
+            "doc": "the state the link delivers: 'estimator' (angles, gyro and hip encoder "
+                   "rates) or 'finite_difference' (the angles, and rates as their backward "
+                   "differences over the link period, as a loop that exchanges poses only "
+                   "would have)", "role": RUNTIME})
+    hold: Literal["controller", "zero_order"] = field(
+        default="controller", metadata={
+            "doc": "what the plant applies between samples: 'controller' (the sample's u + du "
+                   "(t - t_k), the controller's own ramp) or 'zero_order' (u held constant)",
+            "role": RUNTIME})
     terrain_length: float = _f(22.0, "heightfield length along x [m] (20 s at 0.76 m/s plus "
                                "margin)", 1.0, 200.0, role=RUNTIME)
     terrain_width: float = _f(24.0, "heightfield width along y [m] (room for heading drift)",

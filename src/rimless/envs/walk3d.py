@@ -3,8 +3,8 @@
 One environment step is one control period (``control_period``, default 5 ms: the Walk2D
 step) of the loop of :func:`rimless.sim3d.run_walk3d`, unchanged: at every physics step
 (``mujoco.timestep``, 1 ms) ``mj_step1``, the state estimate
-(:class:`~rimless.sim3d.estimator.StateEstimator`, optionally delayed by
-``mujoco.sensing_delay``), the touchdown bookkeeping and the fall rules
+(:class:`~rimless.sim3d.estimator.StateEstimator`, through the link of
+:mod:`rimless.sim3d.link`), the touchdown bookkeeping and the fall rules
 (:data:`rimless.sim3d.loop.RULES_3D`), then the torque tau = u + du (t + h/2 - t_k) clipped to
 +-``mujoco.torque_limit``, ``mj_step2``, and the actuator work |tau * hip velocity| h.  Driven
 by OZC with the same period (:mod:`rimless.envs.policies`) it walks as ``rimless walk3d``.
@@ -158,7 +158,7 @@ class Walk3DEnv(gym.Env):
         loop = self._loop
         loop.measure()
         self.steps = loop.switches
-        if loop.e.switched > 0:
+        if loop.impact_seen:
             self._t_impact = loop.t
         self._x_seen = loop.x_seen
         self._hub_x = loop.hub[0]

@@ -3,13 +3,15 @@
 Each physics step of ``mujoco.timestep``:
 
 1. ``mj_step1`` (positions, contacts), then measure the state
-   (:class:`~rimless.sim3d.estimator.StateEstimator`), optionally delayed by
-   ``mujoco.sensing_delay`` (whole physics steps);
+   (:class:`~rimless.sim3d.estimator.StateEstimator`) and pass it through the link
+   (:class:`~rimless.sim3d.link.Link`: ``mujoco.link_period``, ``mujoco.sensing_delay``,
+   ``mujoco.estimate``; by default the controller sees every step's estimate at once);
 2. at the controller's samples (every ``controller.period``) ask it for a
-   :class:`~rimless.control.ControlAction`, passing ``impact=True`` at the first sample after a
-   stance change;
+   :class:`~rimless.control.ControlAction` on the state the link delivered, passing
+   ``impact=True`` at the first sample after the link delivered a stance change;
 3. apply tau(t) = u + du (t - t_k) at the middle of the step (the ramp of paper notes 10, a
-   zero-order hold when du = 0), clipped to +-``mujoco.torque_limit``;
+   zero-order hold when du = 0 or ``mujoco.hold = "zero_order"``), clipped to
+   +-``mujoco.torque_limit``;
 4. ``mj_step2`` (integrate), and add |tau * hip joint velocity| dt (mean of the velocities at
    both ends of the step) to the actuator work (eq 33's power, with the joint's own velocity
    instead of dtheta2 - dtheta1: the same quantity, measured by the encoder).
@@ -31,7 +33,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -46,6 +47,7 @@ from rimless.sim.loop import ControlSampler
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.sim3d.builder import Robot3D, build_robot
 from rimless.sim3d.estimator import StateEstimator
+from rimless.sim3d.link import Link
 from rimless.status import (
     COMPLETED,
     NOT_FINITE,
@@ -104,17 +106,19 @@ class MujocoLoop:
 
     * :meth:`start`: the robot at x0 (spoke 0 standing at the origin), a fresh estimator;
     * :meth:`measure`: at physics step ``i`` (time ``t = i h``), ``mj_step1`` (after the first),
-      the state estimate (delayed by ``mujoco.sensing_delay``: :attr:`x_seen`), the touchdowns
-      (counted at the switch of the stance spoke, :attr:`switches`), then the terminal rules in
+      the state estimate, what the link delivers of it (:attr:`x_seen`, and
+      :attr:`impact_seen` when a touchdown arrived), the touchdowns (counted at the switch of
+      the stance spoke, :attr:`switches`), then the terminal rules in
       order: rolled back (a switch backwards), the 3D rules (:data:`RULES_3D`), ``sim.steps``
       touchdowns, the end of the time;
-    * :meth:`hold`: the input from now on, u + du (t - t_k);
+    * :meth:`hold`: the input from now on, u + du (t - t_k) (du dropped by
+      ``mujoco.hold = "zero_order"``);
     * :meth:`torque` and :meth:`step`: the torque over the physics step (the input at its
       middle, clipped to +-``torque_limit``), ``mj_step2`` and the actuator work |tau * hip
       velocity| h (mean of the velocities at both ends of the step).
 
     Attributes read by the callers: ``i``, ``t``, ``e`` (the estimate), ``hub`` (x, y, z),
-    ``x_seen``, ``switches``, ``stop``, ``work``, ``u``, ``du``, ``t_k``."""
+    ``x_seen``, ``impact_seen``, ``switches``, ``stop``, ``work``, ``u``, ``du``, ``t_k``."""
 
     def __init__(self, config: Config, robot: Robot3D, data: mujoco.MjData, *,
                  torque_limit: float | None = None) -> None:
@@ -126,7 +130,7 @@ class MujocoLoop:
         self.t_stop = sim.duration if sim.duration is not None else sim.max_duration
         self.has_duration = sim.duration is not None
         self.n_phys = int(round(self.t_stop / self.h))
-        self.delay = int(round(mj.sensing_delay / self.h))
+        self.ramp = mj.hold == "controller"
         self.steps_target = sim.steps if sim.duration is None else None
         self._mj = mj
         self._terrain = None if robot.terrain.is_flat else robot.terrain
@@ -137,7 +141,7 @@ class MujocoLoop:
         """The robot at ``x0`` at t = 0, before the first :meth:`measure`."""
         initial_state(self.robot, self.data, x0)
         self.est = StateEstimator(self.robot, stance=0)
-        self._buf: deque = deque(maxlen=self.delay + 1)
+        self.link = Link(self._mj, self.h, self.est.alpha)
         self.i = 0
         self.t = 0.0
         self.work = 0.0
@@ -168,13 +172,15 @@ class MujocoLoop:
             stop = Stop.of(COMPLETED)
         if stop is None and i >= self.n_phys:
             stop = time_stop(t, self.t_stop, self.has_duration) or Stop.of(COMPLETED)
-        self._buf.append(e.x)
-        self.x_seen = self._buf[0]
+        link = self.link
+        link.push(i, e.x, e.stance, e.switched)
+        self.x_seen = link.x
+        self.impact_seen = link.take_impact()
         self.stop = stop
 
     def hold(self, u: float, du: float) -> None:
         """The input of a control sample now: u from here on, ramping by du."""
-        self.u, self.du, self.t_k = u, du, self.t
+        self.u, self.du, self.t_k = u, du if self.ramp else 0.0, self.t
 
     def torque(self) -> float:
         """The torque over the coming physics step (the input at its middle, clipped)."""
@@ -263,12 +269,12 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             x_minus = (e.theta_prev, *x[1:])
             open_impact = {"t": t, "index": row, "x_minus": x_minus,
                            "foot": (hub_x - l1 * math.sin(x[0]), hub_z - l1 * math.cos(x[0]))}
-            if e.switched > 0:
-                sampler.note_impact()
         elif open_impact is not None and (e.n_contact <= 1
                                           or t - open_impact["t"] >= PLUS_WINDOW_S):
             impacts.append(_close(open_impact, x))
             open_impact = None
+        if loop.impact_seen:
+            sampler.note_impact()
         if stop is None and sampler.due(t):
             stop = sampler.sample(t, np.array(loop.x_seen))
             loop.hold(float(sampler.u[0]), float(sampler.du[0]))

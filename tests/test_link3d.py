@@ -119,3 +119,77 @@ def test_zero_order_hold_drops_the_ramp():
         loop.measure()
         loop.hold(1.0, 2.0)
         assert loop.torque() == pytest.approx(want)
+
+
+# ------------------------------------------------------------------------------ identification
+def _fit_rows(sr_of_delay, status_of_delay=lambda d: "ok"):
+    from rimless.experiments.link3d import FIT_DELAYS
+
+    return {"link_fit": {d: [{"status": status_of_delay(d), "specific_resistance":
+                              sr_of_delay(d), "speed_mps": 0.8 + 10 * d}] for d in FIT_DELAYS}}
+
+
+def test_the_delay_is_where_the_sr_crosses_the_papers_by_linear_interpolation():
+    from rimless.experiments.link3d import fit_delay
+
+    # SR = 0.2 + 80 d: 0.383 at d = 2.2875 ms, between the grid's 2.2 and 2.3 ms
+    fit = fit_delay(_fit_rows(lambda d: 0.2 + 80.0 * d))
+    assert fit.target_sr == 0.383
+    assert fit.bracket == (0.0022, 0.0023)
+    assert fit.delay == pytest.approx(0.00229, abs=1e-12)  # to the 0.01 ms resolution
+    # a walk that fell is no bracket end, and a curve that never reaches it gives no delay
+    fit = fit_delay(_fit_rows(lambda d: 0.2 + 80.0 * d,
+                              lambda d: "fell" if 0.0022 <= d <= 0.0023 else "ok"))
+    assert fit.bracket == (0.0021, 0.0024)
+    assert fit_delay(_fit_rows(lambda d: 0.2 + d)).delay is None
+
+
+def test_the_preset_carries_the_identified_delay():
+    from rimless.params import PAPER_3D_LINK_DELAY
+
+    cfg = make_config("paper-3d-link")
+    assert cfg.mujoco.sensing_delay == PAPER_3D_LINK_DELAY
+    assert cfg.replace(**{"mujoco.sensing_delay": 0.0}) == make_config("paper-3d")
+
+
+def _prediction_rows(setup, sr):
+    from rimless.experiments.link3d import prediction_sweep
+
+    sweep = prediction_sweep(setup, 0.002)
+    return {"table": {k: [{"id": r.id, "status": "ok", "reason": "",
+                           "specific_resistance": sr(*k), "speed_mps": 0.75,
+                           "specific_resistance_late": None, "yaw_max_rad": 0.0,
+                           "realtime_factor": 10.0} for r in runs]
+                      for k, runs in sweep.groups["table"].items()}}
+
+
+def test_verdicts_and_the_papers_claims_on_known_predictions():
+    from rimless.experiments.link3d import analyse_link, fit_delay, render_link
+    from rimless.experiments.paper3d import RANDOM_SEED0, Setup3D, World3D
+
+    world = World3D(timestep=0.001, rim_spacing=0.3, roughness_rms=0.005,
+                    roughness_correlation=0.2, foot_roll=0.0079, ozc_gains=(30000.0, 150.0),
+                    preset_horizon_alpha=0.9)
+    setup = Setup3D(seeds=3, duration=20.0, nmpc=True, world=world)
+    fit = fit_delay(_fit_rows(lambda d: 0.2 + 80.0 * d))
+
+    def paperlike(c, t):  # OZC 0.38 flat and 0.45 rough, NMPC 0.27 everywhere
+        rough = t != "flat"
+        jitter = 0.001 * (int(t.split(":")[1]) - RANDOM_SEED0) if t.startswith("seed:") else 0
+        return (0.45 if rough else 0.38) + jitter if c == "ozc" else 0.27 + jitter
+
+    a = analyse_link(fit, _prediction_rows(setup, paperlike), setup)
+    by = {(v.controller, v.terrain, v.quantity): v for v in a.verdicts}
+    assert by[("ozc", "flat", "SR")].fitted and not by[("ozc", "flat", "speed")].fitted
+    assert by[("ozc", "1", "SR")].lands and by[("nmpc", "flat", "SR")].lands
+    assert not by[("ozc", "flat", "speed")].lands  # 0.75 against 0.562: +33%
+    assert by[("nmpc", "1", "speed")].lands  # against 0.693: +8.2%
+    assert [c.holds for c in a.claims] == [True, True]
+    text = render_link(a, speed_2d=0.756)
+    assert "fitted delay 2.29 ms" in text and "**holds**" in text
+
+    def flat_everywhere(c, t):  # OZC does not rise on rough ground: the second claim fails
+        return 0.38 if c == "ozc" else 0.27
+
+    a = analyse_link(fit, _prediction_rows(setup, flat_everywhere), setup)
+    assert a.claims[1].holds is False

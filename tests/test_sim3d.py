@@ -224,7 +224,8 @@ def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
              "fig15_16_18_19_torso.png", "sr_vs_roughness.png", "sr_vs_roughness.csv",
              "sr_vs_control_period.png", "sr_vs_sensing_delay.png", "terrain_1.png",
              "fig17_ozc_comparison.png", "fig17_ozc_comparison.csv",
-             "fig13_flat_stills.png", "fig14_terrain1_stills.png", "runs/runs.parquet"]
+             "fig13_flat_stills.png", "fig14_terrain1_stills.png", "runs/runs.parquet",
+             "link_fit.png", "link_fit.csv", "link_prediction.csv"]
     if has_nmpc:
         names += ["fig21_24_input_weight.png", "fig20_nmpc_comparison.png"]
     for name in names:
@@ -232,6 +233,7 @@ def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
     assert "| OZC | flat | 0.383 |" in (tmp_path / "table8.md").read_text()
     report = (tmp_path / "report3d.md").read_text()
     assert "Table VIII" in report and "fig17_ozc_comparison.png" in report
+    assert "the link identified from one row" in report
     assert not list(tmp_path.glob(".*tmp*"))
     # the walks of the torso figures and the stills are sweep runs with their trajectories kept
     assert len(list((tmp_path / "walks" / "traj").glob("*.npz"))) == (4 if has_nmpc else 2)
@@ -239,10 +241,16 @@ def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
     from rimless.experiments.engine import read_runs
 
     n = len(read_runs(tmp_path / "runs"))
-    assert n == res.n_runs
+    assert n == res.analysis.n_runs
+    n_link = len(read_runs(tmp_path / "link_fit"))
+    if res.link.fit.delay is not None:
+        n_link += len(read_runs(tmp_path / "link_predict"))
+    assert res.n_runs == n + n_link
     again = reproduce_3d(out=tmp_path, seeds=2, duration=1.0, progress=False)
     assert len(read_runs(tmp_path / "runs")) == n
-    for sub in ("runs", "walks", "model2d"):
+    subs = ("runs", "walks", "model2d", "link_fit") + (
+        ("link_predict",) if res.link.fit.delay is not None else ())
+    for sub in subs:
         sweep = json.loads((tmp_path / sub / "sweep.json").read_text())
         assert sweep["n_done"] == 0 and sweep["n_skipped"] == sweep["n_runs"], sub
     assert [{k: v for k, v in t.items() if k != "realtime_factor"} for t in again.tables] == \

@@ -27,6 +27,9 @@ Presets (Hanazawa et al. 2024):
 * ``paper-3d``: Table V robot (with I2), Table VI gains (output-zeroing sampled at 1 ms, which the
   paper does not state), Table VII NMPC settings as printed, theta2d = 0.65 rad,
   x0 = [0, 0.65, 8.0, 0].
+* ``paper-3d-link``: ``paper-3d`` seen through the simulator-controller link that
+  ``rimless reproduce 3d`` identifies from the paper's output-zeroing SR on flat ground (a
+  measurement-to-actuation delay of :data:`PAPER_3D_LINK_DELAY`).
 """
 
 from __future__ import annotations
@@ -778,7 +781,18 @@ def _paper_3d() -> Config:
     )
 
 
-PRESETS = {"paper-2d": _paper_2d, "paper-3d": _paper_3d}
+#: The link delay [s] that ``rimless reproduce 3d`` identifies from the paper's output-zeroing SR
+#: on flat ground (Table VIII, 0.383); its report checks that the fit still gives it.
+PAPER_3D_LINK_DELAY = 0.00234
+
+
+def _paper_3d_link() -> Config:
+    # paper-3d seen through the identified MATLAB-Unity link: the measurement reaches the
+    # controller PAPER_3D_LINK_DELAY later (rimless.sim3d.link)
+    return apply_overrides(_paper_3d(), {"mujoco.sensing_delay": PAPER_3D_LINK_DELAY})
+
+
+PRESETS = {"paper-2d": _paper_2d, "paper-3d": _paper_3d, "paper-3d-link": _paper_3d_link}
 
 
 def preset(name: str) -> Config:

@@ -80,7 +80,7 @@ def _pct(x: float) -> str:
 
 
 def render_report(a: Analysis3D, *, figures: Sequence[str], wall_s: float,
-                  notes: Sequence[str] = ()) -> str:
+                  notes: Sequence[str] = (), n_runs: int | None = None) -> str:
     """``report3d.md``: the tables and what the numbers say, from the analysis ``a``.
 
     ``figures``: the files written (the file list); ``notes``: lines added under "Files" (e.g.
@@ -98,7 +98,8 @@ def render_report(a: Analysis3D, *, figures: Sequence[str], wall_s: float,
         f"fields, RMS {w.roughness_rms * 1e3:g} mm, correlation length "
         f"{w.roughness_correlation:g} m; terrains 1-3 are seeds 1-3, the intervals are 95% "
         f"t-intervals over {s.seeds} further seeds (walks that did not fall). Speeds are along "
-        f"x, the walking direction at the start. {a.n_runs} runs in {wall_s:.0f} s.", "",
+        f"x, the walking direction at the start. "
+        f"{a.n_runs if n_runs is None else n_runs} runs in {wall_s:.0f} s.", "",
         table_md(t, ("ozc",), "Table VIII: output-zeroing control"),
         table_md(t, ("nmpc", "nmpc-preset"), "Table IX: NMPC") if s.nmpc else "",
         table10_md(t), "",

@@ -6,8 +6,12 @@ The pipeline, one stage after the other:
    sweep engine (serial or Dask, crash-safe Parquet parts, resume by run id: a rerun into the
    same directory simulates nothing it has): ``runs/`` (tables, input weight, roughness,
    control period, sensing delay), ``walks/`` (the walks of the torso figures and the stills,
-   trajectories and poses kept), ``model2d/`` (the same controllers in the 2D model).
-2. **Analysis** (:func:`rimless.experiments.paper3d.analyse_3d`): Tables VIII-X and the studies.
+   trajectories and poses kept), ``model2d/`` (the same controllers in the 2D model),
+   ``link_fit/`` (the link's identification) and, with the fitted link, ``link_predict/``
+   (:mod:`rimless.experiments.link3d`).
+2. **Analysis** (:func:`rimless.experiments.paper3d.analyse_3d`,
+   :func:`rimless.experiments.link3d.analyse_link`): Tables VIII-X, the studies, the
+   identification and the prediction's verdicts.
 3. **Outputs**, written to ``out`` (atomically):
 
    * ``table8.md``, ``table9.md``, ``table10.md`` and ``tables.csv``: SR and speed of
@@ -23,6 +27,9 @@ The pipeline, one stage after the other:
      (and falls) against the terrain's RMS height, the control period and a measurement
      delay, both controllers;
    * ``terrain_1.png`` ... ``terrain_3.png``: the terrains (terrain 1 with OZC's hub path);
+   * ``link_fit.png`` (and ``.csv``), ``link_prediction.csv``: the simulator-controller link
+     identified from one row of the paper and the other rows predicted with it
+     (:mod:`rimless.experiments.link3d`), also a section of the report;
    * every figure's data as CSV beside it, and ``report3d.md``
      (:mod:`rimless.experiments.report3d`): what reproduces and what explains the rest.
 """
@@ -39,9 +46,19 @@ import numpy as np
 
 from rimless.control import available_controllers
 from rimless.experiments.engine import dask_client
+from rimless.experiments.link3d import (
+    LinkAnalysis,
+    analyse_link,
+    fit_delay,
+    fit_sweep,
+    link_csv_rows,
+    prediction_sweep,
+    render_link,
+)
 from rimless.experiments.paper3d import (
     FIXED,
     LABELS,
+    PAPER_3D,
     Analysis3D,
     Setup3D,
     World3D,
@@ -72,6 +89,7 @@ class Reproduce3D:
     tables: list[dict[str, Any]] = field(default_factory=list)
     realtime: dict[str, float] = field(default_factory=dict)
     analysis: Analysis3D | None = field(default=None, repr=False)
+    link: LinkAnalysis | None = field(default=None, repr=False)
 
 
 def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
@@ -104,16 +122,41 @@ def reproduce_3d(*, out: str | Path, seeds: int = 10, workers: int = 1,
     ctx: Any = (dask_client(workers, scheduler) if workers > 1 or scheduler is not None
                 else contextlib.nullcontext(None))
     with ctx as client:
-        rows = run_study(study_3d(setup), out, client=client, progress=progress)
+        rows = run_study([*study_3d(setup), fit_sweep(setup)], out, client=client,
+                         progress=progress)
+        fit = fit_delay(rows.rows)
+        predicted = None if fit.delay is None else run_study(
+            [prediction_sweep(setup, fit.delay)], out, client=client, progress=progress)
     analysis = analyse_3d(rows.rows, setup)
+    link = analyse_link(fit, None if predicted is None else predicted.rows, setup)
     _write_tables(out, analysis)
     figures, notes = _figures(out, analysis, rows)
+    figures += _link_outputs(out, link)
     wall = time.perf_counter() - t0
+    n_runs = analysis.n_runs + len(fit.points) + (
+        0 if predicted is None else sum(len(v) for v in predicted["table"].values()))
+    speed_2d = analysis.model2d["ozc"].speed if "ozc" in analysis.model2d else None
     atomic_write_text(out / "report3d.md",
-                      render_report(analysis, figures=figures, wall_s=wall, notes=notes))
-    return Reproduce3D(out=out, wall_s=wall, n_runs=analysis.n_runs,
+                      render_report(analysis, figures=figures, wall_s=wall, notes=notes,
+                                    n_runs=n_runs)
+                      + "\n" + render_link(link, speed_2d=speed_2d))
+    return Reproduce3D(out=out, wall_s=wall, n_runs=n_runs,
                        tables=[r.as_dict() for r in analysis.tables.rows],
-                       realtime=dict(analysis.realtime), analysis=analysis)
+                       realtime=dict(analysis.realtime), analysis=analysis, link=link)
+
+
+def _link_outputs(out: Path, link: LinkAnalysis) -> list[str]:
+    """The identification's curve (``link_fit.csv``, ``link_fit.png``) and the predicted
+    numbers (``link_prediction.csv``)."""
+    from rimless.viz import paper3d_figs as f3
+
+    pts = [{"delay_s": p.delay, "status": p.status, "sr": p.sr, "speed_mps": p.speed}
+           for p in link.fit.points]
+    f3.link_fit(out / "link_fit.png", pts, fitted=link.fit.delay,
+                target_sr=link.fit.target_sr, paper_speed=PAPER_3D.ozc["flat"][1])
+    head, rows = link_csv_rows(link)
+    write_csv(out / "link_prediction.csv", head, rows)
+    return ["link_fit.png", "link_prediction.csv"]
 
 
 def _write_tables(out: Path, a: Analysis3D) -> None:

@@ -125,4 +125,34 @@ def study_curve(path: str | Path, points: Sequence[dict[str, Any]], *, xlabel: s
     write_csv(path.with_suffix(".csv"), cols, [[p[c] for c in cols] for p in points])
 
 
-__all__ = ["input_weight", "study_curve", "torso_grid"]
+def link_fit(path: str | Path, points: Sequence[dict[str, Any]], *, fitted: float | None,
+             target_sr: float, paper_speed: float) -> None:
+    """The identification of the link: output-zeroing control's SR and speed on flat ground
+    against the delay, the paper's values as lines, the fitted delay marked.
+
+    ``points``: dicts with ``delay_s``, ``status``, ``sr``, ``speed_mps`` (None for a walk
+    that did not finish)."""
+    path = Path(path)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    d = np.array([p["delay_s"] for p in points], float) * 1e3
+    for ax, key, paper, ylabel in ((axes[0], "sr", target_sr, "SR"),
+                                   (axes[1], "speed_mps", paper_speed, "Speed [m/s]")):
+        v = np.array([np.nan if p[key] is None else p[key] for p in points], float)
+        ax.plot(d, v, "o-", label="ours (MuJoCo, OZC, flat)")
+        ax.axhline(paper, color="k", lw=0.8, ls="--", label="paper (Table VIII, flat)")
+        if fitted is not None:
+            ax.axvline(fitted * 1e3, color="C3", lw=0.8,
+                       label=f"fitted delay {fitted * 1e3:.2f} ms")
+        ax.set_xlabel("link delay [ms]")
+        ax.set_ylabel(ylabel)
+        ax.legend(frameon=False, fontsize=8)
+        paper_style(ax)
+    fig.suptitle("The link identified from one row: delay fitted to the SR "
+                 "(the speed is not fitted)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path)
+    cols = ["delay_s", "status", "sr", "speed_mps"]
+    write_csv(path.with_suffix(".csv"), cols, [[p[c] for c in cols] for p in points])
+
+
+__all__ = ["input_weight", "link_fit", "study_curve", "torso_grid"]

@@ -17,7 +17,7 @@ def _passive(robot: RobotParams, ground: GroundParams) -> WalkerModel:
 register_robot("rimless-torso", build=_torso,
                states=("theta1", "theta2", "dtheta1", "dtheta2"), actuated=True,
                basin_axes=("dtheta1", "theta2"),
-               presets={name: PRESETS[name] for name in ("paper-2d", "paper-3d")},
+               presets={name: PRESETS[name] for name in ("paper-2d", "paper-3d", "paper-3d-link")},
                summary="rimless wheel with a torso and a hip torque (the paper's robot)")
 def _passive_preset() -> Config:
     # the paper-2d wheel without its torso rolling down a 0.1 rad slope, near its limit cycle

@@ -97,9 +97,15 @@ def test_studies_findings_and_failures_of_known_rows():
     # by the structured status and reason, not by splitting prose
     assert {(x.status, x.reason, x.count) for x in a.failures} == {("stalled", BACK, 1),
                                                                    ("fell", ROLL, 1)}
-    assert a.n_runs == len({r["id"] for g in ("table", "input_weight", "roughness", "period",
-                                              "delay") for rr in _rows()[g].values()
+    assert a.n_runs == len({r["id"] for g in ("table", "input_weight", "roughness", "relief",
+                                              "period", "delay") for rr in _rows()[g].values()
                             for r in rr})
+    # the hills study: relief 0 is the table's random-terrain runs (the same ids), and each
+    # level has a point per controller
+    rows = _rows()
+    assert [r["id"] for r in rows["relief"][("ozc", 0.0)]] == \
+        [rows["table"][("ozc", t)][0]["id"] for t in SETUP.randoms]
+    assert {p.x for p in a.relief.of("nmpc")} == {0.0, 0.15, 0.3, 0.6}
 
 
 def test_failures_group_by_status_and_reason_verbatim():

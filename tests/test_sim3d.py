@@ -89,6 +89,31 @@ def test_terrain_has_its_rms_and_a_flat_start_pad():
     assert not np.array_equal(other.heights, t.heights)
 
 
+def test_hills_have_the_stated_altitude_difference_on_a_level_start():
+    """The paper's terrain tool at a maximum altitude of 0.6 m: the hills' highest and lowest
+    points over the field differ by ``relief`` (before the start's blend), the start pad is
+    level at height zero, the slopes are smooth (RMS ~ 0.06 rad at 4 m correlation), and the
+    roughness on top is the terrain without hills plus the hills exactly."""
+    from rimless.sim3d.terrain import hills
+
+    cfg = _cfg(terrain="2", relief=0.6)
+    t = make_terrain(cfg.mujoco)
+    x = t.x0 + t.spacing * np.arange(t.heights.shape[1])
+    assert np.all(t.heights[:, x < cfg.mujoco.start_pad] == 0.0)
+    far = x > cfg.mujoco.start_pad + cfg.mujoco.relief_correlation
+    h = hills(cfg.mujoco, 2, t.heights.shape, x)
+    assert 0.45 <= float(np.ptp(h[:, far])) <= 0.6 + 1e-12
+    assert float(np.ptp(h)) <= 0.6 + 1e-12
+    gy, gx = np.gradient(h[:, far], t.spacing)
+    assert 0.03 < float(np.sqrt(np.mean(gx ** 2 + gy ** 2) / 2)) < 0.09
+    plain = make_terrain(_cfg(terrain="2").mujoco)
+    assert np.array_equal(t.heights, plain.heights + h)
+    # the walk on them starts level and finishes (OZC, 3 s), climbing or descending the hills
+    traj = run_walk3d(make_config("paper-3d", {"terrain": "2", "relief": 0.6,
+                                               "sim.duration": 3.0}))
+    assert traj.status == "ok"
+
+
 def test_terrain_names_are_checked():
     for bad in ("bumpy", "seed:-1", "4", "seed:"):
         with pytest.raises(ParameterError, match="mujoco.terrain"):
@@ -225,7 +250,8 @@ def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
              "sr_vs_control_period.png", "sr_vs_sensing_delay.png", "terrain_1.png",
              "fig17_ozc_comparison.png", "fig17_ozc_comparison.csv",
              "fig13_flat_stills.png", "fig14_terrain1_stills.png", "runs/runs.parquet",
-             "link_fit.png", "link_fit.csv", "link_prediction.csv"]
+             "link_fit.png", "link_fit.csv", "link_prediction.csv", "sr_vs_relief.png",
+             "fig14_hills_stills.png", "terrain_hills.png"]
     if has_nmpc:
         names += ["fig21_24_input_weight.png", "fig20_nmpc_comparison.png"]
     for name in names:
@@ -236,7 +262,8 @@ def test_reproduce_3d_writes_tables_figures_and_report(tmp_path):
     assert "the link identified from one row" in report
     assert not list(tmp_path.glob(".*tmp*"))
     # the walks of the torso figures and the stills are sweep runs with their trajectories kept
-    assert len(list((tmp_path / "walks" / "traj").glob("*.npz"))) == (4 if has_nmpc else 2)
+    # (flat, terrain 1 and terrain 1 with hills, per studied controller)
+    assert len(list((tmp_path / "walks" / "traj").glob("*.npz"))) == (6 if has_nmpc else 3)
     # a second call finds every run stored (resume by run id) and simulates none again
     from rimless.experiments.engine import read_runs
 

@@ -378,6 +378,11 @@ class MujocoParams(_Validated):
     roughness_rms: float = _f(0.005, "terrain RMS height [m]", 0.0, 0.2, role=RUNTIME)
     roughness_correlation: float = _f(0.20, "terrain correlation length lc [m]: covariance "
                                       "rms^2 exp(-r^2/lc^2)", 0.001, 10.0, role=RUNTIME)
+    relief: float = _f(0.0, "hills on the random terrains: the largest altitude difference "
+                       "of the walking field's smooth relief [m] (the paper's terrain tool: "
+                       "maximum altitude 0.6 m; 0: no hills)", 0.0, 2.0, role=RUNTIME)
+    relief_correlation: float = _f(4.0, "correlation length of the hills [m]", 0.5, 50.0,
+                                   role=RUNTIME)
     sensing_delay: float = _f(0.0, "the link's measurement-to-actuation delay: the controller "
                               "sees each measurement this much later [s] (between physics steps: "
                               "interpolated, see rimless.sim3d.link)",

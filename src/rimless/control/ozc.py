@@ -11,7 +11,9 @@ controller's own (the nominal 2D model), so it also runs on a plant it does not 
 
 from __future__ import annotations
 
+import math
 import time
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -86,6 +88,29 @@ class OutputZeroingController:
                                     np.zeros(1), self._none, self._none))[0]
         u = np.array(u, float).reshape(self.n_u)
         return ControlAction(u=u, du=self._zero, update_s=time.perf_counter() - t_start)
+
+    def sample_into(self) -> tuple[Any, np.ndarray, np.ndarray] | None:
+        """The sampled loop's fast path (:class:`rimless.sim.loop.ControlSampler`):
+        ``(fn, u, du)`` with ``fn(t, x, impact) -> (residual, update_s)`` the same evaluation
+        as :meth:`update` without its :class:`ControlAction`, writing the input into ``u``
+        (``du`` stays zero: the law is held).  None when :meth:`update` is overridden."""
+        if type(self).update is not OutputZeroingController.update or "update" in vars(self):
+            return None
+        f = self._sample
+        t_in, x_in, imp_in = f.inputs[0], f.inputs[1], f.inputs[2]
+        out = f.outputs[0]
+        u, du = np.zeros(self.n_u), np.zeros(self.n_u)
+        clock, ev, nan = time.perf_counter, f.eval, math.nan
+
+        def into(t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
+            t_start = clock()
+            t_in[:] = 0.0  # the arguments update() passes (the law reads x only)
+            imp_in[:] = 0.0
+            x_in[:] = x
+            ev()
+            u[:] = out.reshape(self.n_u)
+            return nan, clock() - t_start
+        return into, u, du
 
     def native_spec(self) -> NativeSpec:
         """The generated sample (the law, held), no memory, for the native walk."""

@@ -5,8 +5,8 @@
 * :func:`study_3d` builds the named run groups, as three sweeps: ``runs`` (the 3D walks of the
   tables, of the input-weight figures and of the roughness, control-period and sensing-delay
   studies), ``walks`` (the walks of the torso figures 15, 16, 18, 19 and of the stills of Figs
-  13-14, trajectories and poses kept) and ``model2d`` (the same controllers in the 2D model, the
-  reference the 3D numbers are set against).
+  13-14, also on terrain 1 with hills, trajectories and poses kept) and ``model2d`` (the same
+  controllers in the 2D model, the reference the 3D numbers are set against).
 * The analysis functions (:func:`tables_3d`, :func:`input_weight`, :func:`study_curve`,
   :func:`walks_2d`, :func:`failures`, :func:`heading`, gathered with the comparisons the report
   states by :func:`analyse_3d`) are pure: rows in, frozen result objects out.  The figures
@@ -86,13 +86,18 @@ NMPC_3D_OVERRIDES: dict[str, Any] = {"horizon_alpha": 10.0}
 
 R_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)
 ROUGHNESS_GRID = (0.0, 0.002, 0.004, 0.006, 0.008, 0.010)
+#: Hills on the random terrains (``mujoco.relief``, the field's largest altitude difference
+#: [m]; the paper's terrain tool: maximum altitude 0.6 m), on top of the default roughness.
+RELIEF_GRID = (0.0, 0.15, 0.3, 0.6)
+#: The hills of the hill walk (its stills and the terrain preview).
+HILLS = 0.6
 OZC_PERIODS = (0.001, 0.002, 0.003, 0.005)
 NMPC_PERIODS = (0.005, 0.01, 0.02)
 DELAYS = (0.0, 0.001, 0.002, 0.003, 0.005)  # whole physics steps
 FIXED = ("flat", "1", "2", "3")
 RANDOM_SEED0 = 1000  # random terrains are seed:1000, seed:1001, ...
-#: Terrains of the torso figures and of the stills.
-WALK_TERRAINS = ("flat", "1")
+#: Terrains of the torso figures and of the stills ("hills": terrain 1 with :data:`HILLS`).
+WALK_TERRAINS = ("flat", "1", "hills")
 #: Poses kept per second of the ``walks`` (stills, hub path on the terrain).
 POSE_FPS = 20.0
 #: Controller labels of the tables.
@@ -100,6 +105,14 @@ LABELS = {"ozc": "OZC", "nmpc": f"NMPC {NMPC_3D_OVERRIDES}",
           "nmpc-preset": "NMPC, Table VII as printed"}
 
 SR, SPEED = "specific_resistance", "speed_mps"
+
+
+def terrain_overrides(name: str) -> dict[str, Any]:
+    """Overrides of a walk terrain: a terrain name, or ``hills`` (terrain 1 with the hills of
+    :data:`HILLS`)."""
+    if name == "hills":
+        return {"terrain": "1", "relief": HILLS}
+    return {"terrain": name}
 
 
 def controller_overrides(name: str) -> dict[str, Any]:
@@ -173,8 +186,9 @@ def study_3d(setup: Setup3D) -> list[Sweep]:
     """The run groups of Section 5 (see the module docstring), keyed as follows.
 
     ``runs``: ``table`` (controller, terrain), ``input_weight`` (terrain, R), ``roughness``
-    (controller, RMS) over the random terrains, ``period`` (controller, control period) and
-    ``delay`` (controller, sensing delay) over flat and terrains 1-3.  ``walks``: ``walks``
+    (controller, RMS) and ``relief`` (controller, hills) over the random terrains,
+    ``period`` (controller, control period) and ``delay`` (controller, sensing delay) over
+    flat and terrains 1-3.  ``walks``: ``walks``
     (controller, terrain).  ``model2d``: ``model2d`` (controller), the 2D model.
     """
     base = {"preset": "paper-3d", "sim.duration": float(setup.duration)}
@@ -188,11 +202,16 @@ def study_3d(setup: Setup3D) -> list[Sweep]:
         for c in setup.controllers for t in (*FIXED, *setup.randoms)}}
     if setup.nmpc:
         main["input_weight"] = {(t, R): runs([{**ctrl("nmpc"), "terrain": t, "R": R}])
-                                for t in WALK_TERRAINS for R in R_GRID}
-    main["roughness"], main["period"], main["delay"] = {}, {}, {}
+                                for t in ("flat", "1") for R in R_GRID}
+    main["roughness"], main["relief"], main["period"], main["delay"] = {}, {}, {}, {}
     for c in setup.studied:
-        for rms in ROUGHNESS_GRID:
-            main["roughness"][(c, rms)] = runs([{**ctrl(c), "terrain": t, "roughness_rms": rms}
+        for rms in ROUGHNESS_GRID:  # RMS 0 is flat ground, one walk whatever the seed
+            main["roughness"][(c, rms)] = runs(
+                [{**ctrl(c), "terrain": "flat"}] if rms == 0.0 else
+                [{**ctrl(c), "terrain": t, "roughness_rms": rms} for t in setup.randoms])
+        for relief in RELIEF_GRID:  # relief 0: the table's random-terrain runs
+            hills = {"relief": relief} if relief else {}
+            main["relief"][(c, relief)] = runs([{**ctrl(c), "terrain": t, **hills}
                                                 for t in setup.randoms])
         for dt in setup.periods(c):
             main["period"][(c, dt)] = runs([{**ctrl(c), "terrain": t, f"{c}.dt": dt}
@@ -200,7 +219,7 @@ def study_3d(setup: Setup3D) -> list[Sweep]:
         for delay in DELAYS:
             main["delay"][(c, delay)] = runs([{**ctrl(c), "terrain": t, "sensing_delay": delay}
                                               for t in FIXED])
-    walks = {(c, t): runs([{**ctrl(c), "terrain": t}])
+    walks = {(c, t): runs([{**ctrl(c), **terrain_overrides(t)}])
              for c in setup.studied for t in WALK_TERRAINS}
     model2d = {c: runs_from_overrides([ctrl(c)], base=base) for c in setup.controllers}
     return [Sweep("runs", main, label="reproduce 3d"),
@@ -521,6 +540,7 @@ class Analysis3D:
     tables: Tables3D
     weights: tuple[WeightPoint, ...]
     roughness: StudyCurve
+    relief: StudyCurve
     period: StudyCurve
     delay: StudyCurve
     model2d: dict[str, Walk2D]
@@ -540,8 +560,8 @@ def _sr(p: Any) -> float | None:
 
 def analyse_3d(rows: GroupRows, setup: Setup3D, paper: Paper3D = PAPER_3D) -> Analysis3D:
     """The analysis of the ``runs`` and ``model2d`` sweeps' groups."""
-    main = {k: rows[k] for k in ("table", "input_weight", "roughness", "period", "delay")
-            if k in rows}
+    main = {k: rows[k] for k in ("table", "input_weight", "roughness", "relief", "period",
+                                 "delay") if k in rows}
     t = tables_3d(main, setup, paper)
     period, rough = study_curve(main, "period"), study_curve(main, "roughness")
     m2 = walks_2d(rows)
@@ -563,6 +583,7 @@ def analyse_3d(rows: GroupRows, setup: Setup3D, paper: Paper3D = PAPER_3D) -> An
         roughness_speed=(ro[0].speed, ro[-1].speed) if ro else None)
     n_runs = len({r["id"] for g in main.values() for rr in g.values() for r in rr})
     return Analysis3D(setup=setup, tables=t, weights=input_weight(main), roughness=rough,
+                      relief=study_curve(main, "relief"),
                       period=period, delay=study_curve(main, "delay"), model2d=m2,
                       failures=failures(main), heading=heading(main), findings=findings,
                       n_runs=n_runs,
@@ -572,9 +593,11 @@ def analyse_3d(rows: GroupRows, setup: Setup3D, paper: Paper3D = PAPER_3D) -> An
 
 
 __all__ = ["DELAYS", "FIXED", "LABELS", "NMPC_3D_OVERRIDES", "NMPC_PERIODS", "OZC_PERIODS",
-           "PAPER_3D", "RANDOM_SEED0", "ROUGHNESS_GRID", "R_GRID", "Analysis3D", "CurvePoint",
+           "PAPER_3D", "RANDOM_SEED0", "RELIEF_GRID", "ROUGHNESS_GRID", "R_GRID", "Analysis3D",
+           "CurvePoint",
            "FailureCount", "Findings3D", "Heading", "Paper3D", "RRange", "Setup3D",
            "StudyCurve", "Table3DRow", "TableXRow", "Tables3D", "Walk2D", "WeightPoint",
            "World3D", "analyse_3d", "controller_overrides", "failures", "heading",
            "input_weight", "rel_change", "run_posed_walks", "study_3d", "study_curve",
+           "terrain_overrides",
            "tables_3d", "walks_2d"]

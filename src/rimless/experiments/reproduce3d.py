@@ -19,14 +19,16 @@ The pipeline, one stage after the other:
      with a 95% confidence interval over ``seeds`` random terrains, next to the paper's values;
    * ``fig17_ozc_comparison.png``, ``fig20_nmpc_comparison.png``: the same as bars, paper
      against ours per terrain (Figs 17 and 20);
-   * ``fig13_flat_stills.png``, ``fig14_terrain1_stills.png``: frames of the walk on flat
-     ground and on terrain 1 (Figs 13-14, offscreen MuJoCo rendering);
+   * ``fig13_flat_stills.png``, ``fig14_terrain1_stills.png``, ``fig14_hills_stills.png``:
+     frames of the walk on flat ground, on terrain 1 and on terrain 1 with 0.6 m hills (Figs
+     13-14, offscreen MuJoCo rendering);
    * ``fig15_16_18_19_torso.png``: torso angle on flat ground and terrain 1, both controllers;
    * ``fig21_24_input_weight.png``: NMPC's SR and speed against R on flat ground and terrain 1;
-   * ``sr_vs_roughness.png``, ``sr_vs_control_period.png``, ``sr_vs_sensing_delay.png``: SR
-     (and falls) against the terrain's RMS height, the control period and a measurement
-     delay, both controllers;
-   * ``terrain_1.png`` ... ``terrain_3.png``: the terrains (terrain 1 with OZC's hub path);
+   * ``sr_vs_roughness.png``, ``sr_vs_relief.png``, ``sr_vs_control_period.png``,
+     ``sr_vs_sensing_delay.png``: SR (and falls) against the terrain's RMS height, the hills'
+     altitude difference, the control period and a measurement delay, both controllers;
+   * ``terrain_1.png`` ... ``terrain_3.png``, ``terrain_hills.png``: the terrains, hill-shaded
+     with contour lines (terrain 1 with OZC's hub path, the hills with the stills' walk);
    * ``link_fit.png`` (and ``.csv``), ``link_prediction.csv``: the simulator-controller link
      identified from one row of the paper and the other rows predicted with it
      (:mod:`rimless.experiments.link3d`), also a section of the report;
@@ -57,6 +59,7 @@ from rimless.experiments.link3d import (
 )
 from rimless.experiments.paper3d import (
     FIXED,
+    HILLS,
     LABELS,
     PAPER_3D,
     Analysis3D,
@@ -65,6 +68,7 @@ from rimless.experiments.paper3d import (
     analyse_3d,
     controller_overrides,
     study_3d,
+    terrain_overrides,
 )
 from rimless.experiments.report3d import render_report, table10_md, table_md
 from rimless.experiments.study import StudyRows, run_study
@@ -203,6 +207,8 @@ def _figures(out: Path, a: Analysis3D, rows: StudyRows) -> tuple[list[str], list
              if p is not None}
     panels = []
     for (c, terrain), traj in walks.items():
+        if terrain not in ("flat", "1"):  # Figs 15-19: flat ground and terrain no. 1
+            continue
         panels.append({"controller": c, "terrain": terrain, "t": traj.t,
                        "theta2": traj.x[:, 1], "status": rows["walks"][(c, terrain)][0]["status"],
                        "theta2d": controller_target(traj.metadata["params"])})
@@ -213,34 +219,44 @@ def _figures(out: Path, a: Analysis3D, rows: StudyRows) -> tuple[list[str], list
         f3.input_weight(out / "fig21_24_input_weight.png", [vars(p) for p in a.weights],
                         title="NMPC in MuJoCo against the input weight (Figs 21-24)")
         written.append("fig21_24_input_weight.png")
-    for curve, xlabel, name in ((a.roughness, "terrain RMS height [mm]", "sr_vs_roughness"),
-                                (a.period, "control period [ms]", "sr_vs_control_period"),
-                                (a.delay, "sensing delay [ms]", "sr_vs_sensing_delay")):
+    for curve, xlabel, name, scale in (
+            (a.roughness, "terrain RMS height [mm]", "sr_vs_roughness", 1e3),
+            (a.relief, "hills: largest altitude difference of the field [m]", "sr_vs_relief",
+             1.0),
+            (a.period, "control period [ms]", "sr_vs_control_period", 1e3),
+            (a.delay, "sensing delay [ms]", "sr_vs_sensing_delay", 1e3)):
         f3.study_curve(out / f"{name}.png", [p.as_dict() for p in curve.points], xlabel=xlabel,
-                       scale=1e3)
+                       scale=scale)
         written.append(f"{name}.png")
     ozc1 = walks.get(("ozc", "1"))
     path_xy = np.asarray(ozc1.metadata["qpos"])[:, :2] if ozc1 is not None else None
     for terr in ("1", "2", "3"):
         save_preview(make_terrain(make_config("paper-3d", {"terrain": terr}).mujoco),
                      out / f"terrain_{terr}.png", path_xy=path_xy if terr == "1" else None)
-    written.append("terrain_1.png - terrain_3.png")
+    hills = walks.get(("nmpc" if s.nmpc else "ozc", "hills"))
+    save_preview(make_terrain(make_config("paper-3d", terrain_overrides("hills")).mujoco),
+                 out / "terrain_hills.png",
+                 path_xy=np.asarray(hills.metadata["qpos"])[:, :2] if hills else None)
+    written.append("terrain_1.png - terrain_3.png, terrain_hills.png")
     # Figs 13-14: the paper's method (NMPC) when it is available
     still_ctrl = "nmpc" if s.nmpc else "ozc"
-    for terrain, name, what in (("flat", "fig13_flat_stills.png", "flat surface"),
-                                ("1", "fig14_terrain1_stills.png", "uneven terrain no. 1")):
+    for terrain, name, what, fig in (
+            ("flat", "fig13_flat_stills.png", "flat surface", "13"),
+            ("1", "fig14_terrain1_stills.png", "uneven terrain no. 1", "14"),
+            ("hills", "fig14_hills_stills.png",
+             f"uneven terrain no. 1 with {HILLS:g} m hills", "14")):
         traj = walks.get((still_ctrl, terrain))
         if traj is None:
             continue
         config = make_config("paper-3d", {**controller_overrides(still_ctrl),
-                                          "terrain": terrain, "sim.duration": s.duration})
+                                          **terrain_overrides(terrain),
+                                          "sim.duration": s.duration})
         try:
             render_stills(config, out / name,
                           times=[x * s.duration for x in STILL_FRACTIONS],
                           qpos=np.asarray(traj.metadata["qpos"]),
                           pose_fps=traj.metadata["pose_fps"],
-                          title=f"Fig. {13 if terrain == 'flat' else 14} (ours): "
-                                f"{LABELS[still_ctrl]} on the {what}")
+                          title=f"Fig. {fig} (ours): {LABELS[still_ctrl]} on the {what}")
             written.append(name)
         except RuntimeError as e:  # no offscreen GL in this environment
             notes.append(f"{name} was not rendered: {e}.")

@@ -86,8 +86,11 @@ def torso_thickness(robot) -> float:
     return math.sqrt(b2) if b2 > 0.0 else 0.02
 
 
-def build_spec(config: Config, terrain: Heightfield | None = None) -> mujoco.MjSpec:
-    """The world of ``config`` as an editable :class:`mujoco.MjSpec` (not compiled)."""
+def build_spec(config: Config, terrain: Heightfield | None = None, *,
+               texture: np.ndarray | None = None) -> mujoco.MjSpec:
+    """The world of ``config`` as an editable :class:`mujoco.MjSpec` (not compiled);
+    ``texture``: an RGB image (rows along y) laid once over a heightfield ground instead of
+    the checker (:func:`rimless.sim3d.terrain.relief_texture`; no effect on the physics)."""
     r, mj = config.robot, config.mujoco
     terrain = make_terrain(mj) if terrain is None else terrain
     spec = mujoco.MjSpec()
@@ -158,6 +161,19 @@ def build_spec(config: Config, terrain: Heightfield | None = None) -> mujoco.MjS
         hf.userdata = ((h - lo) / span).astype(np.float32).ravel().tolist()
         ground.type = mujoco.mjtGeom.mjGEOM_HFIELD
         ground.hfieldname = "terrain"
+        if texture is not None:  # an image over the whole field (the renders of hills)
+            img = texture
+            rt = spec.add_texture()
+            rt.name = "relief"
+            rt.type = mujoco.mjtTexture.mjTEXTURE_2D
+            rt.height, rt.width, rt.nchannel = img.shape
+            rt.data = np.flipud(img).tobytes()  # the texture's first row is the field's +y edge
+            rm = spec.add_material()
+            rm.name = "relief"
+            rm.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "relief"
+            rm.texrepeat = [1.0, 1.0]  # once over the whole field
+            rm.texuniform = False
+            ground.material = "relief"
         ground.pos = [terrain.x0 + 0.5 * terrain.length, terrain.y0 + 0.5 * terrain.width, lo]
 
     # ---- wheel: hub and two rims, one rigid body on a free joint
@@ -245,13 +261,21 @@ def build_spec(config: Config, terrain: Heightfield | None = None) -> mujoco.MjS
     cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
     cam.pos = [0.0, -1.0, 0.25]
     cam.quat = _quat_from_xyaxes([1.0, 0.0, 0.0], [0.0, 0.25, 1.0])
+    # the same, from farther and higher (looking down at 27 degrees): relief shows
+    wide = wheel.add_camera()
+    wide.name = "wide"
+    wide.mode = mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
+    wide.pos = [0.0, -1.8, 0.9]
+    wide.quat = _quat_from_xyaxes([1.0, 0.0, 0.0], [0.0, 0.5, 1.0])
     return spec
 
 
-def build_robot(config: Config, terrain: Heightfield | None = None) -> Robot3D:
-    """Compile the world of ``config`` (see the module docstring)."""
+def build_robot(config: Config, terrain: Heightfield | None = None, *,
+                texture: np.ndarray | None = None) -> Robot3D:
+    """Compile the world of ``config`` (see the module docstring; ``texture`` as in
+    :func:`build_spec`)."""
     terrain = make_terrain(config.mujoco) if terrain is None else terrain
-    spec = build_spec(config, terrain)
+    spec = build_spec(config, terrain, texture=texture)
     model = spec.compile()
     n_legs = config.robot.n_legs
     foot_spoke = -np.ones(model.ngeom, dtype=np.int64)

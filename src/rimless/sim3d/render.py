@@ -33,7 +33,7 @@ from rimless.outputs import atomic_path
 from rimless.params import Config, from_flat
 from rimless.sim3d.builder import build_robot
 from rimless.sim3d.loop import run_walk3d
-from rimless.sim3d.terrain import make_terrain
+from rimless.sim3d.terrain import make_terrain, relief_texture
 
 WIDTH, HEIGHT = 640, 368  # multiples of 16 for H.264
 BACKENDS = ("egl", "osmesa")
@@ -61,16 +61,28 @@ class FrameRecorder:
         return np.array(q)
 
 
+def camera_of(config: Config) -> str:
+    """The camera of a config's videos and stills: ``follow``, or on hills (``mujoco.relief``
+    > 0) ``wide``, farther and higher, so that the relief shows."""
+    return "wide" if config.mujoco.relief > 0 else "follow"
+
+
 def render_frames(config: Config, qpos: np.ndarray, *, width: int = WIDTH,
                   height: int = HEIGHT) -> np.ndarray:
     """(n, height, width, 3) uint8 images of the poses ``qpos`` (n, nq) of ``config``'s world."""
     terrain = make_terrain(config.mujoco)
+    camera = camera_of(config)
+    texture = None
     if not terrain.is_flat and len(qpos):
         # only the ground in view, at half resolution: llvmpipe's time goes into triangles
         x, y = qpos[:, 0], qpos[:, 1]
-        terrain = terrain.crop((x.min() - 2.0, x.max() + 4.0), (y.min() - 3.0, y.max() + 3.0),
-                               stride=2)
-    robot = build_robot(config, terrain)
+        xr, yr = (x.min() - 2.0, x.max() + 4.0), (y.min() - 3.0, y.max() + 3.0)
+        full = terrain.crop(xr, yr)
+        terrain = terrain.crop(xr, yr, stride=2)
+        if terrain.relief > 0:  # hills: coloured, shaded, contoured at full resolution
+            n, m = terrain.heights.shape
+            texture = relief_texture(full.crop_rows(2 * n - 1, 2 * m - 1), upsample=2)
+    robot = build_robot(config, terrain, texture=texture)
     model = robot.model
     model.light_castshadow[:] = False  # shadows double the time per frame
     data = mujoco.MjData(model)
@@ -79,7 +91,7 @@ def render_frames(config: Config, qpos: np.ndarray, *, width: int = WIDTH,
         for i, q in enumerate(qpos):
             data.qpos[:] = q
             mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera="follow")
+            renderer.update_scene(data, camera=camera)
             out[i] = renderer.render()
     return out
 

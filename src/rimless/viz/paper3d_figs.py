@@ -22,7 +22,7 @@ import numpy as np
 from rimless.outputs import write_csv
 from rimless.viz.figures import paper_style, save_figure
 
-TERRAIN_LABELS = {"flat": "flat", "1": "terrain no. 1"}
+TERRAIN_LABELS = {"flat": "flat", "1": "terrain no. 1", "hills": "terrain no. 1 with hills"}
 
 
 def _label(controller: str) -> str:

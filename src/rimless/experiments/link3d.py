@@ -328,7 +328,49 @@ def render_link(a: LinkAnalysis, *, speed_2d: float | None = None) -> str:
         for c in a.claims:
             word = {True: "holds", False: "does not hold", None: "cannot be tested"}[c.holds]
             L.append(f"* Paper's claim: {c.text}: **{word}** on the prediction ({c.evidence}).")
+        L.append("")
+        L.extend(_why(a, t))
     return "\n".join(L) + "\n"
+
+
+def _why(a: LinkAnalysis, t: Tables3D) -> list[str]:
+    """Why the predictions that miss do (the reasons the numbers show)."""
+    miss = [v for v in a.verdicts if not v.fitted and v.paper and not v.lands]
+    L = ["**Why the misses miss.**", ""]
+    speeds = [v for v in miss if v.quantity == "speed"]
+    if speeds:
+        lo, hi = min(v.error for v in speeds), max(v.error for v in speeds)
+        how = "all faster than the paper's" if lo > 0 else "off the paper's"
+        L.append(f"* {len(speeds)} speeds, {how} ({lo:+.0%} to {hi:+.0%}): the offset above.")
+    single = [v for v in miss if v.quantity == "SR" and v.terrain in FIXED[1:]]
+    if single:
+        spread = [(r.controller, r.sr_hi - r.sr) for r in t.rows
+                  if r.terrain == t.random_label and r.sr is not None and r.sr_hi is not None]
+        sp = ", ".join(f"{c} +-{h:.3f}" for c, h in spread)
+        L.append(f"* {len(single)} SRs on a single terrain "
+                 f"({', '.join(f'{v.controller} {v.terrain}' for v in single)}): one walk on one "
+                 f"of our terrains, which are not the paper's; a walk on bumpy ground is chaotic, "
+                 f"so a single terrain lands or misses by chance (the random-terrain means' 95% "
+                 f"intervals: {sp}).")
+    printed = [v for v in miss if v.quantity == "SR" and v.controller == "nmpc-preset"]
+    if printed:
+        L.append(f"* {len(printed)} SRs of NMPC with Table VII as printed: its horizon grows as "
+                 f"1 - exp(-0.9 t), so during the fast start it is milliseconds long and the "
+                 f"start costs energy (the deviations explain it); with the horizon fix NMPC's "
+                 f"rows are the ones above.")
+    flat = [v for v in miss if v.quantity == "SR" and v.controller == "nmpc"
+            and v.terrain == "flat"]
+    if flat:
+        v = flat[0]
+        p_rough = [a_ for a_, _ in (PAPER_3D.nmpc[k] for k in FIXED[1:])]
+        L.append(f"* NMPC on flat ground ({v.predicted:.3f} against {v.paper:.3f}): ours walks "
+                 f"flat ground more cheaply than on bumpy ground, the paper's NMPC is as "
+                 f"costly on flat ground as on its terrains ({v.paper:.3f} against "
+                 f"{min(p_rough):.3f}-{max(p_rough):.3f}); this is also why the second claim "
+                 f"fails here.")
+    if len(L) == 2:
+        L.append("* None miss.")
+    return L
 
 
 def link_csv_rows(a: LinkAnalysis) -> tuple[list[str], list[list[Any]]]:

@@ -363,11 +363,14 @@ def _why(a: LinkAnalysis, t: Tables3D) -> list[str]:
     if flat:
         v = flat[0]
         p_rough = [a_ for a_, _ in (PAPER_3D.nmpc[k] for k in FIXED[1:])]
-        L.append(f"* NMPC on flat ground ({v.predicted:.3f} against {v.paper:.3f}): ours walks "
-                 f"flat ground more cheaply than on bumpy ground, the paper's NMPC is as "
-                 f"costly on flat ground as on its terrains ({v.paper:.3f} against "
-                 f"{min(p_rough):.3f}-{max(p_rough):.3f}); this is also why the second claim "
-                 f"fails here.")
+        rough = t.get("nmpc", t.random_label)
+        ours = (f"ours walks flat ground more cheaply than bumpy ground ({v.predicted:.3f} "
+                f"against {rough.sr:.3f} on the random terrains), "
+                if rough is not None and rough.sr is not None and rough.sr > v.predicted
+                else "")
+        L.append(f"* NMPC on flat ground ({v.predicted:.3f} against {v.paper:.3f}): {ours}the "
+                 f"paper's NMPC is as costly on flat ground as on its terrains ({v.paper:.3f} "
+                 f"against {min(p_rough):.3f}-{max(p_rough):.3f}).")
     if len(L) == 2:
         L.append("* None miss.")
     return L

@@ -102,6 +102,8 @@ def test_link_settings_are_checked():
         make_config("paper-3d", {"hold": "first_order"})
     with pytest.raises(ParameterError, match="mujoco.link_period"):
         make_config("paper-3d", {"link_period": -0.001})
+    with pytest.raises(ParameterError, match="mujoco.relief: hills need a random terrain"):
+        make_config("paper-3d", {"relief": 0.6})  # on the preset's flat ground
 
 
 def test_zero_order_hold_drops_the_ramp():
@@ -193,3 +195,18 @@ def test_verdicts_and_the_papers_claims_on_known_predictions():
 
     a = analyse_link(fit, _prediction_rows(setup, flat_everywhere), setup)
     assert a.claims[1].holds is False
+
+
+def test_the_preset_link_walks_the_papers_flat_ground_sr():
+    """The identification's claim: output-zeroing control on flat ground through the preset's
+    link has the paper's SR (Table VIII, 0.383) to 2%; without the link it has less than half."""
+    pytest.importorskip("mujoco")
+    from rimless.sim3d.loop import run_walk3d
+
+    sr = {}
+    for preset in ("paper-3d-link", "paper-3d"):
+        traj = run_walk3d(make_config(preset, {"controller": "ozc", "terrain": "flat"}))
+        assert traj.status == "ok"
+        sr[preset] = traj.summary()["specific_resistance"]
+    assert sr["paper-3d-link"] == pytest.approx(0.383, rel=0.02)
+    assert sr["paper-3d"] < 0.5 * 0.383

@@ -190,6 +190,9 @@ def walk3d(
     preset: Preset = "paper-3d",
     terrain: Annotated[str | None, typer.Option(help="flat, 1, 2, 3 or seed:K")] = None,
     roughness: Annotated[float | None, typer.Option(help="terrain RMS height [m]")] = None,
+    relief: Annotated[float | None, typer.Option(
+        help="hills on a random terrain: the field's largest altitude difference [m] (the "
+             "paper's terrain tool: 0.6)")] = None,
     controller: Annotated[str | None, typer.Option(help=_controllers_help("walk3d"))] = None,
     duration: Annotated[float | None, typer.Option(help="simulated seconds (default 20)")
                         ] = None,
@@ -205,7 +208,8 @@ def walk3d(
     """Simulate the 3D robot of Section 5 in MuJoCo and print the walk's summary."""
     try:
         flags: dict[str, Any] = {"controller": controller, "mujoco.terrain": terrain,
-                                 "mujoco.roughness_rms": roughness, "sim.duration": duration}
+                                 "mujoco.roughness_rms": roughness, "mujoco.relief": relief,
+                                 "sim.duration": duration}
         cfg = build_config(preset, config, set_, flags)
         if cfg.sim.duration is None:
             raise UsageError("--duration: walk3d needs a duration (sim.duration)")

@@ -430,6 +430,9 @@ class MujocoParams(_Validated):
                                  f"3 or seed:K (K a non-negative integer)")
         if self.foot_radius >= self.rim_spacing:
             raise ParameterError("mujoco.foot_radius: must be smaller than mujoco.rim_spacing")
+        if self.relief > 0 and self.terrain.strip() == "flat":
+            raise ParameterError("mujoco.relief: hills need a random terrain (mujoco.terrain = "
+                                 "1, 2, 3 or seed:K), not flat")
 
 
 # --------------------------------------------------------------------------------------------

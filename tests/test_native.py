@@ -241,7 +241,7 @@ def test_bench_figures_and_ratios():
     from rimless.experiments.bench import BenchSettings, run_bench
 
     res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
-                                  mc_runs=0))
+                                  mc_runs=0, reference_seeds=0))
     upd = res["cgmres_update_us"]
     for k in ("native_loop", "python_controller", "python_solver"):
         assert upd[k]["n"] > 1000 and 0 < upd[k]["median"] <= upd[k]["p99"]

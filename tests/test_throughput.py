@@ -174,7 +174,12 @@ def test_bench_reports_overhead_outside_the_walks_and_the_service():
     from rimless.experiments.bench import BenchSettings, format_report, run_bench
 
     res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
-                                  mc_runs=40, mc_workers=(1,), server_samples=60))
+                                  mc_runs=40, mc_workers=(1,), server_samples=60,
+                                  reference_seeds=1))
+    ig = res["integrator"]  # the default against the reference, on 4 Table IV walks
+    assert len(ig["walks"]) == 4 and ig["rk4"]["same_steps"]
+    assert 0 < ig["rk4"]["sr_rel_max"] < 2e-5 and ig["rk4"]["x_plus_max"] < 1e-6
+    assert "against the reference" in format_report(res)
     mc = res["monte_carlo"]["1"]
     assert mc["status"] == {"ok": 40} and mc["native_walks"] == 40
     assert 0 < mc["native_walk_s"] < mc["sweep_s"]  # the walks are inside the sweep's time

@@ -367,6 +367,9 @@ def bench(
     sigma: Annotated[float, typer.Option(help="Monte Carlo disturbance sigma [N m]")] = 1.0,
     server_samples: Annotated[int, typer.Option(
         help="controller-service NMPC steps timed back to back and paced (0: skip)")] = 400,
+    reference_seeds: Annotated[int, typer.Option(
+        help="disturbed seeds of the Table IV walks against the reference integration "
+             "(0: skip)")] = 5,
 ) -> None:
     """Time the C/GMRES update, 20-step walks (native and Python) and a Monte Carlo sweep."""
     from rimless.experiments.bench import BenchSettings, format_report, run_bench
@@ -374,7 +377,8 @@ def bench(
     try:
         settings = BenchSettings(mc_runs=mc_runs, native_repeats=native_repeats,
                                  python_repeats=python_repeats, ipopt_repeats=ipopt_repeats,
-                                 sigma=sigma, server_samples=server_samples)
+                                 sigma=sigma, server_samples=server_samples,
+                                 reference_seeds=reference_seeds)
         res = run_bench(settings, log=lambda m: typer.echo(f"rimless bench: {m}", err=True))
     except ParameterError as e:
         fail(str(e))

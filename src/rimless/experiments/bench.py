@@ -15,6 +15,9 @@ machine.
 * The controller service (``rimless serve`` in a child process, NMPC): a ``step``'s round trip
   over loopback back to back and paced at the control period (5 ms), from a minimal blocking
   client (TCP_NODELAY), every reply checked against the in-process input.
+* The default integrator against the reference (DOP853 at 1e-12, :mod:`rimless.sim.reference`)
+  on the Table IV walks: the largest relative SR and speed difference and post-impact state
+  difference, with the default's walk times.
 
 Every figure comes with its ratio to the others measured in the same run (``ratios``), because
 the machine may be shared: absolute times move with the load, ratios much less.
@@ -41,6 +44,7 @@ import numpy as np
 from rimless.codegen import find_compiler
 from rimless.control import RecordingController, make_controller
 from rimless.experiments.engine import dask_client, read_runs, run_sweep
+from rimless.experiments.gait_study import CALIBRATED_SIGMA
 from rimless.experiments.spec import expand, parse_spec
 from rimless.model import build_model
 from rimless.native import native_supported, program, simulate_native, unsupported_reason
@@ -77,6 +81,10 @@ class BenchSettings:
     server_samples : int
         Control samples replayed through the controller service, back to back and paced at
         5 ms (0: skip).
+    reference_seeds : int
+        The default integrator against the reference (:mod:`rimless.sim.reference`) on the
+        Table IV walks: OZC and NMPC (R = 0.045), undisturbed and disturbed at sigma = 2.733
+        N m with seeds 1 .. ``reference_seeds`` (0: skip).
     """
 
     native_repeats: int = 20
@@ -86,10 +94,11 @@ class BenchSettings:
     mc_workers: tuple[int, ...] = (1, 2)
     sigma: float = 1.0
     server_samples: int = 400
+    reference_seeds: int = 5
 
     def __post_init__(self) -> None:
         for name in ("native_repeats", "python_repeats", "ipopt_repeats", "mc_runs",
-                     "server_samples"):
+                     "server_samples", "reference_seeds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if "native" in name
                                                                     else 0):
@@ -344,8 +353,44 @@ def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict
     if s.server_samples:
         say(f"controller service: {s.server_samples} NMPC steps back to back and paced at 5 ms")
         out["server"] = _server_latency(s.server_samples)
+    if s.reference_seeds:
+        say(f"the integrator against the reference: {4 * s.reference_seeds + 2} Table IV walks")
+        out["integrator"] = _against_reference(s.reference_seeds, walks)
     out["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     return out
+
+
+def _against_reference(seeds: int, walks: dict[str, float]) -> dict[str, Any]:
+    """The default integrator (RK4, ``sim.substep``; the native walk, equal to the Python walk
+    to the bit) against the reference on the Table IV walks: per walk the distance
+    (:func:`rimless.sim.reference.distance`), over all the largest, and the times."""
+    from rimless.sim.reference import ATOL, RTOL, distance, reference_walk
+
+    rows, ref_s = [], []
+    for c in ("ozc", "nmpc"):
+        for seed, sigma in [(0, 0.0)] + [(k, CALIBRATED_SIGMA) for k in range(1, seeds + 1)]:
+            ov = {"controller": c, "seed": seed, "disturbance_std_contact": sigma,
+                  "disturbance_std_hip": sigma, **({"R": 0.045} if c == "nmpc" else {})}
+            cfg = make_config("paper-2d", ov)
+            t0 = time.perf_counter()
+            ref = reference_walk(cfg)
+            ref_s.append(time.perf_counter() - t0)
+            d = distance(simulate_native(cfg), ref)
+            rows.append({"controller": c, "seed": seed, "sigma": sigma, **d.as_dict()})
+
+    def worst(k: str) -> float:
+        return float(np.nanmax([r[k] for r in rows]))
+
+    return {"reference": f"DOP853, rtol {RTOL:g}, atol {ATOL:g}, touchdowns by Brent's method",
+            "default": "rk4",
+            "walks": rows,
+            "rk4": {"sr_rel_max": worst("sr_rel"), "speed_rel_max": worst("speed_rel"),
+                    "x_plus_max": worst("x_plus_max"),
+                    "sr_rel_median": float(np.nanmedian([r["sr_rel"] for r in rows])),
+                    "same_steps": all(r["same_steps"] for r in rows),
+                    "walk_20_steps_ms": {c: walks[f"{c}/native"] * 1e3
+                                         for c in ("ozc", "nmpc")}},
+            "reference_walk_s_median": float(np.median(ref_s))}
 
 
 def _sample_states(traj: Any) -> np.ndarray:
@@ -400,5 +445,14 @@ def format_report(res: dict[str, Any]) -> str:
                          f"{r['round_trip_us']['p99']:.1f} us ({srv['samples']} steps, load "
                          f"{r['load_avg_1m']:.2f})")
         lines.append(f"  paced / back to back = {srv['paced_over_back_to_back']:.2f}x")
+    ig = res.get("integrator")
+    if ig:
+        r = ig["rk4"]
+        lines.append(f"integrator {ig['default']} against the reference ({ig['reference']}), "
+                     f"{len(ig['walks'])} Table IV walks: SR within {r['sr_rel_max']:.1e} "
+                     f"(median {r['sr_rel_median']:.1e}), speed within "
+                     f"{r['speed_rel_max']:.1e}, post-impact states within "
+                     f"{r['x_plus_max']:.1e}; same steps: {r['same_steps']}; a reference walk "
+                     f"{ig['reference_walk_s_median']:.1f} s")
     lines.append(f"load at the end: {m.get('load_avg_1m_end', float('nan')):.2f}")
     return "\n".join(lines)

@@ -21,7 +21,7 @@ HybridSystem and Controller protocols only.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -99,7 +99,7 @@ def simulate(config: Config, *, controller: Controller | None = None) -> Traject
 def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: SimParams,
         t0: float = 0.0, foot0: np.ndarray | None = None,
         disturbance: np.ndarray | None = None,
-        terrain: np.ndarray | None = None) -> Trajectory:
+        terrain: np.ndarray | None = None, stepper: Any = None) -> Trajectory:
     """Simulate from ``x0`` at ``t0`` until ``sim.steps`` impacts or ``sim.duration``.
 
     Parameters
@@ -116,6 +116,10 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         Rough ground (:func:`terrain_offsets`): touchdown k is where the guard minus
         ``terrain[(k - 1) % n]`` crosses zero from above.  None or empty: flat.  The terminal
         rules stay those of the stance foot's ground line.
+    stepper : optional
+        The integration between cuts, with the interface of
+        :func:`rimless.sim.integrator.build_stepper`'s function (``clone``, ``bind``); by
+        default that RK4 interval (the reference of :mod:`rimless.sim.reference` measures it).
     """
     n_x, n_u, n_w = system.n_x, system.n_u, system.n_w
     x0 = np.asarray(x0, float)
@@ -131,7 +135,9 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     if disturbance.shape[1] != n_w:
         disturbance = disturbance[:, :n_w]
     sampler = ControlSampler(controller, t0=t0, n_u=n_u)
-    loop = HybridLoop(system, _stepper(system, min(sampler.clock.period, dt_d), sim.substep),
+    if stepper is None:
+        stepper = _stepper(system, min(sampler.clock.period, dt_d), sim.substep)
+    loop = HybridLoop(system, stepper,
                       dt_d=dt_d, clock=sampler.clock, exact=sim.impact_detection == "exact",
                       resync=resync)
     has_duration = sim.duration is not None

@@ -613,6 +613,64 @@ def gait_mfpt(
     _print_json(res.to_json(), json_)
 
 
+def _floats(text: str, opt: str) -> tuple[float, ...]:
+    """Comma-separated numbers > 0 of option ``opt``, or a one-line UsageError."""
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise UsageError(f"{opt}: expected comma-separated numbers, got {text!r}") from None
+    if not vals or min(vals) <= 0:
+        raise UsageError(f"{opt}: every value must be > 0, got {text!r}")
+    return vals
+
+
+@gait_app.command("frontier")
+def gait_frontier_cmd(
+    out: Annotated[Path, typer.Option(help="output directory (created)")] = Path("frontier"),
+    sigmas: Annotated[str, typer.Option(help="disturbance levels [N m]")] = "4,8",
+    walks: Annotated[int, typer.Option(help="Monte Carlo walks per point and level")] = 100,
+    max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 100,
+    ozc_kp: Annotated[str, typer.Option(help="OZC family: Kp values")] = "100,300,1000,5000",
+    ozc_kd: Annotated[str, typer.Option(help="OZC family: Kd values")] = "15,40,90",
+    nmpc_r: Annotated[str, typer.Option(help="NMPC family: R values")] = "0.01,0.045,0.2",
+    nmpc_torso: Annotated[str, typer.Option(
+        help="NMPC family: scales of the torso weights (Q, Sf on theta2 and its rate)")
+                          ] = "0.3,1",
+    nmpc_tf: Annotated[str, typer.Option(help="NMPC family: horizons Tf [s]")] = "0.05,0.1",
+    bound: Annotated[bool, typer.Option(
+        help="draw SR_min of the energy-optimal gait")] = True,
+    workers: Workers = 2, json_: Json = False,
+) -> None:
+    """Efficiency against robustness: the disturbed SR (whole walks) against the MFPT of every
+    point of the OZC and NMPC families and of the paper's controllers, by Monte Carlo, and
+    each family's Pareto front; frontier.md, frontier.csv, frontier.json and the figure in
+    --out."""
+    try:
+        sg = _floats(sigmas, "--sigmas")
+        kp, kd = _floats(ozc_kp, "--ozc-kp"), _floats(ozc_kd, "--ozc-kd")
+        rr, qq, tf = (_floats(nmpc_r, "--nmpc-r"), _floats(nmpc_torso, "--nmpc-torso"),
+                      _floats(nmpc_tf, "--nmpc-tf"))
+        if walks < 2 or max_steps < 1:
+            raise UsageError("--walks: must be >= 2; --max-steps: must be >= 1")
+        from rimless.outputs import prepare_output_dir
+
+        prepare_output_dir(out)
+        from rimless.experiments.robust_frontier import gait_frontier, write_frontier
+
+        res = gait_frontier(sigmas=sg, walks=walks, max_steps=max_steps, workers=workers,
+                            ozc_grid=[(a, b) for a in kp for b in kd],
+                            nmpc_grid=[(a, b, c) for a in rr for b in qq for c in tf],
+                            bound=bound,
+                            log=lambda m: typer.echo(f"rimless gait frontier: {m}", err=True))
+        write_frontier(res, out)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    if json_:
+        _print_json(res.to_json(), True)
+    typer.echo(f"rimless gait frontier: wrote {out / 'frontier.md'}", err=True)
+
+
 @gait_app.command("report")
 def gait_report_cmd(
     out: Annotated[Path, typer.Option(help="output directory (created)")],
@@ -628,18 +686,8 @@ def gait_report_cmd(
     """The gait study of the paper's controllers (OZC, retuned OZC, NMPC at R = 0.045):
     multipliers, basins, MFPT against sigma; report.md and figures in --out."""
     try:
-        def floats(text: str, opt: str) -> tuple[float, ...]:
-            try:
-                vals = tuple(float(v) for v in text.split(",") if v.strip())
-            except ValueError:
-                raise UsageError(f"{opt}: expected comma-separated numbers, got {text!r}"
-                                 ) from None
-            if not vals or min(vals) <= 0:
-                raise UsageError(f"{opt}: every value must be > 0, got {text!r}")
-            return vals
-
-        sg, mcs, rs = floats(sigmas, "--sigmas"), floats(mc_sigmas, "--mc-sigmas"), \
-            floats(radii, "--radii")
+        sg, mcs, rs = _floats(sigmas, "--sigmas"), _floats(mc_sigmas, "--mc-sigmas"), \
+            _floats(radii, "--radii")
         if basin_grid < 2 or samples < 1 or mc_walks < 1:
             raise UsageError("--basin-grid >= 2, --samples >= 1, --mc-walks >= 1")
         from rimless.outputs import prepare_output_dir

@@ -30,7 +30,7 @@ from rimless.sim import simulate
 from rimless.simulators import get_simulator
 
 __all__ = ["CALIBRATED_SIGMA", "GAIT_CONTROLLERS", "gait_report", "mfpt", "mfpt_montecarlo",
-           "write_basin"]
+           "montecarlo_result", "montecarlo_runs", "walk_values", "write_basin"]
 
 #: The paper's controllers as the gait report analyses them: OZC with Table II's gains, the
 #: retuned OZC of the gain sweep (paper notes 26) and the NMPC at R = 0.045 (Table III).
@@ -102,9 +102,25 @@ def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int 
     """Censored walks through the sweep engine: ``walks`` disturbed walks of at most
     ``max_steps`` steps from the fixed point (analysis configuration), MFPT = exposure /
     failures with its exact Poisson interval."""
+    start = time.perf_counter()
+    base, runs = montecarlo_runs(config, fp, sigma, walks=walks, max_steps=max_steps,
+                                 seed0=seed0)
+    with tempfile.TemporaryDirectory() as tmp:
+        where = out if out is not None else Path(tmp) / "walks"
+        run_sweep(runs, where, workers=workers, progress=False, label="mfpt")
+        rows = read_runs(where)
+    return montecarlo_result(base, rows, sigma, max_steps=max_steps,
+                             wall_s=time.perf_counter() - start)
+
+
+def montecarlo_runs(config: Config, fp: FixedPoint, sigma: float, *, walks: int,
+                    max_steps: int, seed0: int = 1, prefix: str = "mfpt"
+                    ) -> tuple[Config, list[Run]]:
+    """The censored walks of a Monte Carlo MFPT as sweep runs (ids ``prefix-SEED``): from the
+    fixed point's plant state under the analysis configuration, seeds ``seed0`` on; and that
+    configuration."""
     if walks < 1 or max_steps < 1:
         raise ParameterError(f"walks, max_steps: must be >= 1, got {walks}, {max_steps}")
-    start = time.perf_counter()
     # the time budget per step: 1 s, or two periods of the gait when that is longer (a slow
     # robot, or one in other time units), so that the walks end by failure or by the step limit
     per_step = max(1.0, 2.0 * fp.period) if math.isfinite(fp.period) else 1.0
@@ -113,23 +129,31 @@ def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int 
         "sim.max_duration": per_step * max_steps, "sim.disturbance_std_contact": sigma,
         "sim.disturbance_std_hip": sigma})
     sim2d = get_simulator("2d")
-    runs = [Run(id=f"mfpt-{seed0 + k}",
+    runs = [Run(id=f"{prefix}-{seed0 + k}",
                 settings=sim2d.settings(base.replace(**{"sim.seed": seed0 + k})))
             for k in range(walks)]
-    with tempfile.TemporaryDirectory() as tmp:
-        where = out if out is not None else Path(tmp) / "walks"
-        run_sweep(runs, where, workers=workers, progress=False, label="mfpt")
-        rows = read_runs(where)
+    return base, runs
+
+
+def walk_values(rows: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Each walk's actuator work [J] and hub advance [m], whole (a failing walk up to its
+    failure), from the sweep rows."""
+    duration = np.array([float(r["duration_s"] or 0.0) for r in rows])
+    power = np.nan_to_num(np.array([r["mean_power_w"] for r in rows], float))
+    speed = np.nan_to_num(np.array([r["speed_mps"] for r in rows], float))
+    return power * duration, speed * duration
+
+
+def montecarlo_result(base: Config, rows: list[dict[str, Any]], sigma: float, *,
+                      max_steps: int, wall_s: float = math.nan) -> MFPTResult:
+    """The MFPT of the rows of :func:`montecarlo_runs` and the first-passage values beside it
+    (every walk whole, the failing ones up to their failure)."""
     steps = np.array([int(r["steps"] or 0) for r in rows])
     failed = np.array([r["status"] != "ok" for r in rows])
-    res = mfpt_from_walks(steps, failed, sigma, wall_s=time.perf_counter() - start)
+    res = mfpt_from_walks(steps, failed, sigma, wall_s=wall_s)
     res.detail["max_steps"] = max_steps
-    # the first-passage values: every walk whole (the failing ones up to their failure)
-    duration = np.array([float(r["duration_s"] or 0.0) for r in rows])
-    work = float(np.sum(np.nan_to_num(
-        np.array([r["mean_power_w"] for r in rows], float)) * duration))
-    distance = float(np.sum(np.nan_to_num(
-        np.array([r["speed_mps"] for r in rows], float)) * duration))
+    w, d = walk_values(rows)
+    work, distance = float(w.sum()), float(d.sum())
     k = int(failed.sum())
     res.detail.update({"work_J": work, "distance_m": distance,
                        **first_passage_values(base, work, distance, 1.0 / k if k else None)})

@@ -108,3 +108,54 @@ def plot_continuation(branch: dict, path: str | Path) -> None:
         paper_style(a)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def plot_sr_mfpt(path: str | Path, res) -> None:
+    """The efficiency-robustness frontier, one panel per sigma: MFPT [steps, log] against the
+    SR of whole walks for every point (95% intervals; a point without failure at its MFPT's
+    lower bound, open marker with an arrow up), each family's Pareto front as a line, the
+    paper's controllers starred, SR_min of the optimal gait as a vertical line
+    (``res``: :class:`rimless.experiments.robust_frontier.FrontierResult`)."""
+    sig = list(res.sigmas)
+    fig, axs = plt.subplots(1, len(sig), figsize=(5.2 * len(sig), 4.2), squeeze=False)
+    colours = {"ozc": "C0", "nmpc": "C1"}
+    for ax, s in zip(axs[0], sig, strict=True):
+        fronts = res.fronts(s)
+        for p in res.at(s):
+            if p.status != "ok" or p.sr is None:
+                continue
+            c = colours.get(p.family, "C2")
+            y = p.mfpt if p.mfpt is not None else p.mfpt_lo
+            xerr = None if p.sr_lo is None else [[p.sr - p.sr_lo], [p.sr_hi - p.sr]]
+            yerr = None
+            if p.mfpt is not None and p.mfpt_hi is not None:
+                yerr = [[p.mfpt - p.mfpt_lo], [p.mfpt_hi - p.mfpt]]
+            ax.errorbar([p.sr], [y], xerr=xerr, yerr=yerr, fmt="none", ecolor=c, alpha=0.35,
+                        lw=0.8)
+            if p.paper:
+                ax.plot([p.sr], [y], "*", ms=14, mfc=c, mec="k", zorder=5)
+                ax.annotate(p.label, (p.sr, y), fontsize=7, xytext=(4, 4),
+                            textcoords="offset points")
+            else:
+                ax.plot([p.sr], [y], "o", ms=5, mfc=c if p.mfpt is not None else "white",
+                        mec=c, zorder=4)
+            if p.mfpt is None:
+                ax.annotate("", (p.sr, y * 2.5), (p.sr, y),
+                            arrowprops={"arrowstyle": "->", "color": c, "lw": 0.8})
+        for fam, front in fronts.items():
+            if fam == "all" or not front:
+                continue
+            ys = [p.mfpt if p.mfpt is not None else p.mfpt_lo for p in front]
+            ax.plot([p.sr for p in front], ys, "-", color=colours.get(fam, "C2"), lw=1.2,
+                    label=f"{fam.upper()} front")
+        if res.sr_min is not None:
+            ax.axvline(res.sr_min, color="k", ls=":", lw=0.9,
+                       label=f"SR_min, optimal gait ({res.sr_min:.3f})")
+        ax.set_yscale("log")
+        ax.set_xlabel("SR of whole walks (disturbed)")
+        ax.set_ylabel("mean first-passage time [steps]")
+        ax.set_title(f"sigma = {s:g} N m", fontsize=9)
+        ax.legend(fontsize=7, frameon=False)
+        paper_style(ax)
+    fig.tight_layout()
+    save_figure(fig, path)

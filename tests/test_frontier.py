@@ -1,0 +1,91 @@
+"""``rimless gait frontier``: the disturbed SR of whole walks against the MFPT, the Pareto
+fronts and the dominance test."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rimless.experiments.robust_frontier import FrontierPoint, FrontierResult, pareto
+
+
+def _p(label, sr, mfpt, *, paper=False, family="ozc", lo=None, hi=None):
+    return FrontierPoint(family, label, {}, paper, 8.0, "ok", sr=sr, sr_lo=sr - 0.01,
+                         sr_hi=sr + 0.01, mfpt=mfpt, mfpt_lo=lo if lo is not None else
+                         (mfpt or 100.0) * 0.8, mfpt_hi=hi if hi is not None else
+                         (None if mfpt is None else mfpt * 1.2), failures=1, walks=10)
+
+
+def test_the_front_is_the_points_nothing_beats_in_both():
+    pts = [_p("a", 0.10, 10.0), _p("b", 0.20, 50.0), _p("c", 0.15, 5.0),  # c: beaten by a
+           _p("d", 0.30, None, lo=400.0),  # no failure: its lower bound counts
+           _p("e", 0.35, 300.0)]  # beaten by d's bound
+    assert [p.label for p in pareto(pts)] == ["a", "b", "d"]
+
+
+def test_a_point_dominates_the_paper_only_with_both_a_longer_mfpt_and_a_lower_sr():
+    paper = [_p("stiff", 0.40, 80.0, paper=True), _p("soft", 0.20, 30.0, paper=True),
+             _p("nmpc", 0.27, 50.0, paper=True, family="nmpc")]
+    res = FrontierResult(sigmas=(8.0,), points=[*paper, _p("x", 0.25, 90.0)], sr_min=None,
+                         sr_min_speed=None, wall_s=0.0)
+    d = res.dominating(8.0)
+    assert d["found"] is None and d["target"]["mfpt_at_least"] == 80.0
+    assert d["target"]["sr_at_most"] == 0.20
+    res.points.append(_p("y", 0.19, 85.0, lo=82.0))
+    d = res.dominating(8.0)
+    assert d["found"] == "y" and not d["intervals_clear"]  # 82 < stiff's 96, 0.18 < 0.19
+
+
+def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
+    """A small frontier end to end: the JSON has, per sigma, each family's front with the
+    parameters, SR with CI, MFPT with interval and method, the paper's points and the
+    dominance answer; the retuned OZC's SR is the first-passage ratio of the same walks as
+    the Monte Carlo MFPT of the gait tools."""
+    out = tmp_path / "fr"
+    res = subprocess.run(
+        [sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out", str(out),
+         "--sigmas", "8", "--walks", "16", "--max-steps", "40", "--ozc-kp", "300",
+         "--ozc-kd", "15", "--nmpc-r", "0.1", "--nmpc-torso", "1", "--nmpc-tf", "0.05",
+         "--no-bound", "--workers", "1", "--json"], capture_output=True, text=True,
+        timeout=600)
+    assert res.returncode == 0, res.stderr
+    js = json.loads(res.stdout)
+    assert js["method"] == "montecarlo" and js["points"] == 5
+    s8 = js["by_sigma"]["8.0"]
+    assert set(s8["fronts"]) == {"ozc", "nmpc", "all"}
+    for p in s8["fronts"]["all"]:
+        assert p["method"] == "montecarlo" and p["parameters"]["controller"] in ("ozc", "nmpc")
+        assert p["sr_lo"] <= p["sr"] <= p["sr_hi"]
+        assert p["mfpt_lo"] <= (p["mfpt"] if p["mfpt"] is not None else math.inf)
+    assert {p["label"] for p in s8["paper"]} == {"OZC (Kp 5000, Kd 90)",
+                                                  "OZC retuned (Kp 100, Kd 15)",
+                                                  "NMPC (R 0.045)"}
+    assert "found" in s8["dominating"]
+    for name in ("frontier.csv", "frontier.json", "fig_sr_mfpt.png", "frontier.md"):
+        assert (out / name).stat().st_size > 0
+    from rimless.experiments.gait_study import GAIT_CONTROLLERS, mfpt_montecarlo
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.params import make_config
+
+    cfg = make_config("paper-2d", GAIT_CONTROLLERS["OZC retuned (Kp 100, Kd 15)"])
+    mc = mfpt_montecarlo(cfg, find_fixed_point(cfg), 8.0, walks=16, max_steps=40, workers=1)
+    retuned = next(p for p in s8["paper"] if p["label"].startswith("OZC retuned"))
+    assert retuned["sr"] == pytest.approx(mc.detail["specific_resistance_whole_walks"],
+                                          rel=1e-12)
+    assert retuned["failures"] == mc.detail["failures"]
+    assert np.isclose(retuned["mfpt"], mc.mfpt_steps)
+
+
+def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
+    for args, word in ((["--sigmas", "0"], "--sigmas"), (["--walks", "1"], "--walks"),
+                       (["--ozc-kp", "x"], "--ozc-kp")):
+        res = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out",
+                              str(tmp_path / "o"), *args], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2 and word in res.stderr and "Traceback" not in res.stderr
+        assert not (tmp_path / "o" / "frontier.md").exists()

@@ -28,8 +28,9 @@ both: an SR at most as high and an MFPT at least as long, one of them strictly. 
 *dominates the paper's controllers* when its MFPT is at least the longest of theirs and its SR
 at most the lowest of theirs; a dominating point is reported with whether its intervals clear
 theirs.  The bound drawn is SR_min of the energy-optimal periodic gait (undisturbed, torque
-limit 10 N m, free speed; :func:`rimless.optimal.collocation.optimal_gait`); a disturbance does
-work of its own, so it bounds the undisturbed walk, and the disturbed points are read against it.
+limit 10 N m, at the undisturbed OZC walk's speed;
+:func:`rimless.optimal.collocation.optimal_gait`); a disturbance does work of its own, so it
+bounds the undisturbed walk, and the disturbed points are read against it.
 """
 
 from __future__ import annotations
@@ -225,12 +226,20 @@ def _bootstrap_sr(work: np.ndarray, dist: np.ndarray, mass: float, g: float,
 
 
 def _sr_min(preset: str) -> tuple[float | None, float | None]:
+    """SR_min of the energy-optimal periodic gait at the speed of the preset's undisturbed
+    OZC walk (torque limit 10 N m; at free speed the optimum creeps and its mesh does not
+    converge), and that speed."""
     from rimless.optimal.collocation import GaitSettings, optimal_gait
+    from rimless.sim import simulate
 
-    sol, hist = optimal_gait(make_config(preset), GaitSettings(speed=None, torque_limit=10.0))
+    cfg = make_config(preset, {"controller": "ozc"})
+    speed = simulate(cfg).summary().get("speed_mps")
+    if speed is None or not math.isfinite(speed):
+        return None, None
+    sol, hist = optimal_gait(cfg, GaitSettings(speed=float(speed), torque_limit=10.0))
     if not sol.ok or hist.status != "ok":
         return None, None
-    return float(sol.specific_resistance), float(sol.speed)
+    return float(sol.specific_resistance), float(speed)
 
 
 def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
@@ -298,7 +307,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
             fixed_point_sr=fp.specific_resistance))
     sr_min = speed = None
     if bound:
-        say("SR_min of the energy-optimal gait (torque limit 10 N m, free speed)")
+        say("SR_min of the energy-optimal gait (torque limit 10 N m, OZC's speed)")
         sr_min, speed = _sr_min(preset)
     return FrontierResult(sigmas=sigmas, points=points, sr_min=sr_min, sr_min_speed=speed,
                           wall_s=time.perf_counter() - start,

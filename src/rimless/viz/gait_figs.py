@@ -152,6 +152,7 @@ def plot_sr_mfpt(path: str | Path, res) -> None:
             ax.axvline(res.sr_min, color="k", ls=":", lw=0.9,
                        label=f"SR_min, optimal gait ({res.sr_min:.3f})")
         ax.set_yscale("log")
+        ax.set_xscale("log")  # the stiffest gains cost several times the rest
         ax.set_xlabel("SR of whole walks (disturbed)")
         ax.set_ylabel("mean first-passage time [steps]")
         ax.set_title(f"sigma = {s:g} N m", fontsize=9)

@@ -11,11 +11,11 @@ import sys
 import numpy as np
 import pytest
 
-from rimless.experiments.robust_frontier import FrontierPoint, FrontierResult, pareto
+from rimless.experiments.robust_frontier import RobustFrontier, RobustPoint, pareto
 
 
 def _p(label, sr, mfpt, *, paper=False, family="ozc", lo=None, hi=None):
-    return FrontierPoint(family, label, {}, paper, 8.0, "ok", sr=sr, sr_lo=sr - 0.01,
+    return RobustPoint(family, label, {}, paper, 8.0, "ok", sr=sr, sr_lo=sr - 0.01,
                          sr_hi=sr + 0.01, mfpt=mfpt, mfpt_lo=lo if lo is not None else
                          (mfpt or 100.0) * 0.8, mfpt_hi=hi if hi is not None else
                          (None if mfpt is None else mfpt * 1.2), failures=1, walks=10)
@@ -31,7 +31,7 @@ def test_the_front_is_the_points_nothing_beats_in_both():
 def test_a_point_dominates_the_paper_only_with_both_a_longer_mfpt_and_a_lower_sr():
     paper = [_p("stiff", 0.40, 80.0, paper=True), _p("soft", 0.20, 30.0, paper=True),
              _p("nmpc", 0.27, 50.0, paper=True, family="nmpc")]
-    res = FrontierResult(sigmas=(8.0,), points=[*paper, _p("x", 0.25, 90.0)], sr_min=None,
+    res = RobustFrontier(sigmas=(8.0,), points=[*paper, _p("x", 0.25, 90.0)], sr_min=None,
                          sr_min_speed=None, wall_s=0.0)
     d = res.dominating(8.0)
     assert d["found"] is None and d["target"]["mfpt_at_least"] == 80.0

@@ -59,8 +59,8 @@ from rimless.model import build_model
 from rimless.outputs import atomic_write_text, write_json
 from rimless.params import Config, ParameterError, make_config
 
-__all__ = ["NMPC_GRID", "OZC_GRID", "FrontierPoint", "FrontierResult", "gait_frontier",
-           "pareto"]
+__all__ = ["NMPC_GRID", "OZC_GRID", "RobustFrontier", "RobustPoint", "family_points",
+           "gait_frontier", "pareto", "render_frontier", "write_frontier"]
 
 #: OZC gains (Kp, Kd) of the OZC family.
 OZC_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -104,7 +104,7 @@ def family_points(preset: str, ozc_grid: Sequence[tuple[float, float]] = OZC_GRI
 
 
 @dataclass(frozen=True)
-class FrontierPoint:
+class RobustPoint:
     """One controller at one sigma."""
 
     family: str
@@ -131,12 +131,12 @@ class FrontierPoint:
         return d
 
 
-def pareto(points: Sequence[FrontierPoint]) -> list[FrontierPoint]:
+def pareto(points: Sequence[RobustPoint]) -> list[RobustPoint]:
     """The points no other beats in both SR (lower) and MFPT (longer; an unbounded MFPT,
     no failure, counts as its lower bound), sorted by SR."""
     pts = [p for p in points if p.status == "ok" and p.sr is not None]
 
-    def mf(p: FrontierPoint) -> float:
+    def mf(p: RobustPoint) -> float:
         return p.mfpt if p.mfpt is not None else (p.mfpt_lo or 0.0)
 
     front = [p for p in pts if not any(
@@ -145,18 +145,18 @@ def pareto(points: Sequence[FrontierPoint]) -> list[FrontierPoint]:
 
 
 @dataclass
-class FrontierResult:
+class RobustFrontier:
     sigmas: tuple[float, ...]
-    points: list[FrontierPoint]
+    points: list[RobustPoint]
     sr_min: float | None
     sr_min_speed: float | None
     wall_s: float
     settings: dict[str, Any] = field(default_factory=dict)
 
-    def at(self, sigma: float) -> list[FrontierPoint]:
+    def at(self, sigma: float) -> list[RobustPoint]:
         return [p for p in self.points if p.sigma == sigma]
 
-    def fronts(self, sigma: float) -> dict[str, list[FrontierPoint]]:
+    def fronts(self, sigma: float) -> dict[str, list[RobustPoint]]:
         pts = self.at(sigma)
         out = {f: pareto([p for p in pts if p.family == f])
                for f in dict.fromkeys(p.family for p in pts)}
@@ -171,7 +171,7 @@ class FrontierResult:
         if len(paper) < len(PAPER_FAMILY):
             return {"found": None, "why": "not every paper controller has a point"}
 
-        def mf(p: FrontierPoint) -> float:
+        def mf(p: RobustPoint) -> float:
             return p.mfpt if p.mfpt is not None else (p.mfpt_lo or 0.0)
 
         best_mfpt = max(paper, key=mf)
@@ -247,7 +247,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                   ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
                   bound: bool = True, client: Any = None,
-                  log: Any = None) -> FrontierResult:
+                  log: Any = None) -> RobustFrontier:
     """Walk every point of the families and the paper's controllers at every sigma (module
     docstring)."""
     sigmas = tuple(float(s) for s in sigmas)
@@ -272,7 +272,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
         fp = find_fixed_point(cfg)
         for j, sigma in enumerate(sigmas):
             if fp.status != "ok":
-                points.append(FrontierPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
+                points.append(RobustPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
                                             status=f"no fixed point: {fp.message}"))
                 continue
             base, rr = montecarlo_runs(cfg, fp, sigma, walks=walks, max_steps=max_steps,
@@ -296,7 +296,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
         sr = res.detail.get("specific_resistance_whole_walks")
         lo, hi = _bootstrap_sr(work, dist, model.total_mass, model.g, seed=1000 * i + j)
         k = res.detail["failures"]
-        points.append(FrontierPoint(
+        points.append(RobustPoint(
             fam, label, ov, label in PAPER_FAMILY, sigma, status="ok",
             sr=sr, sr_lo=lo if math.isfinite(lo) else None,
             sr_hi=hi if math.isfinite(hi) else None,
@@ -309,7 +309,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
     if bound:
         say("SR_min of the energy-optimal gait (torque limit 10 N m, OZC's speed)")
         sr_min, speed = _sr_min(preset)
-    return FrontierResult(sigmas=sigmas, points=points, sr_min=sr_min, sr_min_speed=speed,
+    return RobustFrontier(sigmas=sigmas, points=points, sr_min=sr_min, sr_min_speed=speed,
                           wall_s=time.perf_counter() - start,
                           settings={"walks": walks, "max_steps": max_steps,
                                     "workers": workers, "preset": preset,
@@ -317,8 +317,8 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                                     "nmpc_grid": [list(g) for g in nmpc_grid]})
 
 
-def write_frontier(res: FrontierResult, out: Path) -> list[str]:
-    """``frontier.csv`` (every point), ``frontier.json`` (:meth:`FrontierResult.to_json`),
+def write_frontier(res: RobustFrontier, out: Path) -> list[str]:
+    """``frontier.csv`` (every point), ``frontier.json`` (:meth:`RobustFrontier.to_json`),
     ``fig_sr_mfpt.png`` and ``frontier.md``; returns the files written."""
     from rimless.viz.gait_figs import plot_sr_mfpt
 
@@ -336,21 +336,21 @@ def write_frontier(res: FrontierResult, out: Path) -> list[str]:
     return ["frontier.csv", "frontier.json", "fig_sr_mfpt.png", "frontier.md"]
 
 
-def _fmt_mfpt(p: FrontierPoint) -> str:
+def _fmt_mfpt(p: RobustPoint) -> str:
     if p.mfpt is None:
         return f"> {p.mfpt_lo:.3g} (no failure)"
     hi = "inf" if p.mfpt_hi is None else f"{p.mfpt_hi:.3g}"
     return f"{p.mfpt:.3g} [{p.mfpt_lo:.3g}, {hi}]"
 
 
-def _fmt_sr(p: FrontierPoint) -> str:
+def _fmt_sr(p: RobustPoint) -> str:
     if p.sr is None:
         return "-"
     ci = f" [{p.sr_lo:.4f}, {p.sr_hi:.4f}]" if p.sr_lo is not None else ""
     return f"{p.sr:.4f}{ci}"
 
 
-def render_frontier(res: FrontierResult) -> str:
+def render_frontier(res: RobustFrontier) -> str:
     s = res.settings
     L = ["# Efficiency against robustness: disturbed SR against MFPT", "",
          f"Monte Carlo at each sigma: {s['walks']} walks of at most {s['max_steps']} steps "

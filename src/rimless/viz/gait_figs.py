@@ -115,7 +115,7 @@ def plot_sr_mfpt(path: str | Path, res) -> None:
     SR of whole walks for every point (95% intervals; a point without failure at its MFPT's
     lower bound, open marker with an arrow up), each family's Pareto front as a line, the
     paper's controllers starred, SR_min of the optimal gait as a vertical line
-    (``res``: :class:`rimless.experiments.robust_frontier.FrontierResult`)."""
+    (``res``: :class:`rimless.experiments.robust_frontier.RobustFrontier`)."""
     sig = list(res.sigmas)
     fig, axs = plt.subplots(1, len(sig), figsize=(5.2 * len(sig), 4.2), squeeze=False)
     colours = {"ozc": "C0", "nmpc": "C1"}

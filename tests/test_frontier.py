@@ -49,13 +49,13 @@ def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
     out = tmp_path / "fr"
     res = subprocess.run(
         [sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out", str(out),
-         "--sigmas", "8", "--walks", "16", "--max-steps", "40", "--ozc-kp", "300",
+         "--sigmas", "8", "--walks", "16", "--max-steps", "40", "--ozc-kp", "100",
          "--ozc-kd", "15", "--nmpc-r", "0.1", "--nmpc-torso", "1", "--nmpc-tf", "0.05",
          "--no-bound", "--workers", "1", "--json"], capture_output=True, text=True,
         timeout=600)
     assert res.returncode == 0, res.stderr
     js = json.loads(res.stdout)
-    assert js["method"] == "montecarlo" and js["points"] == 5
+    assert js["method"] == "montecarlo" and js["points"] == 4  # Kp 100 Kd 15: the paper's
     s8 = js["by_sigma"]["8.0"]
     assert set(s8["fronts"]) == {"ozc", "nmpc", "all"}
     for p in s8["fronts"]["all"]:

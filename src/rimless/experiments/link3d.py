@@ -321,6 +321,9 @@ def render_link(a: LinkAnalysis, *, speed_2d: float | None = None) -> str:
         L.append("")
         sr_v = [v for v in a.verdicts if v.quantity == "SR" and not v.fitted and v.paper]
         sp_v = [v for v in a.verdicts if v.quantity == "speed" and v.paper]
+        L.append("Table X compares the controllers at R = 1 (Fig 25), which is Table VII's R: "
+                 "its rows are the OZC and NMPC rows above.")
+        L.append("")
         L.append(f"Of {len(sr_v)} predicted SRs, {sum(v.lands for v in sr_v)} land within "
                  f"{TOLERANCE:.0%} of the paper (or hold it inside their CI); of "
                  f"{len(sp_v)} speeds, {sum(v.lands for v in sp_v)} do.")

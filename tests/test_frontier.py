@@ -83,7 +83,7 @@ def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
 
 def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
     for args, word in ((["--sigmas", "0"], "--sigmas"), (["--walks", "1"], "--walks"),
-                       (["--ozc-kp", "x"], "--ozc-kp")):
+                       (["--ozc-kp", "x"], "--ozc-kp"), (["--seed0", "-1"], "--seed0")):
         res = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out",
                               str(tmp_path / "o"), *args], capture_output=True, text=True,
                              timeout=120)

@@ -639,6 +639,9 @@ def gait_frontier_cmd(
     nmpc_tf: Annotated[str, typer.Option(help="NMPC family: horizons Tf [s]")] = "0.05,0.1",
     bound: Annotated[bool, typer.Option(
         help="draw SR_min of the energy-optimal gait")] = True,
+    seed0: Annotated[int, typer.Option(
+        help="first disturbance seed of every point's walks (another seed0: fresh walks, "
+             "to verify a result)")] = 1,
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Efficiency against robustness: the disturbed SR (whole walks) against the MFPT of every
@@ -660,7 +663,7 @@ def gait_frontier_cmd(
         res = gait_frontier(sigmas=sg, walks=walks, max_steps=max_steps, workers=workers,
                             ozc_grid=[(a, b) for a in kp for b in kd],
                             nmpc_grid=[(a, b, c) for a in rr for b in qq for c in tf],
-                            bound=bound,
+                            bound=bound, seed0=seed0,
                             log=lambda m: typer.echo(f"rimless gait frontier: {m}", err=True))
         write_frontier(res, out)
     except (ParameterError, UsageError) as e:

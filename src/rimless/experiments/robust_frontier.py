@@ -246,10 +246,11 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                   max_steps: int = 100, workers: int = 2, preset: str = "paper-2d",
                   ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
-                  bound: bool = True, client: Any = None,
+                  bound: bool = True, client: Any = None, seed0: int = 1,
                   log: Any = None) -> RobustFrontier:
     """Walk every point of the families and the paper's controllers at every sigma (module
-    docstring)."""
+    docstring); the walks of every point use the disturbance seeds ``seed0`` on (common random
+    numbers: points differ by their controller, not by their draws)."""
     sigmas = tuple(float(s) for s in sigmas)
     if not sigmas or any(not (math.isfinite(s) and s > 0) for s in sigmas):
         raise ParameterError(f"--sigma: expected numbers > 0, got {list(sigmas)}")
@@ -258,6 +259,8 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                              f"{max_steps}")
     if workers < 1:
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
+    if seed0 < 0:
+        raise ParameterError(f"--seed0: must be >= 0, got {seed0}")
 
     def say(msg: str) -> None:
         if log is not None:
@@ -276,7 +279,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                                             status=f"no fixed point: {fp.message}"))
                 continue
             base, rr = montecarlo_runs(cfg, fp, sigma, walks=walks, max_steps=max_steps,
-                                       prefix=f"p{i}-s{j}")
+                                       seed0=seed0, prefix=f"p{i}-s{j}")
             runs += rr
             plan.append((i, j, fam, label, ov, base, fp))
     say(f"{len(runs)} walks of at most {max_steps} steps through the sweep engine")
@@ -311,7 +314,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
         sr_min, speed = _sr_min(preset)
     return RobustFrontier(sigmas=sigmas, points=points, sr_min=sr_min, sr_min_speed=speed,
                           wall_s=time.perf_counter() - start,
-                          settings={"walks": walks, "max_steps": max_steps,
+                          settings={"walks": walks, "max_steps": max_steps, "seed0": seed0,
                                     "workers": workers, "preset": preset,
                                     "ozc_grid": [list(g) for g in ozc_grid],
                                     "nmpc_grid": [list(g) for g in nmpc_grid]})
@@ -354,7 +357,8 @@ def render_frontier(res: RobustFrontier) -> str:
     s = res.settings
     L = ["# Efficiency against robustness: disturbed SR against MFPT", "",
          f"Monte Carlo at each sigma: {s['walks']} walks of at most {s['max_steps']} steps "
-         f"per point from its own fixed point (analysis configuration). SR: the actuator work "
+         f"per point from its own fixed point (analysis configuration), disturbance seeds "
+         f"{s['seed0']} to {s['seed0'] + s['walks'] - 1} for every point. SR: the actuator work "
          f"of whole walks over M g times their advance (failures cannot flatter it), 95% "
          f"bootstrap interval; MFPT: exposure / failures, 95% Poisson interval. "
          + (f"SR_min of the energy-optimal undisturbed gait: {res.sr_min:.4f} (at "

@@ -11,18 +11,8 @@ from rimless.sim.reference import ReferenceStepper, distance, reference_walk
 
 
 def _walk(cfg, tol):
-    from rimless.control import make_controller
-    from rimless.hybrid import WalkerHybridSystem
-    from rimless.model import build_model
-    from rimless.sim.simulator import run
-
-    model = build_model(cfg.model, cfg.robot, cfg.ground)
-    system = WalkerHybridSystem(model)
-    traj = run(system, make_controller(cfg, model), x0=cfg.initial_state(), sim=cfg.sim,
-               stepper=ReferenceStepper(system, rtol=tol, atol=tol))
-    traj.metadata.update({"total_mass": model.total_mass, "g": model.g,
-                          "params": cfg.to_dict()})
-    return traj
+    return simulate(cfg, stepper_for=lambda system: ReferenceStepper(system, rtol=tol,
+                                                                     atol=tol))
 
 
 def test_the_reference_is_converged_and_rk4_converges_to_it():

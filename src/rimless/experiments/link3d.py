@@ -243,10 +243,10 @@ def analyse_link(fit: LinkFit, rows: GroupRows | None, setup: Setup3D,
 
 
 # ------------------------------------------------------------------------------ report
-def setup_randoms(t: Tables3D) -> list[str]:
-    """The random terrains behind the tables' mean row (one name per walk)."""
+def _n_random(t: Tables3D) -> int:
+    """The random terrains behind the tables' mean row."""
     r = t.get("ozc", t.random_label)
-    return [t.random_label] * (r.n if r is not None else 0)
+    return r.n if r is not None else 0
 
 
 def render_link(a: LinkAnalysis, *, speed_2d: float | None = None) -> str:
@@ -300,7 +300,7 @@ def render_link(a: LinkAnalysis, *, speed_2d: float | None = None) -> str:
         L.append("")
     if t is not None:
         L.append(f"**Prediction** (delay {f.delay * 1e3:.2f} ms; random terrains: mean "
-                 f"[95% CI] over {len(setup_randoms(t))} terrains against the paper's terrain "
+                 f"[95% CI] over {_n_random(t)} terrains against the paper's terrain "
                  f"no. 1; our terrains 1-3 are drawn with our terrain statistics, they are not "
                  f"the paper's own):")
         L.append("")

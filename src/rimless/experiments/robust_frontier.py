@@ -55,6 +55,7 @@ from rimless.experiments.gait_study import (
     write_dict_csv,
 )
 from rimless.gait.fixedpoint import find_fixed_point
+from rimless.metrics import specific_resistance
 from rimless.model import build_model
 from rimless.outputs import atomic_write_text, write_json
 from rimless.params import Config, ParameterError, make_config
@@ -131,14 +132,16 @@ class RobustPoint:
         return d
 
 
+def _mfpt_or_bound(p: RobustPoint) -> float:
+    """The MFPT, or its lower bound when the point had no failure."""
+    return p.mfpt if p.mfpt is not None else (p.mfpt_lo or 0.0)
+
+
 def pareto(points: Sequence[RobustPoint]) -> list[RobustPoint]:
     """The points no other beats in both SR (lower) and MFPT (longer; an unbounded MFPT,
     no failure, counts as its lower bound), sorted by SR."""
     pts = [p for p in points if p.status == "ok" and p.sr is not None]
-
-    def mf(p: RobustPoint) -> float:
-        return p.mfpt if p.mfpt is not None else (p.mfpt_lo or 0.0)
-
+    mf = _mfpt_or_bound
     front = [p for p in pts if not any(
         (q.sr <= p.sr and mf(q) >= mf(p)) and (q.sr < p.sr or mf(q) > mf(p)) for q in pts)]
     return sorted(front, key=lambda p: p.sr)
@@ -170,10 +173,7 @@ class RobustFrontier:
         paper = [p for p in pts if p.paper]
         if len(paper) < len(PAPER_FAMILY):
             return {"found": None, "why": "not every paper controller has a point"}
-
-        def mf(p: RobustPoint) -> float:
-            return p.mfpt if p.mfpt is not None else (p.mfpt_lo or 0.0)
-
+        mf = _mfpt_or_bound
         best_mfpt = max(paper, key=mf)
         best_sr = min(paper, key=lambda p: p.sr)
         dom = sorted((p for p in pts if not p.paper and mf(p) >= mf(best_mfpt)
@@ -217,8 +217,9 @@ def _bootstrap_sr(work: np.ndarray, dist: np.ndarray, mass: float, g: float,
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, n, size=(BOOTSTRAP, n))
     w, d = work[idx].sum(axis=1), dist[idx].sum(axis=1)
-    ok = d > 0
-    r = w[ok] / (mass * g * d[ok])
+    # eq 33 on each resample's totals (NaN where it does not advance)
+    r = np.array([specific_resistance(wk, mass, g, dk) for wk, dk in zip(w, d, strict=True)])
+    r = r[np.isfinite(r)]
     if len(r) < 0.9 * BOOTSTRAP:
         return math.nan, math.nan
     lo, hi = np.percentile(r, [2.5, 97.5])
@@ -273,6 +274,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
         cfg = make_config(preset, ov)
         say(f"fixed point {i + 1}/{len(pts)}: {label}")
         fp = find_fixed_point(cfg)
+        model = build_model(cfg.model, cfg.robot, cfg.ground)
         for j, sigma in enumerate(sigmas):
             if fp.status != "ok":
                 points.append(RobustPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
@@ -281,7 +283,7 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
             base, rr = montecarlo_runs(cfg, fp, sigma, walks=walks, max_steps=max_steps,
                                        seed0=seed0, prefix=f"p{i}-s{j}")
             runs += rr
-            plan.append((i, j, fam, label, ov, base, fp))
+            plan.append((i, j, fam, label, ov, base, fp, model))
     say(f"{len(runs)} walks of at most {max_steps} steps through the sweep engine")
     with tempfile.TemporaryDirectory() as tmp:
         run_sweep(runs, Path(tmp) / "walks", workers=workers, client=client, progress=False,
@@ -290,11 +292,10 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
     by_prefix: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         by_prefix.setdefault(r["id"].rsplit("-", 1)[0], []).append(r)
-    for i, j, fam, label, ov, base, fp in plan:
+    for i, j, fam, label, ov, base, fp, model in plan:
         rr = by_prefix.get(f"p{i}-s{j}", [])
         sigma = sigmas[j]
         res = montecarlo_result(base, rr, sigma, max_steps=max_steps)
-        model = build_model(base.model, base.robot, base.ground)
         work, dist = walk_values(rr)
         sr = res.detail.get("specific_resistance_whole_walks")
         lo, hi = _bootstrap_sr(work, dist, model.total_mass, model.g, seed=1000 * i + j)

@@ -84,21 +84,10 @@ class ReferenceStepper:
 
 def reference_walk(config: Config) -> Trajectory:
     """The walk of ``config`` with the reference integration (:class:`ReferenceStepper`)."""
-    from rimless.control import make_controller
-    from rimless.hybrid import WalkerHybridSystem
-    from rimless.model import build_model
-    from rimless.sim.simulator import run, terrain_offsets
+    from rimless.sim.simulator import simulate
 
-    model = build_model(config.model, config.robot, config.ground)
-    system = WalkerHybridSystem(model)
-    controller = make_controller(config, model)
-    traj = run(system, controller, x0=config.initial_state(), sim=config.sim,
-               terrain=terrain_offsets(config.ground, config.sim.steps),
-               stepper=ReferenceStepper(system))
-    traj.metadata.update({"controller": controller.name, "model": config.model,
-                          "total_mass": model.total_mass, "g": model.g,
-                          "torso_index": getattr(model, "torso_index", None),
-                          "params": config.to_dict(), "integrator": "reference (DOP853, 1e-12)"})
+    traj = simulate(config, stepper_for=ReferenceStepper)
+    traj.metadata["integrator"] = "reference (DOP853, 1e-12)"
     return traj
 
 

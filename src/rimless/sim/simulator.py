@@ -21,6 +21,7 @@ HybridSystem and Controller protocols only.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -79,16 +80,20 @@ def disturbance_rows(span: float, dt_d: float, resync: bool) -> int:
     return 2 * n if resync else n
 
 
-def simulate(config: Config, *, controller: Controller | None = None) -> Trajectory:
+def simulate(config: Config, *, controller: Controller | None = None,
+             stepper_for: Callable[[HybridSystem], Any] | None = None) -> Trajectory:
     """Build the model, hybrid system and controller of ``config`` and run it.
 
-    ``controller`` overrides the one named in the config (e.g. a remote controller)."""
+    ``controller`` overrides the one named in the config (e.g. a remote controller);
+    ``stepper_for(system)`` the integration between cuts (:func:`run`'s ``stepper``; the
+    reference of :mod:`rimless.sim.reference`)."""
     model = build_model(config.model, config.robot, config.ground)
     system = WalkerHybridSystem(model)
     if controller is None:
         controller = make_controller(config, model)
     traj = run(system, controller, x0=config.initial_state(), sim=config.sim,
-               terrain=terrain_offsets(config.ground, config.sim.steps))
+               terrain=terrain_offsets(config.ground, config.sim.steps),
+               stepper=None if stepper_for is None else stepper_for(system))
     traj.metadata.update({"controller": controller.name, "model": config.model,
                           "total_mass": model.total_mass, "g": model.g,
                           "torso_index": getattr(model, "torso_index", None),

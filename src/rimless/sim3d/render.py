@@ -77,11 +77,11 @@ def render_frames(config: Config, qpos: np.ndarray, *, width: int = WIDTH,
         # only the ground in view, at half resolution: llvmpipe's time goes into triangles
         x, y = qpos[:, 0], qpos[:, 1]
         xr, yr = (x.min() - 2.0, x.max() + 4.0), (y.min() - 3.0, y.max() + 3.0)
-        full = terrain.crop(xr, yr)
-        terrain = terrain.crop(xr, yr, stride=2)
+        full, terrain = terrain, terrain.crop(xr, yr, stride=2)
         if terrain.relief > 0:  # hills: coloured, shaded, contoured at full resolution
             n, m = terrain.heights.shape
-            texture = relief_texture(full.crop_rows(2 * n - 1, 2 * m - 1), upsample=2)
+            texture = relief_texture(full.crop(xr, yr).crop_rows(2 * n - 1, 2 * m - 1),
+                                     upsample=2)
     robot = build_robot(config, terrain, texture=texture)
     model = robot.model
     model.light_castshadow[:] = False  # shadows double the time per frame

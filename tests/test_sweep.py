@@ -263,18 +263,41 @@ def test_a_registered_simulator_runs_through_the_engine(monkeypatch, tmp_path):
 
 
 # ------------------------------------------------------------------------------ executors
-def test_serial_and_two_worker_local_cluster_give_the_same_rows(tmp_path):
+def test_serial_and_two_worker_local_clusters_give_the_same_rows(tmp_path):
+    """Native walks run on two threads of one in-process worker by default (they release the
+    GIL) and on two worker processes when asked: the rows are the serial sweep's, bit for bit
+    (the native program and its controllers shared between threads)."""
     pts = [{**SHORT, "kp": kp} for kp in (4000.0, 5000.0)]
     pts.append({**SHORT, "controller": "nmpc"})
     runs = runs_from_overrides(pts, [1, 2, 3, 4])
     a = run_sweep(runs, tmp_path / "serial", workers=1, progress=False)
-    b = run_sweep(runs, tmp_path / "dask", workers=2, batch_size=2, progress=False)
-    assert (a.executor, b.executor, b.workers) == ("serial", "dask-local", 2)
-    ra, rb = read_runs(tmp_path / "serial"), read_runs(tmp_path / "dask")
+    b = run_sweep(runs, tmp_path / "threads", workers=2, batch_size=2, progress=False)
+    c = run_sweep(runs, tmp_path / "procs", workers=2, batch_size=2, progress=False,
+                  threads=False)
+    assert (a.executor, b.executor, b.workers) == ("serial", "dask-local-threads", 2)
+    assert (c.executor, c.workers) == ("dask-local", 2)
+    ra = read_runs(tmp_path / "serial")
     ids = sorted(r.id for r in runs)
-    assert [r["id"] for r in ra] == ids and _ids(tmp_path / "dask" / "runs.parquet") == ids
-    assert _strip(ra) == _strip(rb)
-    assert all(r["status"] == "ok" for r in ra)
+    assert [r["id"] for r in ra] == ids and all(r["status"] == "ok" for r in ra)
+    for name in ("threads", "procs"):
+        assert _ids(tmp_path / name / "runs.parquet") == ids
+        assert _strip(read_runs(tmp_path / name)) == _strip(ra), name
+
+
+def test_threads_only_for_batches_that_release_the_gil(tmp_path, monkeypatch):
+    """The 2D simulator says its batch releases the GIL only when every run is a batched
+    native walk; a Python-path controller (IPOPT) or RIMLESS_NATIVE=0 keeps worker processes."""
+    import rimless.simulators as simulators
+    from rimless.native.batch import releases_gil_2d
+
+    sim2d = simulators.get_simulator("2d")
+    native = [r.settings for r in runs_from_overrides([{**SHORT, "controller": "nmpc"}], [1, 2])]
+    ipopt = [r.settings for r in runs_from_overrides([{**SHORT, "controller": "nmpc-ipopt"}],
+                                                     [1])]
+    assert sim2d.releases_gil is releases_gil_2d
+    assert releases_gil_2d(native) and not releases_gil_2d(native + ipopt)
+    monkeypatch.setenv("RIMLESS_NATIVE", "0")
+    assert not releases_gil_2d(native)
 
 
 @pytest.fixture

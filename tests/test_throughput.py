@@ -174,7 +174,7 @@ def test_bench_reports_overhead_outside_the_walks_and_the_service():
     from rimless.experiments.bench import BenchSettings, format_report, run_bench
 
     res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
-                                  mc_runs=40, mc_workers=(1,), server_samples=60,
+                                  mc_runs=40, mc_workers=(1, 2), server_samples=60,
                                   reference_seeds=1))
     ig = res["integrator"]  # the default against the reference, on 4 Table IV walks
     assert len(ig["walks"]) == 4 and ig["rk4"]["same_steps"]
@@ -182,8 +182,15 @@ def test_bench_reports_overhead_outside_the_walks_and_the_service():
     assert "against the reference" in format_report(res)
     mc = res["monte_carlo"]["1"]
     assert mc["status"] == {"ok": 40} and mc["native_walks"] == 40
-    assert 0 < mc["native_walk_s"] < mc["sweep_s"]  # the walks are inside the sweep's time
-    assert mc["overhead_outside_walks"] == pytest.approx(mc["sweep_s"] / mc["native_walk_s"] - 1)
+    assert 0 < mc["native_walk_s"] < mc["wall_s"]  # the walks are inside the sweep's time
+    assert mc["overhead_outside_walks"] == pytest.approx(mc["wall_s"] / mc["native_walk_s"] - 1)
+    # two workers: threads of one in-process worker, every walk counted in this process
+    mc2 = res["monte_carlo"]["2"]
+    assert mc2["executor"] == "dask-local-threads" and mc2["native_walks"] == 40
+    assert mc2["status"] == {"ok": 40}
+    assert mc2["overhead_outside_walks"] == pytest.approx(
+        mc2["wall_s"] / (mc2["native_walk_s"] / 2) - 1)
+    assert set(res["monte_carlo_vs_walk"]) == {"1_workers", "2_workers"}
     srv = res["server"]
     for mode in ("back_to_back", "paced"):
         rt = srv[mode]["round_trip_us"]

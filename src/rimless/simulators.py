@@ -19,6 +19,11 @@ A :class:`Simulator` is
 ``path``
     the controller path it runs (:data:`rimless.control.PATHS`): a spec whose controller does
     not declare it is refused before any run starts.
+``releases_gil``
+    optional, ``releases_gil(list[settings]) -> bool``: True when ``batch`` runs all these
+    settings in code that releases Python's GIL (compiled walks called through ctypes).  The
+    engine then runs a parallel sweep on threads of one in-process Dask worker instead of
+    worker processes: no process start-up, nothing pickled, the same rows.
 
 Built in: ``"2d"`` (the event-driven hybrid simulator, natively where it applies,
 :mod:`rimless.native.batch`) and ``"3d"`` (MuJoCo, :mod:`rimless.sim3d.batch`).  Register your
@@ -36,7 +41,7 @@ from types import MappingProxyType
 from typing import Any
 
 from rimless.control import CONTROLLER_SECTIONS, PATHS
-from rimless.native.batch import run_batch2d
+from rimless.native.batch import releases_gil_2d, run_batch2d
 from rimless.params import PRESETS, SECTIONS, ParameterError
 from rimless.rows import COLUMN_KINDS, METRIC_COLUMNS
 from rimless.sim3d.batch import EXTRA_COLUMNS as EXTRA_COLUMNS_3D
@@ -58,6 +63,8 @@ class Simulator:
     sections: tuple[str, ...]
     preset: str
     path: str = "python"
+    releases_gil: Callable[[list[dict[str, Any]]], bool] | None = field(default=None,
+                                                                         compare=False)
 
     def settings(self, config: Any) -> dict[str, Any]:
         """The flattened settings of ``config`` this simulator reads (a run's settings)."""
@@ -69,7 +76,9 @@ SIMULATORS: dict[str, Simulator] = {}
 
 def register_simulator(name: str, batch: BatchFn, *, sections: Iterable[str], preset: str,
                        extra_columns: Mapping[str, str] | None = None,
-                       path: str = "python") -> Simulator:
+                       path: str = "python",
+                       releases_gil: Callable[[list[dict[str, Any]]], bool] | None = None
+                       ) -> Simulator:
     """Register (or replace) the simulator ``name``; return its entry.
 
     Raises :class:`ParameterError` for an unknown section or preset, an extra column of an
@@ -98,7 +107,7 @@ def register_simulator(name: str, batch: BatchFn, *, sections: Iterable[str], pr
                                  f"one of {', '.join(map(repr, COLUMN_KINDS))}")
     entry = Simulator(name=name, batch=batch, extra_columns=MappingProxyType(extra),
                       sections=tuple(s for s in SECTIONS if s in secs), preset=preset,
-                      path=path)
+                      path=path, releases_gil=releases_gil)
     SIMULATORS[name] = entry
     return entry
 
@@ -118,7 +127,8 @@ def available_simulators() -> list[str]:
     return list(SIMULATORS)
 
 
-register_simulator("2d", run_batch2d, sections=SECTIONS_2D, preset="paper-2d")
+register_simulator("2d", run_batch2d, sections=SECTIONS_2D, preset="paper-2d",
+                   releases_gil=releases_gil_2d)
 register_simulator("3d", run_batch3d, sections=(*SECTIONS_2D, "mujoco"), preset="paper-3d",
                    extra_columns=EXTRA_COLUMNS_3D, path="walk3d")
 

@@ -140,8 +140,8 @@ def _sweep_rows(name, out, **engine):
                                 **{k: v for k, v in BASE.items() if k != "sim.seed"}},
                        "grid": {field: [list(v) if isinstance(v, tuple) else v
                                         for v in values]}})
-    run_sweep(expand(spec), out, progress=False, **engine)
-    return {(_hashable(r[field]), r["sim.seed"]): r for r in read_runs(out)}, field
+    res = run_sweep(expand(spec), out, progress=False, **engine)
+    return {(_hashable(r[field]), r["sim.seed"]): r for r in read_runs(out)}, field, res.executor
 
 
 def _hashable(v):
@@ -169,14 +169,23 @@ def _check_rows(name, rows, field):
 
 @pytest.mark.parametrize("name", cases("python"))
 def test_serial_sweep_rows_equal_their_single_walks(name, tmp_path):
-    rows, field = _sweep_rows(name, tmp_path, workers=1)
+    rows, field, _ = _sweep_rows(name, tmp_path, workers=1)
+    _check_rows(name, rows, field)
+
+
+@pytest.mark.parametrize("name", cases("native"))
+def test_threaded_sweep_rows_equal_their_single_walks(name, tmp_path):
+    """Two workers on native walks: threads of one in-process worker (the walks release the
+    GIL), one run per task so that both threads walk at once, sharing the program."""
+    rows, field, executor = _sweep_rows(name, tmp_path, workers=2, batch_size=1)
+    assert executor == "dask-local-threads"
     _check_rows(name, rows, field)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", cases("python"))
 def test_cluster_sweep_rows_equal_their_single_walks(name, tmp_path, cluster):
-    rows, field = _sweep_rows(name, tmp_path, scheduler=cluster, batch_size=1)
+    rows, field, _ = _sweep_rows(name, tmp_path, scheduler=cluster, batch_size=1)
     _check_rows(name, rows, field)
 
 

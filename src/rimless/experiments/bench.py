@@ -9,9 +9,11 @@ machine.
   IPOPT NMPC (``nmpc-ipopt``, Python path only), native and Python, median over repeats, the
   programs built and warmed up first.
 * Runs per second of a disturbed NMPC Monte Carlo (20 steps per walk, one seed per walk)
-  through the sweep engine with 1 and 2 workers (wall time including the workers' start-up),
-  and the sweep's overhead outside the walks: its time against the summed wall time of the
-  walks' native calls (:func:`rimless.native.batch.native_walk_time`, read from every worker).
+  through the sweep engine with 1 and 2 workers (the whole sweep's wall time: with 2 workers
+  the start and stop of its LocalCluster, whose worker threads run the native walks, included),
+  its time per walk against one 20-step native walk (``monte_carlo_vs_walk``), and the sweep's
+  overhead outside the walks: its time against the summed wall time of the walks' native calls
+  per worker (:func:`rimless.native.batch.native_walk_time`).
 * The controller service (``rimless serve`` in a child process, NMPC): a ``step``'s round trip
   over loopback back to back and paced at the control period (5 ms), from a minimal blocking
   client (TCP_NODELAY), every reply checked against the in-process input.
@@ -43,7 +45,7 @@ import numpy as np
 
 from rimless.codegen import find_compiler
 from rimless.control import RecordingController, make_controller
-from rimless.experiments.engine import dask_client, read_runs, run_sweep
+from rimless.experiments.engine import read_runs, run_sweep
 from rimless.experiments.gait_study import CALIBRATED_SIGMA
 from rimless.experiments.spec import expand, parse_spec
 from rimless.model import build_model
@@ -170,25 +172,13 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
                        "seeds": {"count": runs, "start": 0}}, "bench")
     todo = expand(spec)
     with tempfile.TemporaryDirectory(prefix="rimless-bench-") as tmp:
-        if workers == 1:
-            native_walk_time(reset=True)
-            t0 = time.perf_counter()
-            res = run_sweep(todo, tmp, workers=1, progress=False)
-            wall = sweep_s = time.perf_counter() - t0
-            walk = native_walk_time()
-            start_s = None
-        else:
-            t0 = time.perf_counter()
-            with dask_client(workers, None) as client:
-                client.run(native_walk_time, True)
-                t1 = time.perf_counter()
-                res = run_sweep(todo, tmp, client=client, progress=False)
-                sweep_s = time.perf_counter() - t1
-                per_worker = client.run(native_walk_time)
-            wall = time.perf_counter() - t0
-            start_s = wall - sweep_s  # the cluster's start and stop
-            walk = {"walks": sum(v["walks"] for v in per_worker.values()),
-                    "walk_s": sum(v["walk_s"] for v in per_worker.values())}
+        # the whole sweep as a user runs it: for 2 workers the cluster's start and stop
+        # included (native walks release the GIL: one in-process worker with 2 threads)
+        native_walk_time(reset=True)
+        t0 = time.perf_counter()
+        res = run_sweep(todo, tmp, workers=workers, progress=False)
+        wall = time.perf_counter() - t0
+        walk = native_walk_time()  # this process's walks: all of them, serial or threaded
         rows = read_runs(tmp)
     statuses: dict[str, int] = {}
     for r in rows:
@@ -196,12 +186,11 @@ def _monte_carlo(runs: int, workers: int, sigma: float) -> dict[str, Any]:
     # the sweep's time against the walks' own (their native calls), per worker
     walks_per_worker_s = walk["walk_s"] / workers
     return {"workers": workers, "runs": runs, "wall_s": wall, "runs_per_s": runs / wall,
-            "sweep_s": sweep_s, "sweep_runs_per_s": runs / sweep_s,
             "engine_runs_per_s": res.runs_per_s, "executor": res.executor, "status": statuses,
-            "cluster_start_stop_s": start_s, "native_walks": walk["walks"],
-            "native_walk_s": walk["walk_s"],
-            "overhead_outside_walks": (sweep_s / walks_per_worker_s - 1.0
-                                       if walks_per_worker_s > 0 else None)}
+            "native_walks": walk["walks"], "native_walk_s": walk["walk_s"],
+            "overhead_outside_walks": (wall / walks_per_worker_s - 1.0
+                                       if walks_per_worker_s > 0 and walk["walks"] == runs
+                                       else None)}
 
 
 def _server_latency(samples: int, pace_s: float = 0.005) -> dict[str, Any]:
@@ -424,12 +413,12 @@ def format_report(res: dict[str, Any]) -> str:
     lines.append(f"  python controller - native loop = "
                  f"{res['cgmres_python_minus_native_us']:.3f} us")
     for w, mc in res.get("monte_carlo", {}).items():
-        start = mc.get("cluster_start_stop_s")
         over = mc.get("overhead_outside_walks")
-        lines.append(f"Monte Carlo, {mc['runs']} walks, {w} worker(s): {mc['wall_s']:.2f} s, "
-                     f"{mc['runs_per_s']:.1f} runs/s ({mc['status']})"
-                     + (f"; cluster start and stop {start:.2f} s, sweep {mc['sweep_s']:.2f} s "
-                        f"({mc['sweep_runs_per_s']:.1f} runs/s)" if start else ""))
+        vs = res.get("monte_carlo_vs_walk", {}).get(f"{w}_workers")
+        lines.append(f"Monte Carlo, {mc['runs']} walks, {w} worker(s), {mc['executor']}: "
+                     f"{mc['wall_s']:.2f} s, {mc['runs_per_s']:.1f} runs/s ({mc['status']})"
+                     + (f"; {vs:.2f}x the time of as many single native walks"
+                        if vs is not None else ""))
         if over is not None:
             lines.append(f"  outside the walks: {100 * over:.1f}% of the walks' own time "
                          f"({mc['native_walks']} native walks, {mc['native_walk_s']:.2f} s)")

@@ -3,12 +3,15 @@
 Executors
     ``workers=1`` and no scheduler: in this process, one batch after another.
     ``workers=N > 1``: a ``distributed.LocalCluster`` of N single-threaded worker processes,
-    started and closed by the engine.  ``scheduler="tcp://HOST:PORT"``: a ``distributed.Client``
-    on an existing cluster (the engine closes only its client).  Short runs are grouped into
-    batches (one task each), submitted with ``retries`` and collected with
-    ``distributed.as_completed``; at most a few batches per worker are in flight, so memory stays
-    bounded and a dead worker's batches are rescheduled by the scheduler.  Batches are sized
-    to about a second of measured work each (:class:`Batcher`).
+    started and closed by the engine; or, when the runs' simulator says its batch function
+    releases the GIL for all of them (:mod:`rimless.simulators`: the 2D simulator's batched
+    native walks), one in-process worker with N threads (``executor="dask-local-threads"``:
+    no worker processes to start, the same rows).  ``scheduler="tcp://HOST:PORT"``: a
+    ``distributed.Client`` on an existing cluster (the engine closes only its client).  Short
+    runs are grouped into batches (one task each), submitted with ``retries`` and collected
+    with ``distributed.as_completed``; at most a few batches per worker thread are in flight,
+    so memory stays bounded and a dead worker's batches are rescheduled by the scheduler.
+    Batches are sized to about a second of measured work each (:class:`Batcher`).
 
 Storage (crash safety)
     Every finished batch is written at once as its own Parquet part file
@@ -323,8 +326,10 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def dask_client(workers: int, scheduler: str | None):
-    """A ``distributed.Client``: on ``scheduler`` if given, else on a LocalCluster we own."""
+def dask_client(workers: int, scheduler: str | None, *, threads: bool = False):
+    """A ``distributed.Client``: on ``scheduler`` if given, else on a LocalCluster we own (of
+    ``workers`` single-threaded processes, or with ``threads`` of one in-process worker with
+    ``workers`` threads, for tasks that release the GIL)."""
     # distributed (~0.4 s to import) only for parallel sweeps: a serial one never needs it
     from distributed import Client, LocalCluster
 
@@ -344,8 +349,12 @@ def dask_client(workers: int, scheduler: str | None):
     with warnings.catch_warnings():
         # the scheduler's HTTP endpoints move off port 8787 when another cluster holds it
         warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.CRITICAL)
+        if threads:
+            cluster = LocalCluster(n_workers=1, threads_per_worker=workers, processes=False,
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         client = Client(cluster)
         try:
@@ -364,7 +373,8 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
               consolidate_every_s: float = 10.0, label: str = "sweep",
               on_progress: ProgressCallback | None = None, client: Any = None,
               batch_fn: Callable[..., list[dict[str, Any]]] | None = None,
-              extra_columns: dict[str, str] | None = None) -> SweepResult:
+              extra_columns: dict[str, str] | None = None,
+              threads: bool | None = None) -> SweepResult:
     """Run ``runs`` and stream their rows to ``out/runs.parquet``.
 
     Parameters
@@ -374,8 +384,9 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     out : path
         Sweep directory (created).  Holding results already is an error unless ``resume``.
     workers : int
-        1: serial in this process; N > 1: a LocalCluster of N processes (ignored with
-        ``scheduler``).
+        1: serial in this process; N > 1: a LocalCluster of N processes, or of one in-process
+        worker with N threads when the simulator's batch function releases the GIL for every
+        pending run (ignored with ``scheduler``).
     scheduler : str, optional
         ``tcp://HOST:PORT`` of an existing Dask scheduler.
     resume : bool
@@ -403,12 +414,17 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     extra_columns : dict, optional
         Row columns beyond :data:`~rimless.rows.METRIC_COLUMNS`, name -> kind (``"float"``,
         ``"int"``, ``"str"``), that ``batch_fn`` adds; default: the simulator's.
+    threads : bool, optional
+        The LocalCluster's kind for ``workers > 1``: threads (True) or processes (False);
+        default: threads when the simulator says its batch function releases the GIL for every
+        pending run (never with a ``batch_fn`` of the caller's, unless asked for).
     """
     if workers < 1:
         raise ParameterError(f"--workers: must be >= 1, got {workers}")
     if batch_size is not None and batch_size < 1:
         raise ParameterError(f"--batch-size: must be >= 1, got {batch_size}")
     sim = _simulator_of(runs)
+    own_batch = batch_fn is None
     if batch_fn is None:
         batch_fn = sim.batch
         if extra_columns is None:
@@ -432,6 +448,12 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
     else:
         executor = "serial" if scheduler is None and workers == 1 else (
             "dask-scheduler" if scheduler is not None else "dask-local")
+    if executor == "dask-local" and pending:
+        if threads is None:
+            threads = (own_batch and sim.releases_gil is not None
+                       and sim.releases_gil([r.settings for r in pending]))
+        if threads:
+            executor = "dask-local-threads"
 
     bar = _Progress(len(pending), progress, label)
     t0 = time.perf_counter()
@@ -476,8 +498,11 @@ def run_sweep(runs: Sequence[Run], out: str | Path, *, workers: int = 1,
                 store_rows(rows)
         else:
             with (contextlib.nullcontext(client) if client is not None
-                  else dask_client(workers, scheduler)) as cl:
-                n_workers = len(cl.scheduler_info().get("workers", {})) or workers
+                  else dask_client(workers, scheduler,
+                                   threads=executor == "dask-local-threads")) as cl:
+                # every worker thread runs a task at a time
+                n_workers = sum(int(w.get("nthreads", 1)) for w in
+                                cl.scheduler_info().get("workers", {}).values()) or workers
                 batcher.workers = n_workers
                 _run_dask(cl, batch_fn, batcher, traj_dir, retries, 3 * n_workers,
                           store_rows, tuple(extra_columns))

@@ -16,11 +16,16 @@ those of :func:`run_walk2d_row`; only ``wall_s`` is measured differently (a run'
 call and metrics, plus its share of its group's set-up).  A patched :func:`simulate_2d` or
 ``rimless.native.simulate_native`` (tests, instrumentation) or ``RIMLESS_NATIVE=0`` turns the
 grouping off.
+
+A native walk holds no Python lock while it runs (ctypes releases the GIL for the call) and
+its program is safe to share between threads, so :func:`releases_gil_2d` tells the engine when
+a sweep can run on threads of one process (:mod:`rimless.simulators`).
 """
 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -46,14 +51,16 @@ _SIMULATE_NATIVE = native.simulate_native
 #: Walks run by :func:`run_batch2d` in this process and the wall time of their native calls
 #: [s] (benchmarks compare a sweep's wall time with it: the overhead outside the walks).
 _NATIVE_TIME = {"walks": 0, "walk_s": 0.0}
+_NATIVE_TIME_LOCK = threading.Lock()  # batches may run on several threads of one process
 
 
 def native_walk_time(reset: bool = False) -> dict[str, float]:
     """``{"walks": n, "walk_s": seconds}`` of the batched native walks of this process so far
     (``reset``: start counting again)."""
-    out = dict(_NATIVE_TIME)
-    if reset:
-        _NATIVE_TIME.update(walks=0, walk_s=0.0)
+    with _NATIVE_TIME_LOCK:
+        out = dict(_NATIVE_TIME)
+        if reset:
+            _NATIVE_TIME.update(walks=0, walk_s=0.0)
     return out
 
 
@@ -66,6 +73,28 @@ def run_walk2d_row(settings: dict[str, Any], *, run_id: str, traj_dir: str | Non
 def _group_key(settings: dict[str, Any]) -> str:
     return json.dumps({k: v for k, v in settings.items() if k != "sim.seed"}, sort_keys=True,
                       default=str)
+
+
+def releases_gil_2d(settings: list[dict[str, Any]]) -> bool:
+    """True when :func:`run_batch2d` runs every one of ``settings`` as a batched native walk
+    (so a sweep of them can run on threads): the native path is on and not patched, and each
+    group of settings that differ only in the seed has a config the native program supports
+    (checked once per group)."""
+    if (simulate_2d is not _SIMULATE_2D or native.simulate_native is not _SIMULATE_NATIVE
+            or not native.native_enabled()):
+        return False
+    seen: set[str] = set()
+    for s in settings:
+        key = _group_key(s)
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            if not native.native_supported(from_flat(s)):
+                return False
+        except Exception:  # an invalid run: its error row comes from the per-run path
+            return False
+    return True
 
 
 def run_batch2d(batch: list[tuple[str, dict[str, Any]]], traj_dir: str | None = None
@@ -103,8 +132,9 @@ def _run_group(runs: list[tuple[str, dict[str, Any]]], traj_dir: str | None
         return [_timed_error(s, rid, e, 0.0) for rid, s in runs]
     setup_s = (time.perf_counter() - t0 - float(res.run_s.sum())) / len(runs)
     done = res.walk_s[res.walk_s == res.walk_s]  # not NaN: the walk's native call returned
-    _NATIVE_TIME["walks"] += int(done.size)
-    _NATIVE_TIME["walk_s"] += float(done.sum())
+    with _NATIVE_TIME_LOCK:
+        _NATIVE_TIME["walks"] += int(done.size)
+        _NATIVE_TIME["walk_s"] += float(done.sum())
     out = []
     for i, (rid, settings) in enumerate(runs):
         wall = setup_s + res.run_s[i]
@@ -134,4 +164,4 @@ def _timed_error(settings: dict[str, Any], run_id: str, e: Exception, wall: floa
     return row
 
 
-__all__ = ["native_walk_time", "run_batch2d", "run_walk2d_row", "simulate_2d"]
+__all__ = ["native_walk_time", "releases_gil_2d", "run_batch2d", "run_walk2d_row", "simulate_2d"]

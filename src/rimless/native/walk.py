@@ -423,9 +423,9 @@ class NativeProgram:
             if memory is None:
                 controller.reset(t0, x0.copy())
             spec = controller.native_spec()
-        mem0 = np.ascontiguousarray(spec.memory if memory is None else memory,
-                                    float).reshape(-1)
-        p = np.ascontiguousarray(spec.params, float).reshape(-1)
+            # copies, made under the lock: another thread's walk may reset this controller
+            mem0 = np.array(spec.memory if memory is None else memory, float).reshape(-1)
+            p = np.array(spec.params, float).reshape(-1)
         if (mem0.size, p.size) != (lay.n_mem, lay.n_p):
             raise ValueError(f"controller: native_spec() memory/parameters of sizes "
                              f"{mem0.size}/{p.size}, the program has {lay.n_mem}/{lay.n_p}")

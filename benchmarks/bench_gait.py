@@ -1,11 +1,12 @@
 """Gait analysis timings: the NMPC fixed point with its multipliers, a 100 x 100 basin slice for
-output-zeroing control, one MFPT by Markov chain refined until its last refinement changes it by
-less than 10%, with the Monte Carlo estimate beside it.
+output-zeroing control, and one MFPT of the retuned OZC at sigma = 8 N m two ways: by Monte Carlo
+walks until its 95% interval is within 5% of it, and by the Markov chain on three meshes, side
+by side with their first-passage values.
 
-    .venv/bin/python benchmarks/bench_gait.py [--json] [--workers 2] [--grid 100]
+    .venv/bin/python benchmarks/bench_gait.py [--json] [--workers 2] [--grid 100] [--sigma 8]
 
 Targets (2 cores): fixed point and multipliers of the NMPC closed loop < 2 s; the 100 x 100
-basin < 60 s; one MFPT converged to 10% < 5 min.
+basin < 60 s; one MFPT converged to 5% at sigma = 8 N m < 10 s.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--grid", type=int, default=100, help="basin cells per axis")
-    ap.add_argument("--sigma", type=float, default=10.0, help="MFPT disturbance [N m]")
+    ap.add_argument("--sigma", type=float, default=8.0, help="MFPT disturbance [N m]")
     args = ap.parse_args()
     out: dict = {"loadavg_start": os.getloadavg()[0], "workers": args.workers}
 
@@ -59,19 +60,22 @@ def main() -> None:
     steps = [m["mfpt_steps"] for m in r.mesh]
     changes = [abs(b - a) / b for a, b in zip(steps, steps[1:], strict=False)
                if a is not None and b]
-    mc = mfpt_montecarlo(retuned, fp_r, args.sigma, walks=400, workers=1)
+    mc = mfpt_montecarlo(retuned, fp_r, args.sigma, walks=200, workers=args.workers,
+                         rel_tol=0.05)
+    inside = mc.interval[0] <= steps[-1] <= mc.interval[1] if steps[-1] else False
     out["mfpt"] = {"controller": "ozc retuned (Kp 100, Kd 15)", "sigma": args.sigma,
                    "radii": list(radii), "mfpt_by_mesh": steps,
                    "states_by_mesh": [m["states"] for m in r.mesh],
                    "wall_by_mesh_s": [m["wall_s"] for m in r.mesh],
                    "relative_change_by_refinement": changes, "chain_wall_s": t_chain,
+                   "chain_inside_montecarlo_interval": inside,
                    "chain": r.to_json(), "montecarlo": mc.to_json()}
     out["loadavg_end"] = os.getloadavg()[0]
     out["targets"] = {
         "nmpc_fixed_point_under_2s": out["nmpc_fixed_point"]["total_s"] < 2.0,
         "basin_100_under_60s": args.grid >= 100 and b.wall_s < 60.0,
-        "mfpt_converged_10pct_under_5min": bool(changes) and changes[-1] < 0.1
-        and t_chain < 300.0}
+        "mfpt_converged_5pct_under_10s": bool(mc.detail.get("converged")) and mc.wall_s < 10.0,
+        "chain_converged_5pct": bool(changes) and changes[-1] < 0.05}
     if args.json:
         print(json.dumps(out, default=lambda v: None if isinstance(v, float) and
                          not math.isfinite(v) else v))
@@ -84,11 +88,13 @@ def main() -> None:
           f"({out['ozc_basin']['cells_per_s']:.0f} cells/s), converged fraction "
           f"{b.converged_fraction:.3f}")
     m = out["mfpt"]
-    print(f"MFPT ({m['controller']}, sigma {args.sigma:g} N m): chain {m['mfpt_by_mesh']} "
-          f"steps at radii {list(radii)} ({m['states_by_mesh']} states), last change "
-          f"{changes[-1] if changes else float('nan'):.3f}, {t_chain:.0f} s; Monte Carlo "
+    print(f"MFPT ({m['controller']}, sigma {args.sigma:g} N m): Monte Carlo "
           f"{mc.mfpt_steps:.2f} steps, 95% CI {mc.interval[0]:.2f}-{mc.interval[1]:.2f} "
-          f"({mc.detail['walks']} walks)")
+          f"(half-width {100 * mc.detail['rel_half_width']:.1f}%, {mc.detail['walks']} walks in "
+          f"rounds {mc.detail['rounds']}), {mc.wall_s:.1f} s; chain {m['mfpt_by_mesh']} "
+          f"steps at radii {list(radii)} ({m['states_by_mesh']} states), last change "
+          f"{changes[-1] if changes else float('nan'):.3f}, {t_chain:.0f} s, finest mesh "
+          f"{'inside' if inside else 'outside'} the Monte Carlo interval")
     fp_keys = ("specific_resistance_whole_walks", "work_to_failure_J", "distance_to_failure_m")
     print("first-passage values (SR of whole walks, J and m per failure): chain "
           + ", ".join(f"{r.detail[k]:.4g}" for k in fp_keys) + "; Monte Carlo "

@@ -10,7 +10,7 @@ import pytest
 from rimless.gait.fixedpoint import find_fixed_point
 from rimless.gait.returnmap import ReturnMap, analysis_config
 from rimless.native.walk import program
-from rimless.params import make_config
+from rimless.params import ParameterError, make_config
 from rimless.status import Status
 
 G, GAMMA = 9.81, 0.08
@@ -125,6 +125,31 @@ def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
         assert abs(chain.detail[key] - mc.detail[key]) < 0.15 * mc.detail[key], key
 
 
+def test_monte_carlo_walks_until_its_interval_is_as_narrow_as_asked(tmp_path):
+    """With rel_tol the walks after the pilot are added in rounds until the 95% interval's
+    half-width is within rel_tol of the MFPT; the result is the fixed-size Monte Carlo of the
+    same seeds, to the bit.  A pilot without a failure stops (not converged)."""
+    from rimless.experiments import read_runs
+    from rimless.experiments.gait_study import mfpt_montecarlo
+
+    cfg = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
+    fp = find_fixed_point(cfg)
+    mc = mfpt_montecarlo(cfg, fp, 10.0, walks=10, max_steps=200, workers=2, rel_tol=0.25,
+                         out=tmp_path / "w")
+    d = mc.detail
+    assert d["converged"] and d["rel_half_width"] <= 0.25 and len(d["rounds"]) >= 2
+    assert sum(d["rounds"]) == d["walks"] == len(read_runs(tmp_path / "w"))
+    half = (mc.interval[1] - mc.interval[0]) / (2 * mc.mfpt_steps)
+    assert half == pytest.approx(d["rel_half_width"]) and d["failures"] >= (1.96 / 0.25) ** 2
+    fixed = mfpt_montecarlo(cfg, fp, 10.0, walks=d["walks"], max_steps=200, workers=1)
+    assert (fixed.mfpt_steps, fixed.interval) == (mc.mfpt_steps, mc.interval)
+    calm = mfpt_montecarlo(cfg, fp, 1.0, walks=4, max_steps=5, workers=1, rel_tol=0.05)
+    assert calm.detail["failures"] == 0 and not calm.detail["converged"]
+    assert calm.detail["rounds"] == [4] and calm.mfpt_steps == math.inf
+    with pytest.raises(ParameterError, match="rel_tol"):
+        mfpt_montecarlo(cfg, fp, 10.0, walks=4, rel_tol=1.5)
+
+
 def test_monte_carlo_reports_the_first_passage_values_of_whole_walks(tmp_path):
     """Beside the MFPT, the work and distance per failure and the SR of all the walks together
     (failing walks in full): each is the sum over the stored rows, the walks' own metrics."""
@@ -169,7 +194,12 @@ def test_gait_cli_contract_and_bad_options(tmp_path):
     for args, field in ((("basin", "--out", str(tmp_path), "--axes", "dtheta1,knee"), "axes"),
                         (("basin", "--out", str(tmp_path), "--grid", "0"), "--grid"),
                         (("fixed-point", "--method", "newton"), "--method"),
-                        (("mfpt", "--disturbance-std", "0"), "disturbance_std")):
+                        (("mfpt", "--disturbance-std", "0"), "disturbance_std"),
+                        (("mfpt", "--disturbance-std", "8", "--rel-tol", "0.05"), "--rel-tol"),
+                        (("mfpt", "--disturbance-std", "8", "--method", "montecarlo",
+                          "--rel-tol", "2"), "--rel-tol"),
+                        (("mfpt", "--disturbance-std", "8", "--method", "montecarlo",
+                          "--walks", "50", "--max-walks", "10"), "--max-walks")):
         r = cli(*args)
         assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1

@@ -586,6 +586,11 @@ def gait_mfpt(
                       ] = "gaussian",
     walks: Annotated[int, typer.Option(help="Monte Carlo walks")] = 200,
     max_steps: Annotated[int, typer.Option(help="Monte Carlo step limit per walk")] = 2000,
+    rel_tol: Annotated[float | None, typer.Option(
+        help="Monte Carlo: add walks until the 95% interval's half-width is at most this "
+             "fraction of the MFPT (--walks is the pilot)")] = None,
+    max_walks: Annotated[int, typer.Option(
+        help="Monte Carlo with --rel-tol: at most this many walks")] = 20_000,
     workers: Workers = 2, set_: Sets = None, config: ConfigFile = None, json_: Json = False,
 ) -> None:
     """Mean first-passage time (steps until any non-ok status) under the disturbance."""
@@ -602,11 +607,18 @@ def gait_mfpt(
             raise UsageError("--samples, --walks, --max-steps: must be >= 1")
         if kernel not in ("gaussian", "empirical"):
             raise UsageError(f"--kernel: {kernel!r} is not one of 'gaussian', 'empirical'")
+        if rel_tol is not None and method != "montecarlo":
+            raise UsageError("--rel-tol: only with --method montecarlo")
+        if rel_tol is not None and not 0 < rel_tol < 1:
+            raise UsageError(f"--rel-tol: must be in (0, 1), got {rel_tol}")
+        if max_walks < walks:
+            raise UsageError(f"--max-walks: must be >= --walks ({walks}), got {max_walks}")
         cfg = _gait_config(preset, model, controller, slope, config, set_)
         from rimless.experiments.gait_study import mfpt
 
         res = mfpt(cfg, disturbance_std, method=method, workers=workers, radii=rs,
-                   samples=samples, walks=walks, max_steps=max_steps, kernel=kernel)
+                   samples=samples, walks=walks, max_steps=max_steps, kernel=kernel,
+                   rel_tol=rel_tol, max_walks=max_walks)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

@@ -8,6 +8,7 @@ the controller reset there, under the analysis configuration (paper notes 28, 29
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time
@@ -98,19 +99,48 @@ def basin_summary(res: BasinResult) -> dict[str, Any]:
 
 def mfpt_montecarlo(config: Config, fp: FixedPoint, sigma: float, *, walks: int = 200,
                     max_steps: int = 2000, workers: int = 2, out: Path | None = None,
-                    seed0: int = 1) -> MFPTResult:
+                    seed0: int = 1, rel_tol: float | None = None, max_walks: int = 20_000
+                    ) -> MFPTResult:
     """Censored walks through the sweep engine: ``walks`` disturbed walks of at most
     ``max_steps`` steps from the fixed point (analysis configuration), MFPT = exposure /
-    failures with its exact Poisson interval."""
+    failures with its exact Poisson interval.
+
+    ``rel_tol``: walk until the interval's half-width is at most ``rel_tol`` of the estimate.
+    The first ``walks`` are a pilot; each further round adds the walks that the failures per
+    walk so far say the precision needs (5% more), seeds continuing, up to ``max_walks`` in
+    all.  A pilot without a failure ends it (the MFPT is beyond what walks resolve there: the
+    Markov chain is the method).  ``detail`` reports ``rel_half_width``, ``converged`` and the
+    walks of every round."""
+    if rel_tol is not None and not 0 < rel_tol < 1:
+        raise ParameterError(f"rel_tol: must be in (0, 1), got {rel_tol}")
+    if max_walks < walks:
+        raise ParameterError(f"max_walks: must be >= walks ({walks}), got {max_walks}")
     start = time.perf_counter()
-    base, runs = montecarlo_runs(config, fp, sigma, walks=walks, max_steps=max_steps,
-                                 seed0=seed0)
     with tempfile.TemporaryDirectory() as tmp:
         where = out if out is not None else Path(tmp) / "walks"
-        run_sweep(runs, where, workers=workers, progress=False, label="mfpt")
-        rows = read_runs(where)
-    return montecarlo_result(base, rows, sigma, max_steps=max_steps,
-                             wall_s=time.perf_counter() - start)
+        n, rounds = walks, []
+        while True:
+            base, runs = montecarlo_runs(config, fp, sigma, walks=n, max_steps=max_steps,
+                                         seed0=seed0)
+            # later rounds run only the new seeds (the runs stored so far are skipped)
+            run_sweep(runs, where, workers=workers, progress=False, label="mfpt",
+                      resume=bool(rounds))
+            rounds.append(n - sum(rounds))
+            rows = read_runs(where)
+            res = montecarlo_result(base, rows, sigma, max_steps=max_steps)
+            k = res.detail["failures"]
+            half = ((res.interval[1] - res.interval[0]) / (2 * res.mfpt_steps)
+                    if k else math.inf)
+            res.detail.update({"rel_half_width": half if k else None, "rounds": rounds})
+            if rel_tol is None:
+                break
+            res.detail.update({"rel_tol": rel_tol, "converged": bool(half <= rel_tol)})
+            if half <= rel_tol or k == 0 or n >= max_walks or len(rounds) >= 6:
+                break
+            # the half-width falls as 1 / sqrt(failures): walks for the failures it needs
+            need = (half / rel_tol) ** 2 * n
+            n = min(max_walks, max(n + 1, math.ceil(1.05 * need)))
+    return dataclasses.replace(res, wall_s=time.perf_counter() - start)
 
 
 def montecarlo_runs(config: Config, fp: FixedPoint, sigma: float, *, walks: int,
@@ -163,8 +193,11 @@ def montecarlo_result(base: Config, rows: list[dict[str, Any]], sigma: float, *,
 
 def mfpt(config: Config, sigma: float, *, method: str = "markov", fp: FixedPoint | None = None,
          workers: int = 2, radii: tuple[float, ...] = (1.0, 0.7, 0.5), samples: int = 40,
-         walks: int = 200, max_steps: int = 2000, kernel: str = "gaussian") -> MFPTResult:
-    """MFPT of ``config``'s gait at ``sigma`` by ``method`` ("markov" or "montecarlo")."""
+         walks: int = 200, max_steps: int = 2000, kernel: str = "gaussian",
+         rel_tol: float | None = None, max_walks: int = 20_000) -> MFPTResult:
+    """MFPT of ``config``'s gait at ``sigma`` by ``method`` ("markov" or "montecarlo";
+    ``rel_tol`` and ``max_walks``: the Monte Carlo's precision target, see
+    :func:`mfpt_montecarlo`)."""
     if method not in ("markov", "montecarlo"):
         raise ParameterError(f"method: {method!r} is not one of 'markov', 'montecarlo'")
     if not sigma > 0:
@@ -176,7 +209,7 @@ def mfpt(config: Config, sigma: float, *, method: str = "markov", fp: FixedPoint
         return mfpt_markov(config, fp, sigma, radii=radii, samples=samples, workers=workers,
                            kernel=kernel)
     return mfpt_montecarlo(config, fp, sigma, walks=walks, max_steps=max_steps,
-                           workers=workers)
+                           workers=workers, rel_tol=rel_tol, max_walks=max_walks)
 
 
 # ------------------------------------------------------------------------------ the report

@@ -41,6 +41,27 @@ def test_a_point_dominates_the_paper_only_with_both_a_longer_mfpt_and_a_lower_sr
     assert d["found"] == "y" and not d["intervals_clear"]  # 82 < stiff's 96, 0.18 < 0.19
 
 
+def test_the_reproduction_section_reads_the_paper_claim_from_the_numbers():
+    from rimless.experiments.robust_frontier import reproduction_section
+
+    paper = [_p("OZC (Kp 5000, Kd 90)", 0.42, 74.0, paper=True, lo=63.0, hi=87.0),
+             _p("OZC retuned (Kp 100, Kd 15)", 0.22, 29.0, paper=True),
+             _p("NMPC (R 0.045)", 0.27, 48.0, paper=True, family="nmpc", lo=42.0, hi=56.0)]
+    res = RobustFrontier(sigmas=(8.0,), points=[*paper, _p("OZC Kp 100 Kd 45", 0.23, 80.0)],
+                         sr_min=0.0652, sr_min_speed=0.73, wall_s=0.0,
+                         settings={"walks": 10, "max_steps": 100})
+    text = "\n".join(reproduction_section(res, table_sigma=2.733))
+    assert "NMPC's SR is below that of the paper's OZC (0.270 against 0.420), as the paper " \
+           "says; it falls more often (MFPT 48 against 74 steps; the intervals are apart)" in text
+    assert "OZC (Kp 5000, Kd 90) is off the front: OZC Kp 100 Kd 45 has both" in text
+    assert "NMPC (R 0.045) is off the front: OZC Kp 100 Kd 45 has both" in text
+    assert "retuned (Kp 100, Kd 15) is off" not in text and "0.0652" in text
+    assert "No controller here dominates all three" in text
+    # NMPC above the stiff OZC: the claim fails, said so
+    res.points[2] = _p("NMPC (R 0.045)", 0.45, 48.0, paper=True, family="nmpc")
+    assert "unlike the paper" in "\n".join(reproduction_section(res))
+
+
 def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
     """A small frontier end to end: the JSON has, per sigma, each family's front with the
     parameters, SR with CI, MFPT with interval and method, the paper's points and the

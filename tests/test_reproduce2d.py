@@ -35,7 +35,8 @@ def test_calibration_finds_the_sigma_of_the_target_mean_sr(tmp_path):
 def test_reproduce_2d_tiny_writes_every_file(tmp_path):
     out = tmp_path / "rep"
     res = reproduce_2d(out=out, seeds=2, steps=3, sigma=1.0, r_grid=(0.045, 0.1),
-                       kp_grid=(1000.0, 5000.0), kd_grid=(90.0,), progress=False)
+                       kp_grid=(1000.0, 5000.0), kd_grid=(90.0,), progress=False,
+                       frontier_walks=4, frontier_ozc=())
     has_nmpc = "nmpc" in available_controllers()
     assert res.nmpc == has_nmpc and res.sigma == 1.0
     figs = ["fig02_ozc_torso", "fig03_ozc_torso_disturbed", "fig_gain_sweep"]
@@ -59,12 +60,19 @@ def test_reproduce_2d_tiny_writes_every_file(tmp_path):
     assert "Table IV" in report and "reproduce" in report
     if has_nmpc:
         assert (out / "paired.csv").exists() and "sign test" in report
+        # the efficiency-robustness section: the paper's three controllers at sigma = 8 N m
+        assert "Efficiency against robustness" in report and "paper's claim" in report
+        for name in ("frontier.csv", "frontier.json", "frontier.md", "fig_sr_mfpt.png"):
+            assert (out / "frontier" / name).stat().st_size > 0, name
+        pts = list(csv.DictReader((out / "frontier" / "frontier.csv").open()))
+        assert len(pts) == 3 and all(p["paper"] == "True" and p["walks"] == "4" for p in pts)
     # the reference walks of Figs 2-5 are runs of the sweep engine with their trajectories kept
     walks = sorted((out / "sweeps" / "walks" / "traj").glob("*.npz"))
     assert len(walks) == (4 if has_nmpc else 2)
     # a re-run into the same directory reuses every stored run
     again = reproduce_2d(out=out, seeds=2, steps=3, sigma=1.0, r_grid=(0.045, 0.1),
-                         kp_grid=(1000.0, 5000.0), kd_grid=(90.0,), progress=False)
+                         kp_grid=(1000.0, 5000.0), kd_grid=(90.0,), progress=False,
+                         frontier_walks=0)
     assert again.table == res.table
 
 

@@ -303,6 +303,8 @@ def reproduce(
     steps: Annotated[int, typer.Option(help="2d: impacts per walk (paper: 20)")] = 20,
     sigma_ratio: Annotated[float, typer.Option(
         help="2d: hip sigma / contact sigma (paper notes 13: 1)")] = 1.0,
+    frontier_walks: Annotated[int, typer.Option(
+        help="2d: walks per controller of the efficiency-robustness section (0: none)")] = 200,
 ) -> None:
     """Reproduce the paper's Section 4 (2d) or Section 5 (3d) into DIR."""
     try:
@@ -310,6 +312,8 @@ def reproduce(
             raise UsageError(f"reproduce {which}: expected 2d or 3d")
         if seeds < 2:
             raise UsageError(f"--seeds: must be >= 2 for a confidence interval, got {seeds}")
+        if frontier_walks != 0 and frontier_walks < 2:
+            raise UsageError(f"--frontier-walks: must be 0 or >= 2, got {frontier_walks}")
         if which == "3d":
             from rimless.experiments.reproduce3d import reproduce_3d
 
@@ -320,7 +324,7 @@ def reproduce(
 
         res = reproduce_2d(out=out or Path("repro-2d"), seeds=seeds, workers=workers,
                            scheduler=scheduler, sigma=sigma, steps=steps,
-                           sigma_ratio=sigma_ratio)
+                           sigma_ratio=sigma_ratio, frontier_walks=frontier_walks)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

@@ -24,6 +24,7 @@ from rimless.experiments.paper2d import (
     Table4,
     Table4Entry,
 )
+from rimless.experiments.robust_frontier import RobustFrontier, reproduction_section
 from rimless.outputs import fmt
 
 
@@ -255,12 +256,14 @@ def _differences_section(s: SpeedEffect, t: Table4, r_grid: Sequence[float]) -> 
 
 def render_report(a: Analysis2D, *, figures: Sequence[str], timings: Mapping[str, float],
                   workers: int = 1, scheduler: str | None = None,
-                  optimal: OptimalReference | None = None) -> str:
+                  optimal: OptimalReference | None = None,
+                  frontier: RobustFrontier | None = None) -> str:
     """``report.md``: what reproduces and what does not, from the analysis ``a``.
 
     ``figures``: the figure files written (named in the file list); ``timings``: wall times of
     the stages [s] (``total_s`` is the report's wall time); ``optimal``: SR_min at the paper
-    speed and the rows' ratios to it (a section of its own, when given).
+    speed and the rows' ratios to it (a section of its own, when given); ``frontier``: the
+    disturbed SR against the MFPT of the paper's controllers and a few others (a section).
     """
     s = a.setup
     L = ["# Reproduction of Section 4 (2D walking) of Hanazawa et al. 2024\n",
@@ -279,11 +282,15 @@ def render_report(a: Analysis2D, *, figures: Sequence[str], timings: Mapping[str
     L += _r_section(a.r_sweep)
     L += _differences_section(a.speed, a.table4, s.r_grid)
     L += reference_section(optimal)  # SR_min at the paper speed (rimless.optimal)
+    if frontier is not None:
+        L += reproduction_section(frontier, table_sigma=s.sigma)
     L += ["## Files\n",
           "`table4.csv`, `table4.md`, " + ", ".join(f"`{f}`" for f in figures)
           + " (each PNG with its CSV), `fig_gain_sweep.png`, `gain_sweep.json`, "
           + ("`paired.csv`, `paired.json`, `fig_paired.png`, " if a.paired else "")
           + ("`calibration.json`, " if a.calibration else "")
+          + ("`frontier/` (`frontier.csv`, `.json`, `.md`, `fig_sr_mfpt.png`), "
+             if frontier is not None else "")
           + "`timings.json`, raw rows in `sweeps/*/runs.parquet` (reference walks with their "
             "trajectories in `sweeps/walks`).\n",
           "Timings [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()) + ".\n"]

@@ -13,7 +13,10 @@ kept under ``OUT/sweeps`` and reused by a re-run into the same directory):
    of Figs 2-5 with their trajectories saved.
 3. **Analysis** (:func:`rimless.experiments.paper2d.analyse_2d`): Table IV, the paired
    comparison NMPC - OZC per seed, the gain sweep, SR and speed against R, the calibration.
-4. **Outputs**: ``table4.csv``/``table4.md``, ``paired.*``, ``gain_sweep.json``, Figs 2-10 and
+4. **Efficiency against robustness** (beyond the paper, :mod:`rimless.experiments.
+   robust_frontier`): the paper's three controllers and two OZC gains of the gain grid at
+   sigma = 8 N m, the SR of whole walks against the MFPT (Monte Carlo), into ``OUT/frontier``.
+5. **Outputs**: ``table4.csv``/``table4.md``, ``paired.*``, ``gain_sweep.json``, Figs 2-10 and
    ours (:mod:`rimless.viz.paper_figs`, PNG + CSV) and ``report.md``
    (:mod:`rimless.experiments.report2d`), all written atomically.
 """
@@ -24,7 +27,7 @@ import contextlib
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +55,7 @@ from rimless.experiments.paper2d import (
     study_2d,
 )
 from rimless.experiments.report2d import render_report, table4_markdown
+from rimless.experiments.robust_frontier import RobustFrontier, gait_frontier, write_frontier
 from rimless.experiments.study import StudyRows, run_study
 from rimless.outputs import atomic_write_text, prepare_output_dir, write_csv, write_json
 from rimless.params import ParameterError
@@ -104,13 +108,23 @@ def _calibration(out: Path, *, seeds: int, steps: int, ratio: float,
 
 
 # ------------------------------------------------------------------------------ pipeline
+#: The robustness section: at this sigma [N m] falls are frequent enough to count with a few
+#: hundred walks (at the calibrated sigma the paper's controllers walk 1e5 to 1e8 steps between
+#: falls); beside the paper's three controllers, two OZC gains of the Table IV gain grid that
+#: ``rimless gait frontier`` finds on or near its front there; walks per controller.
+FRONTIER_SIGMA = 8.0
+FRONTIER_OZC = ((100.0, 45.0), (300.0, 45.0))
+FRONTIER_WALKS = 200
+
+
 def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
                  scheduler: str | None = None, sigma: float | None = None, steps: int = 20,
                  sigma_ratio: float = 1.0, r_grid: Sequence[float] = R_GRID,
                  table_r: tuple[float, float] = TABLE_R, kp_grid: Sequence[float] = KP_GRID,
                  kd_grid: Sequence[float] = KD_GRID,
                  sigma_grid: Sequence[float] = SIGMA_GRID, progress: bool = True,
-                 client: Any = None) -> Reproduce2D:
+                 client: Any = None, frontier_walks: int = FRONTIER_WALKS,
+                 frontier_ozc: Sequence[tuple[float, float]] = FRONTIER_OZC) -> Reproduce2D:
     """Run the Section 4 reproduction into ``out`` (see the module docstring).
 
     Parameters
@@ -125,6 +139,9 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
         The NMPC input weights, the OZC gain grid and the calibration's coarse sigma grid.
     client : distributed.Client, optional
         Run every sweep on this client (else ``workers``/``scheduler`` as the sweep engine).
+    frontier_walks, frontier_ozc
+        Walks per controller of the robustness section (0: no section) and its OZC gains
+        (Kp, Kd) beside the paper's controllers.
     """
     t_start = time.perf_counter()
     out = Path(out)
@@ -157,17 +174,28 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
         rows = run_study(sweeps, out, **kw)
         timings["main_sweep_s"] = time.perf_counter() - t0
         timings["main_sweep_runs"] = float(len(sweeps[0].runs()))
+        t0 = time.perf_counter()
+        frontier = None
+        if has_nmpc and frontier_walks:
+            frontier = gait_frontier(sigmas=(FRONTIER_SIGMA,), walks=frontier_walks,
+                                     max_steps=100, workers=workers,
+                                     ozc_grid=tuple(frontier_ozc), nmpc_grid=(), bound=False,
+                                     client=cl)
+        timings["frontier_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     analysis = analyse_2d(rows.rows, setup, cal)
     _write_data(out, analysis)
     figs = _figures(out, analysis, rows, cal)
     timings["outputs_s"] = time.perf_counter() - t0
     optimal = _optimal_reference(out, analysis)
+    if frontier is not None:
+        frontier = _with_bound(frontier, optimal)
+        write_frontier(frontier, out / "frontier")
     wall = time.perf_counter() - t_start
     timings["total_s"] = wall
     atomic_write_text(out / "report.md", render_report(analysis, figures=figs, timings=timings,
                                                        workers=workers, scheduler=scheduler,
-                                                       optimal=optimal))
+                                                       optimal=optimal, frontier=frontier))
     write_json(out / "timings.json", timings)
     table = [e.as_dict() for e in analysis.table4.entries]
     return Reproduce2D(out=out, wall_s=wall, sigma=sigma, nmpc=has_nmpc, table=table,
@@ -189,6 +217,15 @@ def _write_data(out: Path, a: Analysis2D) -> None:
                   list(zip(p.seeds, p.ozc_sr, p.nmpc_sr, p.diff_sr, p.ozc_speed, p.nmpc_speed,
                            strict=True)))
     write_json(out / "gain_sweep.json", a.gains.as_dict(), default=str)
+
+
+def _with_bound(frontier: RobustFrontier, optimal: Any) -> RobustFrontier:
+    """The frontier with SR_min of the optimal reference (the same bound at the same speed,
+    computed once) drawn as its bound."""
+    if optimal is None or not math.isfinite(optimal.sr_min):
+        return frontier
+    return replace(frontier, sr_min=float(optimal.sr_min),
+                               sr_min_speed=float(optimal.paper_speed))
 
 
 def _optimal_reference(out: Path, a: Analysis2D) -> Any:

@@ -354,6 +354,76 @@ def _fmt_sr(p: RobustPoint) -> str:
     return f"{p.sr:.4f}{ci}"
 
 
+def _dominates(q: RobustPoint, p: RobustPoint) -> bool:
+    """q beats p in both SR and MFPT (point estimates; an unbounded MFPT as its bound)."""
+    mf = _mfpt_or_bound
+    return (q.sr is not None and p.sr is not None and q.sr <= p.sr and mf(q) >= mf(p)
+            and (q.sr < p.sr or mf(q) > mf(p)))
+
+
+def reproduction_section(res: RobustFrontier, *, table_sigma: float | None = None,
+                         directory: str = "frontier") -> list[str]:
+    """The report section of ``rimless reproduce 2d`` (Markdown lines): the first sigma's
+    points, its front, and what they say about the paper's claim that NMPC walks with a lower
+    SR than OZC in disturbance, every sentence from the numbers."""
+    sigma = res.sigmas[0]
+    s = res.settings
+    pts = [p for p in res.at(sigma) if p.status == "ok" and p.sr is not None]
+    front = res.fronts(sigma)["all"]
+    cal = (f" (Table IV's sigma is {table_sigma:.4g} N m; at the calibrated sigma the "
+           f"paper's controllers fall too rarely for walks to count: `rimless gait mfpt`, "
+           f"docs/stability.md)" if table_sigma else "")
+    L = ["## Efficiency against robustness (beyond the paper)\n",
+         f"The paper compares the controllers' energy under disturbance, not how often the "
+         f"robot falls. At sigma = {sigma:g} N m{cal}, each controller walks {s['walks']} "
+         f"times from its own fixed point, at most {s['max_steps']} steps, on the same "
+         f"disturbance seeds: the SR of whole walks (the work of every walk, a failing one up "
+         f"to its fall, over M g times the distance, so falls cannot flatter it) against the "
+         f"mean first-passage time (MFPT, steps per fall), with 95% intervals (bootstrap and "
+         f"Poisson).\n",
+         "| controller | SR (whole walks) | MFPT [steps] | falls / walks | on the front |",
+         "|---|---|---|---|---|"]
+    for p in sorted(pts, key=lambda p: p.sr):
+        on = "yes" if any(p is q for q in front) else "no"
+        L.append(f"| {p.label}{' (paper)' if p.paper else ''} | {_fmt_sr(p)} | "
+                 f"{_fmt_mfpt(p)} | {p.failures} / {p.walks} | {on} |")
+    for p in res.at(sigma):
+        if p.status != "ok":
+            L.append(f"| {p.label} | {p.status} | | | |")
+    if res.sr_min:
+        L.append(f"\nThe energy-optimal undisturbed gait's SR_min at the paper's speed, "
+                 f"{res.sr_min:.4f}, is the bound on every SR above.")
+    by = {p.label: p for p in pts}
+    nmpc, ozc = by.get("NMPC (R 0.045)"), by.get("OZC (Kp 5000, Kd 90)")
+    L.append("\n**What it says about the paper's claim.**")
+    if nmpc is not None and ozc is not None:
+        lower = nmpc.sr < ozc.sr
+        overlap = (nmpc.mfpt_lo is not None and ozc.mfpt_lo is not None
+                   and nmpc.mfpt_lo <= (ozc.mfpt_hi or math.inf)
+                   and ozc.mfpt_lo <= (nmpc.mfpt_hi or math.inf))
+        more = _mfpt_or_bound(nmpc) < _mfpt_or_bound(ozc)
+        L.append(f"NMPC's SR is {'below' if lower else 'above'} that of the paper's OZC "
+                 f"({nmpc.sr:.3f} against {ozc.sr:.3f}), "
+                 f"{'as the paper says' if lower else 'unlike the paper'}; it falls "
+                 f"{'more' if more else 'less'} often (MFPT {_mfpt_or_bound(nmpc):.3g} against "
+                 f"{_mfpt_or_bound(ozc):.3g} steps"
+                 + ("; the intervals overlap)." if overlap else "; the intervals are apart)."))
+    for p in (q for q in pts if q.paper and not any(q is f for f in front)):
+        beat = [q.label for q in pts if _dominates(q, p)]
+        L.append(f"{p.label} is off the front: {', '.join(beat)} "
+                 f"{'has' if len(beat) == 1 else 'have'} both a lower SR and a longer MFPT.")
+    d = res.dominating(sigma)
+    if d.get("found"):
+        L.append(f"{d['found']} dominates all three paper controllers (intervals "
+                 f"{'clear' if d['intervals_clear'] else 'do not clear'} theirs).")
+    else:
+        L.append(f"No controller here dominates all three paper controllers: {d.get('why')}.")
+    L.append(f"\nFigure `{directory}/fig_sr_mfpt.png`, every point `{directory}/frontier.csv`; "
+             "the frontier over both controller families: `rimless gait frontier` "
+             "(docs/stability.md).\n")
+    return L
+
+
 def render_frontier(res: RobustFrontier) -> str:
     s = res.settings
     L = ["# Efficiency against robustness: disturbed SR against MFPT", "",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 
@@ -192,12 +193,18 @@ def test_a_robot_from_outside_the_repository_gets_the_cli_the_gait_tools_and_das
     spec.write_text('name = "mine"\nseeds = [1]\n[base]\npreset = "my-walker"\n'
                     '[base.sim]\ndisturbance_std_contact = 0.001\n'
                     '[grid]\n"ground.slope" = [0.008, 0.01]\n')
-    out = subprocess.run([sys.executable, "-m", "rimless.cli", "--plugin", example, "sweep",
-                          str(spec), "--out", str(tmp_path / "out"), "--workers", "2",
-                          "--json"], capture_output=True, text=True, timeout=300)
+    # the Python path (RIMLESS_NATIVE=0): worker processes, which must load the plug-in too
+    # (native walks would run on threads of this process)
+    cmd = [sys.executable, "-m", "rimless.cli", "--plugin", example, "sweep", str(spec),
+           "--workers", "2", "--json"]
+    out = subprocess.run([*cmd, "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "RIMLESS_NATIVE": "0"})
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads(out.stdout)
     assert summary["done"] == 2 and summary["failed"] == 0 and summary["executor"] == "dask-local"
+    native = subprocess.run([*cmd, "--out", str(tmp_path / "native")], capture_output=True,
+                            text=True, timeout=300)
+    assert json.loads(native.stdout)["executor"] == "dask-local-threads", native.stderr[-2000:]
     import pyarrow.parquet as pq
 
     rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pydict()

@@ -34,10 +34,10 @@ def test_every_field_of_every_section_has_a_role():
 @pytest.mark.parametrize(("key", "role"), [
     ("robot.m1", CODE), ("robot.l2", RUNTIME), ("ground.slope", CODE), ("sim.substep", CODE),
     ("sim.disturbance_dt", CODE), ("sim.x0", RUNTIME), ("sim.seed", RUNTIME),
-    ("sim.impact_detection", RUNTIME), ("sim.disturbance_std_hip", RUNTIME), ("ozc.kp", CODE),
-    ("ozc.dt", CODE), ("nmpc.N", CODE), ("nmpc.apply", CODE), ("nmpc.R", RUNTIME),
-    ("nmpc.Q", RUNTIME), ("nmpc.theta2d", RUNTIME), ("mujoco.timestep", RUNTIME),
-    ("mujoco.terrain", RUNTIME),
+    ("sim.impact_detection", RUNTIME), ("sim.disturbance_std_hip", RUNTIME),
+    ("ozc.kp", RUNTIME), ("ozc.kd", RUNTIME), ("ozc.dt", CODE), ("nmpc.N", CODE),
+    ("nmpc.apply", CODE), ("nmpc.R", RUNTIME), ("nmpc.Q", RUNTIME), ("nmpc.theta2d", RUNTIME),
+    ("mujoco.timestep", RUNTIME), ("mujoco.terrain", RUNTIME),
 ])
 def test_roles_of_some_fields(key, role):
     assert field_role(*key.split(".")) == role

@@ -262,8 +262,8 @@ class OZCParams(_Validated):
     """Output-zeroing control (eqs 27-32; Tables II and VI)."""
 
     _section = "ozc"
-    kp: float = _f(5000.0, "proportional gain Kp [1/s^2]", 0.0, None, role=CODE)
-    kd: float = _f(90.0, "derivative gain Kd [1/s]", 0.0, None, role=CODE)
+    kp: float = _f(5000.0, "proportional gain Kp [1/s^2]", 0.0, None, role=RUNTIME)
+    kd: float = _f(90.0, "derivative gain Kd [1/s]", 0.0, None, role=RUNTIME)
     theta2d: float = _f(0.35, "desired torso angle [rad]", -1.5, 1.5, role=CODE)
     dt: float = _f(0.005, "control period (zero-order hold) [s]", 1e-5, 1.0, role=CODE)
     u_max: float | None = _f(None, "hip torque limit [N m] (None: unlimited)", 0.0, None,

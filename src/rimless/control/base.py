@@ -85,10 +85,12 @@ class Controller(Protocol):
     # update() does but writing the input and its rate into the arrays ``u`` and ``du``.
 
 
-def native_sample_function(name: str, x: ca.SX, u: ca.SX) -> ca.Function:
-    """``sample(t, x, impact, mem, p) -> (u, 0, mem, NaN)`` for a static law u(x) (no
-    memory, no parameters)."""
-    t, impact, mem, p = ca.SX.sym("t"), ca.SX.sym("impact"), ca.SX.sym("mem", 0), ca.SX.sym("p", 0)
+def native_sample_function(name: str, x: ca.SX, u: ca.SX, p: ca.SX | None = None
+                           ) -> ca.Function:
+    """``sample(t, x, impact, mem, p) -> (u, 0, mem, NaN)`` for a static law u(x, p) (no
+    memory; ``p`` the symbol of its run-time parameters, none by default)."""
+    t, impact, mem = ca.SX.sym("t"), ca.SX.sym("impact"), ca.SX.sym("mem", 0)
+    p = ca.SX.sym("p", 0) if p is None else p
     n_u = u.numel()
     return ca.Function(name, [t, x, impact, mem, p], [u, ca.SX.zeros(n_u), mem, ca.SX(np.nan)],
                        SAMPLE_INPUTS, SAMPLE_OUTPUTS)

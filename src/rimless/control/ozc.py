@@ -7,6 +7,8 @@ Input-output linearisation of y = theta2 - theta2d (relative degree two):
 
 computed at each sample and held (zero-order hold, paper notes 10).  The model it inverts is the
 controller's own (the nominal 2D model), so it also runs on a plant it does not match (MuJoCo).
+The gains are run-time parameters of the generated sample: controllers with other gains share
+one compiled function and one native program (a sweep over Kp x Kd compiles once).
 """
 
 from __future__ import annotations
@@ -29,13 +31,16 @@ from rimless.control.base import (
 from rimless.params import Config, OZCParams, ParameterError
 
 
-def ozc_law(model, params: OZCParams) -> ca.Function:
+def ozc_law(model, params: OZCParams, gains: ca.SX | None = None) -> ca.Function:
     """``u(x)`` of eqs 31-32 as a CasADi function of the state (n_x,) -> (n_u,), for the outputs
     the model declares (``model.ozc_outputs(q, theta_d) -> y``, one per input; the paper's
     robot: y = theta2 - theta2d).  With J = dy/dq (the outputs have relative degree two),
 
         L_g L_f h = J M^-1 B,   L_f^2 h = d(J dq)/dq dq - J M^-1 h,
-        u = (L_g L_f h)^-1 (v - L_f^2 h),   v = -Kp y - Kd J dq."""
+        u = (L_g L_f h)^-1 (v - L_f^2 h),   v = -Kp y - Kd J dq.
+
+    ``gains``: a symbol (2,) holding (Kp, Kd); the function is then ``u(x, gains)`` (the same
+    operations, the gains read at run time) instead of ``params``' numbers in ``u(x)``."""
     outputs = getattr(model, "ozc_outputs", None)
     if outputs is None or model.n_u == 0:
         raise ParameterError(f"controller: 'ozc' needs a model with outputs to zero, one per "
@@ -52,13 +57,16 @@ def ozc_law(model, params: OZCParams) -> ca.Function:
     curvature = ca.jtimes(ca.mtimes(J, dq), q, dq)
     if not curvature.is_zero():  # outputs not linear in q
         Lf2h = Lf2h + curvature
-    v = -params.kp * y - params.kd * ca.mtimes(J, dq)
+    kp, kd = (params.kp, params.kd) if gains is None else (gains[0], gains[1])
+    v = -kp * y - kd * ca.mtimes(J, dq)
     # one input: the paper's division (eq 31, the same expression as before the
     # generalisation); more: the decoupling matrix's solve
     u = -(Lf2h - v) / LgLfh if model.n_u == 1 else ca.solve(LgLfh, v - Lf2h)
     if params.u_max is not None:
         u = ca.fmin(ca.fmax(u, -params.u_max), params.u_max)
-    return ca.Function("ozc", [ca.vertcat(q, dq)], [u], ["x"], ["u"])
+    if gains is None:
+        return ca.Function("ozc", [ca.vertcat(q, dq)], [u], ["x"], ["u"])
+    return ca.Function("ozc", [ca.vertcat(q, dq), gains], [u], ["x", "gains"], ["u"])
 
 
 class OutputZeroingController:
@@ -70,11 +78,14 @@ class OutputZeroingController:
         self.params = params
         self.period = params.dt
         self.n_u = model.n_u
-        law = ozc_law(model, params)
+        gains = ca.SX.sym("gains", 2)
+        law = ozc_law(model, params, gains)
         x = ca.SX.sym("x", law.numel_in(0))
         # the per-sample rule as one generated function, evaluated here and embedded by the
-        # native walk (native_spec), so both paths compute the same input
-        self._sample_sx = native_sample_function("ozc_sample", x, law(x))
+        # native walk (native_spec), so both paths compute the same input; the gains are its
+        # parameters p
+        self._gains = np.array([params.kp, params.kd], float)
+        self._sample_sx = native_sample_function("ozc_sample", x, law(x, gains), gains)
         self._sample = CompiledFunction(self._sample_sx)
         self._none = np.zeros(0)
         self._zero = np.zeros(self.n_u)
@@ -85,7 +96,7 @@ class OutputZeroingController:
     def update(self, t: float, x: np.ndarray, *, impact: bool = False) -> ControlAction:
         t_start = time.perf_counter()
         u = self._sample.call_into((np.zeros(1), np.ascontiguousarray(x, float),
-                                    np.zeros(1), self._none, self._none))[0]
+                                    np.zeros(1), self._none, self._gains))[0]
         u = np.array(u, float).reshape(self.n_u)
         return ControlAction(u=u, du=self._zero, update_s=time.perf_counter() - t_start)
 
@@ -97,15 +108,16 @@ class OutputZeroingController:
         if type(self).update is not OutputZeroingController.update or "update" in vars(self):
             return None
         f = self._sample
-        t_in, x_in, imp_in = f.inputs[0], f.inputs[1], f.inputs[2]
+        t_in, x_in, imp_in, p_in = f.inputs[0], f.inputs[1], f.inputs[2], f.inputs[4]
         out = f.outputs[0]
         u, du = np.zeros(self.n_u), np.zeros(self.n_u)
-        clock, ev, nan = time.perf_counter, f.eval, math.nan
+        clock, ev, nan, gains = time.perf_counter, f.eval, math.nan, self._gains
 
         def into(t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
             t_start = clock()
-            t_in[:] = 0.0  # the arguments update() passes (the law reads x only)
+            t_in[:] = 0.0  # the arguments update() passes (the law reads x and the gains)
             imp_in[:] = 0.0
+            p_in[:] = gains
             x_in[:] = x
             ev()
             u[:] = out.reshape(self.n_u)
@@ -113,8 +125,9 @@ class OutputZeroingController:
         return into, u, du
 
     def native_spec(self) -> NativeSpec:
-        """The generated sample (the law, held), no memory, for the native walk."""
-        return NativeSpec(sample=self._sample_sx, memory=np.zeros(0), params=np.zeros(0))
+        """The generated sample (the law, held), no memory, the gains as its parameters, for
+        the native walk."""
+        return NativeSpec(sample=self._sample_sx, memory=np.zeros(0), params=self._gains)
 
 
 @register_controller("ozc", sections=("ozc",), paths=PATHS,

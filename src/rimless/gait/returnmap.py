@@ -51,6 +51,10 @@ __all__ = ["MapResult", "ReturnMap", "analysis_config"]
 MAX_STEP_TIME = 5.0
 
 
+#: Compiler flags of the return map's Jacobians (after the common -O3: the last -O wins).
+JACOBIAN_FLAGS = ("-O1",)
+
+
 def analysis_config(config: Config) -> Config:
     """``config`` as gait analysis runs it: clocks restarted at every touchdown (paper notes
     28), and the NMPC horizon at full length from the start (paper notes 29)."""
@@ -121,15 +125,18 @@ class ReturnMap:
         xs, du, w, h = step_fn.fn.sx_in()
         xs1, g1 = step_fn.fn.call([xs, du, w, h])
         out = ca.vertcat(xs1, g1)
+        # The two Jacobians are large generated files (NMPC's sample Jacobian 1.6 MB of C)
+        # evaluated a few times per Newton step: -O1 compiles them about ten times faster than
+        # -O3 (6 against 59 s for NMPC's), and to the same bits (no fast-math, no contraction)
         self._step_jac = CompiledFunction(ca.Function(
             "gait_step_jac", [xs, du, w, h], [ca.densify(ca.jacobian(out, ca.vertcat(xs, du, h)))]),
-            compile=compile)
+            compile=compile, extra_flags=JACOBIAN_FLAGS)
         self._sample = CompiledFunction(sample, compile=compile)
         u, du_o, mem1 = outs[0], outs[1], outs[2]
         self._sample_jac = CompiledFunction(ca.Function(
             "gait_sample_jac", [t_s, x_s, imp_s, mem_s, p_s],
             [ca.densify(ca.jacobian(ca.vertcat(u, du_o, mem1), ca.vertcat(x_s, mem_s)))]),
-            compile=compile)
+            compile=compile, extra_flags=JACOBIAN_FLAGS)
         x = ca.SX.sym("x", self.n_x)
         x_plus, _, shift = model.reset_map(x)  # impact, relabelling, foot shift
         self._reset = CompiledFunction(ca.Function(

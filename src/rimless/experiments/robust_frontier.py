@@ -61,7 +61,8 @@ from rimless.outputs import atomic_write_text, write_json
 from rimless.params import Config, ParameterError, make_config
 
 __all__ = ["NMPC_GRID", "OZC_GRID", "RobustFrontier", "RobustPoint", "family_points",
-           "gait_frontier", "pareto", "render_frontier", "write_frontier"]
+           "gait_frontier", "pareto", "render_frontier", "reproduction_section", "walk_points",
+           "write_frontier"]
 
 #: OZC gains (Kp, Kd) of the OZC family.
 OZC_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -243,32 +244,16 @@ def _sr_min(preset: str) -> tuple[float | None, float | None]:
     return float(sol.specific_resistance), float(speed)
 
 
-def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
-                  max_steps: int = 100, workers: int = 2, preset: str = "paper-2d",
-                  ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
-                  nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
-                  bound: bool = True, client: Any = None, seed0: int = 1,
-                  log: Any = None) -> RobustFrontier:
-    """Walk every point of the families and the paper's controllers at every sigma (module
-    docstring); the walks of every point use the disturbance seeds ``seed0`` on (common random
-    numbers: points differ by their controller, not by their draws)."""
-    sigmas = tuple(float(s) for s in sigmas)
-    if not sigmas or any(not (math.isfinite(s) and s > 0) for s in sigmas):
-        raise ParameterError(f"--sigma: expected numbers > 0, got {list(sigmas)}")
-    if walks < 2 or max_steps < 1:
-        raise ParameterError(f"--walks: must be >= 2 and --max-steps >= 1, got {walks}, "
-                             f"{max_steps}")
-    if workers < 1:
-        raise ParameterError(f"--workers: must be >= 1, got {workers}")
-    if seed0 < 0:
-        raise ParameterError(f"--seed0: must be >= 0, got {seed0}")
-
+def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence[float], *,
+                walks: int, max_steps: int, workers: int = 2, preset: str = "paper-2d",
+                client: Any = None, seed0: int = 1, log: Any = None) -> list[RobustPoint]:
+    """The :class:`RobustPoint` of every ``(family, label, overrides)`` at every sigma: its
+    fixed point, then ``walks`` walks of at most ``max_steps`` steps from it on the seeds
+    ``seed0`` on, all points' walks in one sweep (module docstring)."""
     def say(msg: str) -> None:
         if log is not None:
             log(msg)
 
-    start = time.perf_counter()
-    pts = family_points(preset, ozc_grid, nmpc_grid)
     runs, plan, points = [], [], []
     for i, (fam, label, ov) in enumerate(pts):
         cfg = make_config(preset, ov)
@@ -309,6 +294,37 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                 res.interval[1]) else None,
             failures=k, walks=len(rr), exposure=res.detail["exposure_steps"],
             fixed_point_sr=fp.specific_resistance))
+    return points
+
+
+def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
+                  max_steps: int = 100, workers: int = 2, preset: str = "paper-2d",
+                  ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
+                  nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
+                  bound: bool = True, client: Any = None, seed0: int = 1,
+                  log: Any = None) -> RobustFrontier:
+    """Walk every point of the families and the paper's controllers at every sigma (module
+    docstring); the walks of every point use the disturbance seeds ``seed0`` on (common random
+    numbers: points differ by their controller, not by their draws)."""
+    sigmas = tuple(float(s) for s in sigmas)
+    if not sigmas or any(not (math.isfinite(s) and s > 0) for s in sigmas):
+        raise ParameterError(f"--sigma: expected numbers > 0, got {list(sigmas)}")
+    if walks < 2 or max_steps < 1:
+        raise ParameterError(f"--walks: must be >= 2 and --max-steps >= 1, got {walks}, "
+                             f"{max_steps}")
+    if workers < 1:
+        raise ParameterError(f"--workers: must be >= 1, got {workers}")
+    if seed0 < 0:
+        raise ParameterError(f"--seed0: must be >= 0, got {seed0}")
+
+    def say(msg: str) -> None:
+        if log is not None:
+            log(msg)
+
+    start = time.perf_counter()
+    pts = family_points(preset, ozc_grid, nmpc_grid)
+    points = walk_points(pts, sigmas, walks=walks, max_steps=max_steps, workers=workers,
+                         preset=preset, client=client, seed0=seed0, log=log)
     sr_min = speed = None
     if bound:
         say("SR_min of the energy-optimal gait (torque limit 10 N m, OZC's speed)")

@@ -690,6 +690,52 @@ def gait_frontier_cmd(
     typer.echo(f"rimless gait frontier: wrote {out / 'frontier.md'}", err=True)
 
 
+@gait_app.command("tune")
+def gait_tune_cmd(
+    out: Annotated[Path, typer.Option(help="output directory (created)")] = Path("tune"),
+    family: Annotated[str, typer.Option(help="ozc (Kp, Kd) or nmpc (R, torso weights)")
+                      ] = "ozc",
+    sigma: Annotated[float, typer.Option(help="disturbance sigma [N m]")] = 8.0,
+    walks: Annotated[int, typer.Option(help="walks per candidate (common seeds)")] = 100,
+    max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 100,
+    generations: Annotated[int, typer.Option(help="CMA-ES generations")] = 6,
+    popsize: Annotated[int, typer.Option(help="candidates per generation")] = 6,
+    verify_walks: Annotated[int, typer.Option(
+        help="fresh walks of the best and of each paper controller")] = 500,
+    seed: Annotated[int, typer.Option(help="CMA-ES seed")] = 0,
+    workers: Workers = 2, json_: Json = False,
+) -> None:
+    """Tune a controller for both: CMA-ES for the longest MFPT at an SR of whole walks at most
+    the paper controllers' lowest, then the best and the paper's three on fresh walks; tune.md,
+    tune.json, history.csv and verified/ in --out."""
+    try:
+        from rimless.experiments.robust_tune import FAMILIES, tune, write_tune
+        from rimless.outputs import prepare_output_dir
+
+        if family not in FAMILIES:
+            raise UsageError(f"--family: {family!r} is not one of "
+                             f"{', '.join(map(repr, FAMILIES))}")
+        for name, v, lo in (("--walks", walks, 2), ("--max-steps", max_steps, 1),
+                            ("--generations", generations, 1), ("--popsize", popsize, 2),
+                            ("--verify-walks", verify_walks, 2)):
+            if v < lo:
+                raise UsageError(f"{name}: must be >= {lo}, got {v}")
+        if not sigma > 0:
+            raise UsageError(f"--sigma: must be > 0, got {sigma}")
+        prepare_output_dir(out)
+        res = tune(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
+                   generations=generations, popsize=popsize, verify_walks=verify_walks,
+                   workers=workers, seed=seed,
+                   log=lambda m: typer.echo(f"rimless gait tune: {m}", err=True))
+        write_tune(res, out)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    if json_:
+        _print_json(res.to_json(), True)
+    typer.echo(f"rimless gait tune: wrote {out / 'tune.md'}", err=True)
+
+
 @gait_app.command("report")
 def gait_report_cmd(
     out: Annotated[Path, typer.Option(help="output directory (created)")],

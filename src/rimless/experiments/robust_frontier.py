@@ -247,14 +247,16 @@ def _sr_min(preset: str) -> tuple[float | None, float | None]:
 def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence[float], *,
                 walks: int, max_steps: int, workers: int = 2, preset: str = "paper-2d",
                 client: Any = None, seed0: int = 1, log: Any = None) -> list[RobustPoint]:
-    """The :class:`RobustPoint` of every ``(family, label, overrides)`` at every sigma: its
-    fixed point, then ``walks`` walks of at most ``max_steps`` steps from it on the seeds
-    ``seed0`` on, all points' walks in one sweep (module docstring)."""
+    """The :class:`RobustPoint` of every ``(family, label, overrides)`` at every sigma, in
+    that order (point by point, sigma by sigma): its fixed point, then ``walks`` walks of at
+    most ``max_steps`` steps from it on the seeds ``seed0`` on, all points' walks in one sweep
+    (module docstring)."""
     def say(msg: str) -> None:
         if log is not None:
             log(msg)
 
-    runs, plan, points = [], [], []
+    runs, plan = [], []
+    points: dict[tuple[int, int], RobustPoint] = {}
     for i, (fam, label, ov) in enumerate(pts):
         cfg = make_config(preset, ov)
         say(f"fixed point {i + 1}/{len(pts)}: {label}")
@@ -262,8 +264,8 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
         model = build_model(cfg.model, cfg.robot, cfg.ground)
         for j, sigma in enumerate(sigmas):
             if fp.status != "ok":
-                points.append(RobustPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
-                                            status=f"no fixed point: {fp.message}"))
+                points[i, j] = RobustPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
+                                           status=f"no fixed point: {fp.message}")
                 continue
             base, rr = montecarlo_runs(cfg, fp, sigma, walks=walks, max_steps=max_steps,
                                        seed0=seed0, prefix=f"p{i}-s{j}")
@@ -285,7 +287,7 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
         sr = res.detail.get("specific_resistance_whole_walks")
         lo, hi = _bootstrap_sr(work, dist, model.total_mass, model.g, seed=1000 * i + j)
         k = res.detail["failures"]
-        points.append(RobustPoint(
+        points[i, j] = RobustPoint(
             fam, label, ov, label in PAPER_FAMILY, sigma, status="ok",
             sr=sr, sr_lo=lo if math.isfinite(lo) else None,
             sr_hi=hi if math.isfinite(hi) else None,
@@ -293,8 +295,8 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
             mfpt_lo=res.interval[0], mfpt_hi=res.interval[1] if math.isfinite(
                 res.interval[1]) else None,
             failures=k, walks=len(rr), exposure=res.detail["exposure_steps"],
-            fixed_point_sr=fp.specific_resistance))
-    return points
+            fixed_point_sr=fp.specific_resistance)
+    return [points[i, j] for i in range(len(pts)) for j in range(len(sigmas))]
 
 
 def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,

@@ -1,0 +1,68 @@
+"""``rimless gait tune``: CMA-ES for efficiency and robustness together, verified on fresh
+walks."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from rimless.experiments.robust_tune import PENALTY, VERIFY_SEED0, score
+
+
+def test_the_score_prefers_a_longer_mfpt_and_punishes_an_sr_over_the_target():
+    assert score(0.20, 80.0, 0.21) < score(0.20, 40.0, 0.21)  # longer MFPT: better
+    assert score(0.20, 40.0, 0.21) == score(0.10, 40.0, 0.21)  # below the target: SR is free
+    over = score(0.2121, 80.0, 0.21)  # 1% over the target
+    assert over == pytest.approx(-math.log(80.0) + PENALTY * 0.01)
+    assert score(None, 80.0, 0.21) == math.inf and score(0.2, 0.0, 0.21) == math.inf
+
+
+def test_cli_tune_searches_then_verifies_on_fresh_seeds(tmp_path):
+    """A tiny search (one generation of three) writes its files; the JSON's verification is
+    the paper's three controllers and the best candidate on fresh seeds, and its verdict is
+    the dominance rule's on those walks."""
+    out = tmp_path / "t"
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "tune", "--out", str(out),
+                        "--generations", "1", "--popsize", "3", "--walks", "4",
+                        "--max-steps", "20", "--verify-walks", "4", "--workers", "1",
+                        "--json"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(r.stdout)
+    assert d["family"] == "ozc" and d["evaluations"] == 3 and d["method"] == "montecarlo"
+    pts = d["verified"]["points"]
+    assert d["verified"]["seed0"] == VERIFY_SEED0 > 1000 and len(pts) == 4
+    assert sum(p["paper"] for p in pts) == 3 and all(p["walks"] == 4 for p in pts)
+    tuned = next(p for p in pts if not p["paper"])
+    assert tuned["label"] == "tuned " + d["best_in_search"]["label"]
+    assert d["verdict"]["tuned"]["label"] == tuned["label"]
+    assert d["verdict"]["dominates"] == (d["verdict"]["found"] == tuned["label"])
+    # the target is the paper's lowest SR on the tuning seeds
+    assert d["targets"]["sr_max"] > 0 and d["best_in_search"]["feasible"] == (
+        d["best_in_search"]["sr"] <= d["targets"]["sr_max"])
+    for name in ("tune.json", "tune.md", "history.csv", "verified/frontier.csv",
+                 "verified/fig_sr_mfpt.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert "Verification" in (out / "tune.md").read_text()
+    # every candidate's row is its own: the label, the parameters and the walks agree
+    import csv
+
+    rows = list(csv.DictReader((out / "history.csv").open()))
+    assert len(rows) == 3
+    for row in rows:
+        assert row["label"] == f"OZC kp {float(row['kp']):.4g} kd {float(row['kd']):.4g}"
+        if row["status"] == "ok":
+            assert int(row["failures"]) <= 4 and float(row["sr"]) > 0
+
+
+@pytest.mark.parametrize(("args", "field"), [
+    (["--family", "pid"], "--family"), (["--walks", "1"], "--walks"),
+    (["--generations", "0"], "--generations"), (["--sigma", "0"], "--sigma")])
+def test_cli_tune_refuses_bad_input_in_one_line(tmp_path, args, field):
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "tune", "--out",
+                        str(tmp_path / "t"), *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "t").exists()

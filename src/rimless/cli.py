@@ -709,23 +709,15 @@ def gait_tune_cmd(
     the paper controllers' lowest, then the best and the paper's three on fresh walks; tune.md,
     tune.json, history.csv and verified/ in --out."""
     try:
-        from rimless.experiments.robust_tune import FAMILIES, tune, write_tune
+        from rimless.experiments.robust_tune import check_settings, tune, write_tune
         from rimless.outputs import prepare_output_dir
 
-        if family not in FAMILIES:
-            raise UsageError(f"--family: {family!r} is not one of "
-                             f"{', '.join(map(repr, FAMILIES))}")
-        for name, v, lo in (("--walks", walks, 2), ("--max-steps", max_steps, 1),
-                            ("--generations", generations, 1), ("--popsize", popsize, 2),
-                            ("--verify-walks", verify_walks, 2)):
-            if v < lo:
-                raise UsageError(f"{name}: must be >= {lo}, got {v}")
-        if not sigma > 0:
-            raise UsageError(f"--sigma: must be > 0, got {sigma}")
+        settings = {"family": family, "sigma": sigma, "walks": walks, "max_steps": max_steps,
+                    "generations": generations, "popsize": popsize,
+                    "verify_walks": verify_walks, "workers": workers}
+        check_settings(**settings)  # before the directory is made: nothing half-written
         prepare_output_dir(out)
-        res = tune(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
-                   generations=generations, popsize=popsize, verify_walks=verify_walks,
-                   workers=workers, seed=seed,
+        res = tune(**settings, seed=seed,
                    log=lambda m: typer.echo(f"rimless gait tune: {m}", err=True))
         write_tune(res, out)
     except (ParameterError, UsageError) as e:

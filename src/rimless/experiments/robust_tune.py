@@ -51,7 +51,8 @@ from rimless.experiments.robust_frontier import (
 from rimless.outputs import atomic_write_text, write_json
 from rimless.params import ParameterError, make_config
 
-__all__ = ["FAMILIES", "VERIFY_SEED0", "TuneResult", "score", "tune"]
+__all__ = ["FAMILIES", "VERIFY_SEED0", "TuneResult", "check_settings", "render_tune", "score",
+           "tune", "write_tune"]
 
 #: The searched parameters of each family: name, lower and upper bound (log space between).
 FAMILIES: dict[str, tuple[tuple[str, float, float], ...]] = {
@@ -118,12 +119,10 @@ class TuneResult:
             "verdict": self.verdict(), "settings": self.settings, "wall_s": self.wall_s})
 
 
-def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps: int = 100,
-         generations: int = 6, popsize: int = 6, verify_walks: int = 500, workers: int = 2,
-         preset: str = "paper-2d", seed: int = 0, log: Any = None) -> TuneResult:
-    """CMA-ES over ``family`` at ``sigma`` (module docstring), then the verification."""
-    import cma
-
+def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
+                   generations: int, popsize: int, verify_walks: int, workers: int) -> None:
+    """A one-line :class:`ParameterError` naming the option for a setting :func:`tune`
+    cannot use."""
     if family not in FAMILIES:
         raise ParameterError(f"--family: {family!r} is not one of "
                              f"{', '.join(map(repr, FAMILIES))}")
@@ -134,6 +133,17 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
                         ("--verify-walks", verify_walks, 2), ("--workers", workers, 1)):
         if v < lo:
             raise ParameterError(f"{name}: must be >= {lo}, got {v}")
+
+
+def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps: int = 100,
+         generations: int = 6, popsize: int = 6, verify_walks: int = 500, workers: int = 2,
+         preset: str = "paper-2d", seed: int = 0, log: Any = None) -> TuneResult:
+    """CMA-ES over ``family`` at ``sigma`` (module docstring), then the verification."""
+    import cma
+
+    check_settings(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
+                   generations=generations, popsize=popsize, verify_walks=verify_walks,
+                   workers=workers)
 
     def say(msg: str) -> None:
         if log is not None:

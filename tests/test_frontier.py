@@ -110,3 +110,32 @@ def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
                              timeout=120)
         assert res.returncode == 2 and word in res.stderr and "Traceback" not in res.stderr
         assert not (tmp_path / "o" / "frontier.md").exists()
+
+
+def test_another_robot_has_its_own_reference_and_the_ozc_family(tmp_path):
+    """For the three-link biped the references are its preset's OZC, the family OZC's (no
+    NMPC points); a preset whose controller is not OZC is refused in one line."""
+    from rimless.experiments.robust_frontier import reference_points
+    from rimless.params import ParameterError
+
+    assert len(reference_points("paper-2d")) == 3
+    (ref,) = reference_points("three-link-biped")
+    assert ref[0] == "ozc" and ref[1] == "OZC of the preset (Kp 400, Kd 40)"
+    with pytest.raises(ParameterError, match="--preset compass-gait"):
+        reference_points("compass-gait")
+    out = tmp_path / "biped"
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--preset",
+                        "three-link-biped", "--out", str(out), "--sigmas", "60", "--walks", "4",
+                        "--max-steps", "20", "--ozc-kp", "200", "--ozc-kd", "40", "--no-bound",
+                        "--workers", "1", "--json"], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    d = json.loads(r.stdout)
+    assert d["settings"]["preset"] == "three-link-biped" and d["settings"]["nmpc_grid"] == []
+    (paper,) = d["by_sigma"]["60.0"]["paper"]
+    assert paper["label"] == ref[1] and paper["walks"] == 4
+    assert "the preset's controller" in (out / "frontier.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "tune", "--preset",
+                          "three-link-biped", "--family", "nmpc", "--out", str(tmp_path / "t")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--family" in bad.stderr and not (tmp_path / "t").exists()

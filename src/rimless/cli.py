@@ -658,12 +658,13 @@ def gait_frontier_cmd(
     seed0: Annotated[int, typer.Option(
         help="first disturbance seed of every point's walks (another seed0: fresh walks, "
              "to verify a result)")] = 1,
+    preset: Preset = "paper-2d",
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Efficiency against robustness: the disturbed SR (whole walks) against the MFPT of every
     point of the OZC and NMPC families and of the paper's controllers, by Monte Carlo, and
     each family's Pareto front; frontier.md, frontier.csv, frontier.json and the figure in
-    --out."""
+    --out.  Another robot's --preset: its OZC family against the preset's own OZC."""
     try:
         sg = _floats(sigmas, "--sigmas")
         kp, kd = _floats(ozc_kp, "--ozc-kp"), _floats(ozc_kd, "--ozc-kd")
@@ -671,12 +672,17 @@ def gait_frontier_cmd(
                       _floats(nmpc_tf, "--nmpc-tf"))
         if walks < 2 or max_steps < 1:
             raise UsageError("--walks: must be >= 2; --max-steps: must be >= 1")
+        from rimless.experiments.robust_frontier import (
+            gait_frontier,
+            reference_points,
+            write_frontier,
+        )
         from rimless.outputs import prepare_output_dir
 
+        reference_points(preset)  # its controllers exist: before anything is written
         prepare_output_dir(out)
-        from rimless.experiments.robust_frontier import gait_frontier, write_frontier
-
         res = gait_frontier(sigmas=sg, walks=walks, max_steps=max_steps, workers=workers,
+                            preset=preset,
                             ozc_grid=[(a, b) for a in kp for b in kd],
                             nmpc_grid=[(a, b, c) for a in rr for b in qq for c in tf],
                             bound=bound, seed0=seed0,
@@ -703,6 +709,7 @@ def gait_tune_cmd(
     verify_walks: Annotated[int, typer.Option(
         help="fresh walks of the best and of each paper controller")] = 500,
     seed: Annotated[int, typer.Option(help="CMA-ES seed")] = 0,
+    preset: Preset = "paper-2d",
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Tune a controller for both: CMA-ES for the longest MFPT at an SR of whole walks at most
@@ -714,7 +721,7 @@ def gait_tune_cmd(
 
         settings = {"family": family, "sigma": sigma, "walks": walks, "max_steps": max_steps,
                     "generations": generations, "popsize": popsize,
-                    "verify_walks": verify_walks, "workers": workers}
+                    "verify_walks": verify_walks, "workers": workers, "preset": preset}
         check_settings(**settings)  # before the directory is made: nothing half-written
         prepare_output_dir(out)
         res = tune(**settings, seed=seed,

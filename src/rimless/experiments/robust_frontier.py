@@ -31,6 +31,10 @@ theirs.  The bound drawn is SR_min of the energy-optimal periodic gait (undistur
 limit 10 N m, at the undisturbed OZC walk's speed;
 :func:`rimless.optimal.collocation.optimal_gait`); a disturbance does work of its own, so it
 bounds the undisturbed walk, and the disturbed points are read against it.
+
+**Another robot** (``preset``): the references are the preset's own controller (its OZC, with
+the preset's gains) instead of the paper's three, and the family is OZC's (the NMPC family's
+torso weights are the paper robot's).  Its preset's controller must be OZC.
 """
 
 from __future__ import annotations
@@ -61,8 +65,8 @@ from rimless.outputs import atomic_write_text, write_json
 from rimless.params import Config, ParameterError, make_config
 
 __all__ = ["NMPC_GRID", "OZC_GRID", "RobustFrontier", "RobustPoint", "family_points",
-           "gait_frontier", "pareto", "render_frontier", "reproduction_section", "walk_points",
-           "write_frontier"]
+           "gait_frontier", "pareto", "reference_points", "references_name", "render_frontier",
+           "reproduction_section", "walk_points", "write_frontier"]
 
 #: OZC gains (Kp, Kd) of the OZC family.
 OZC_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -85,13 +89,41 @@ def _nmpc_overrides(base: Config, R: float, q: float, tf: float) -> dict[str, An
             "nmpc.Tf": tf}
 
 
+#: The paper robot's preset: its references are the paper's three controllers.
+PAPER_PRESET = "paper-2d"
+
+
+def reference_points(preset: str) -> list[tuple[str, str, dict[str, Any]]]:
+    """(family, label, overrides) of the controllers a preset's points are compared with: the
+    paper's three for the paper's robot, the preset's own OZC for another robot (a one-line
+    error when its controller is not OZC)."""
+    if preset == PAPER_PRESET:
+        return [(PAPER_FAMILY[label], label, dict(ov)) for label, ov in GAIT_CONTROLLERS.items()]
+    cfg = make_config(preset)
+    if cfg.controller != "ozc":
+        raise ParameterError(f"--preset {preset}: its controller is {cfg.controller!r}; the "
+                             f"frontier of another robot compares OZC gains with the preset's "
+                             f"own OZC")
+    return [("ozc", f"OZC of the preset (Kp {cfg.ozc.kp:g}, Kd {cfg.ozc.kd:g})",
+             {"controller": "ozc"})]
+
+
+def references_name(preset: str) -> str:
+    """How the text names the references of ``preset``."""
+    return ("the paper's three controllers" if preset == PAPER_PRESET
+            else "the preset's controller")
+
+
 def family_points(preset: str, ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
                   ) -> list[tuple[str, str, dict[str, Any]]]:
-    """(family, label, overrides) of every point: the paper's controllers, then the
-    families' grids without the points that are a paper controller's configuration."""
+    """(family, label, overrides) of every point: the references (:func:`reference_points`),
+    then the families' grids without the points that are a reference's configuration (no NMPC
+    family for another robot)."""
     base = make_config(preset)
-    pts = [(PAPER_FAMILY[label], label, dict(ov)) for label, ov in GAIT_CONTROLLERS.items()]
+    pts = reference_points(preset)
+    if preset != PAPER_PRESET:
+        nmpc_grid = ()
     seen = [make_config(preset, ov) for _, _, ov in pts]
     grid = [("ozc", f"OZC Kp {kp:g} Kd {kd:g}",
              {"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd}) for kp, kd in ozc_grid]
@@ -172,8 +204,8 @@ class RobustFrontier:
         ``sigma``, best SR first, with whether their intervals clear the paper's."""
         pts = [p for p in self.at(sigma) if p.status == "ok" and p.sr is not None]
         paper = [p for p in pts if p.paper]
-        if len(paper) < len(PAPER_FAMILY):
-            return {"found": None, "why": "not every paper controller has a point"}
+        if not paper or len(paper) < sum(p.paper for p in self.at(sigma)):
+            return {"found": None, "why": "not every reference controller has a point"}
         mf = _mfpt_or_bound
         best_mfpt = max(paper, key=mf)
         best_sr = min(paper, key=lambda p: p.sr)
@@ -184,8 +216,8 @@ class RobustFrontier:
                        "sr_at_most": best_sr.sr, "of_sr": best_sr.label}}
         if not dom:
             out["found"] = None
-            out["why"] = ("no point has both an MFPT at least the paper's longest and an SR "
-                          "at most the paper's lowest")
+            out["why"] = ("no point has both an MFPT at least the references' longest and an "
+                          "SR at most their lowest")
             return out
         d = dom[0]
         out["found"] = d.label
@@ -255,6 +287,7 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
         if log is not None:
             log(msg)
 
+    refs = {label for _, label, _ in reference_points(preset)}
     runs, plan = [], []
     points: dict[tuple[int, int], RobustPoint] = {}
     for i, (fam, label, ov) in enumerate(pts):
@@ -264,7 +297,7 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
         model = build_model(cfg.model, cfg.robot, cfg.ground)
         for j, sigma in enumerate(sigmas):
             if fp.status != "ok":
-                points[i, j] = RobustPoint(fam, label, ov, label in PAPER_FAMILY, sigma,
+                points[i, j] = RobustPoint(fam, label, ov, label in refs, sigma,
                                            status=f"no fixed point: {fp.message}")
                 continue
             base, rr = montecarlo_runs(cfg, fp, sigma, walks=walks, max_steps=max_steps,
@@ -288,7 +321,7 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
         lo, hi = _bootstrap_sr(work, dist, model.total_mass, model.g, seed=1000 * i + j)
         k = res.detail["failures"]
         points[i, j] = RobustPoint(
-            fam, label, ov, label in PAPER_FAMILY, sigma, status="ok",
+            fam, label, ov, label in refs, sigma, status="ok",
             sr=sr, sr_lo=lo if math.isfinite(lo) else None,
             sr_hi=hi if math.isfinite(hi) else None,
             mfpt=res.mfpt_steps if math.isfinite(res.mfpt_steps) else None,
@@ -336,7 +369,8 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                           settings={"walks": walks, "max_steps": max_steps, "seed0": seed0,
                                     "workers": workers, "preset": preset,
                                     "ozc_grid": [list(g) for g in ozc_grid],
-                                    "nmpc_grid": [list(g) for g in nmpc_grid]})
+                                    "nmpc_grid": [list(g) for g in nmpc_grid]
+                                    if preset == PAPER_PRESET else []})
 
 
 def write_frontier(res: RobustFrontier, out: Path) -> list[str]:
@@ -444,6 +478,8 @@ def reproduction_section(res: RobustFrontier, *, table_sigma: float | None = Non
 
 def render_frontier(res: RobustFrontier) -> str:
     s = res.settings
+    refs = references_name(s.get("preset", PAPER_PRESET))
+    ref = "paper" if s.get("preset", PAPER_PRESET) == PAPER_PRESET else "reference"
     L = ["# Efficiency against robustness: disturbed SR against MFPT", "",
          f"Monte Carlo at each sigma: {s['walks']} walks of at most {s['max_steps']} steps "
          f"per point from its own fixed point (analysis configuration), disturbance seeds "
@@ -460,8 +496,8 @@ def render_frontier(res: RobustFrontier) -> str:
         front = res.fronts(sigma)["all"]
         for p in sorted((p for p in res.at(sigma) if p.status == "ok"),
                         key=lambda p: (p.sr if p.sr is not None else math.inf)):
-            mark = ("paper" if p.paper else "") + (" front" if any(p is q for q in front)
-                                                   else "")
+            mark = (ref if p.paper else "") + (" front" if any(p is q for q in front)
+                                               else "")
             L.append(f"| {mark.strip()} | {p.label} | {_fmt_sr(p)} | {_fmt_mfpt(p)} | "
                      f"{p.failures} / {p.walks} |")
         for p in res.at(sigma):
@@ -470,13 +506,13 @@ def render_frontier(res: RobustFrontier) -> str:
         d = res.dominating(sigma)
         L.append("")
         if d.get("found"):
-            L.append(f"**Dominates the paper's three controllers:** {d['found']} (MFPT at "
+            L.append(f"**Dominates {refs}:** {d['found']} (MFPT at "
                      f"least {d['target']['mfpt_at_least']:.3g} steps of {d['target']['of']}, "
                      f"SR at most {d['target']['sr_at_most']:.4f} of {d['target']['of_sr']}); "
                      f"intervals {'clear' if d['intervals_clear'] else 'do not clear'} "
                      f"theirs.")
         else:
-            L.append(f"**No point dominates the paper's three controllers**: {d.get('why')}.")
+            L.append(f"**No point dominates {refs}**: {d.get('why')}.")
         L.append("")
     L.append(f"Wall time {res.wall_s:.0f} s.")
     return "\n".join(L) + "\n"

@@ -8,7 +8,8 @@ parameters in log space:
 * ``nmpc``: the input weight R and a scale of the torso weights (Q and Sf on theta2 and its
   rate), at the preset's horizon (Tf shapes the generated code).
 
-The targets come from the paper's three controllers, walked first on the same seeds: the lowest
+The targets come from the references (the paper's three controllers; for another robot's
+preset its own OZC, and then only the OZC family), walked first on the same seeds: the lowest
 of their SRs (``sr_max``) and the longest of their MFPTs.  The objective is the longest MFPT at
 an SR of whole walks at most ``sr_max``: a candidate's score (lower is better) is
 ``-log(MFPT) + 200 max(0, SR / sr_max - 1)``, so one percent over the SR costs as much as a
@@ -36,15 +37,17 @@ from typing import Any
 
 import numpy as np
 
-from rimless.experiments.gait_study import GAIT_CONTROLLERS, finite_or_none, write_dict_csv
+from rimless.experiments.gait_study import finite_or_none, write_dict_csv
 from rimless.experiments.robust_frontier import (
-    PAPER_FAMILY,
+    PAPER_PRESET,
     RobustFrontier,
     RobustPoint,
     _fmt_mfpt,
     _fmt_sr,
     _mfpt_or_bound,
     _nmpc_overrides,
+    reference_points,
+    references_name,
     walk_points,
     write_frontier,
 )
@@ -120,12 +123,17 @@ class TuneResult:
 
 
 def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
-                   generations: int, popsize: int, verify_walks: int, workers: int) -> None:
+                   generations: int, popsize: int, verify_walks: int, workers: int,
+                   preset: str = PAPER_PRESET) -> None:
     """A one-line :class:`ParameterError` naming the option for a setting :func:`tune`
     cannot use."""
     if family not in FAMILIES:
         raise ParameterError(f"--family: {family!r} is not one of "
                              f"{', '.join(map(repr, FAMILIES))}")
+    if family != "ozc" and preset != PAPER_PRESET:
+        raise ParameterError(f"--family: {family!r} is for the paper's robot; another robot's "
+                             f"preset ({preset}) tunes the 'ozc' family")
+    reference_points(preset)  # the preset's references exist (its controller is OZC)
     if not (math.isfinite(sigma) and sigma > 0):
         raise ParameterError(f"--sigma: must be > 0, got {sigma}")
     for name, v, lo in (("--walks", walks, 2), ("--max-steps", max_steps, 1),
@@ -143,7 +151,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
 
     check_settings(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
                    generations=generations, popsize=popsize, verify_walks=verify_walks,
-                   workers=workers)
+                   workers=workers, preset=preset)
 
     def say(msg: str) -> None:
         if log is not None:
@@ -151,19 +159,24 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
 
     start = time.perf_counter()
     kw = {"walks": walks, "max_steps": max_steps, "workers": workers, "preset": preset}
-    say(f"the paper's three controllers, {walks} walks each at sigma {sigma:g} N m")
-    paper = walk_points([(PAPER_FAMILY[k], k, dict(v)) for k, v in GAIT_CONTROLLERS.items()],
-                        (sigma,), **kw)
+    refs = reference_points(preset)
+    say(f"{references_name(preset)}, {walks} walks each at sigma {sigma:g} N m")
+    paper = walk_points(refs, (sigma,), **kw)
     ok = [p for p in paper if p.status == "ok" and p.sr is not None]
     if len(ok) < len(paper):
-        raise ParameterError(f"preset {preset}: not every paper controller has a fixed point")
+        raise ParameterError(f"--preset {preset}: not every reference controller has a fixed "
+                             f"point")
     sr_max = min(p.sr for p in ok)
     mfpt_target = max(_mfpt_or_bound(p) for p in ok)
     bounds = FAMILIES[family]
     lo = np.log([b[1] for b in bounds])
     hi = np.log([b[2] for b in bounds])
+    start_at = STARTS[family]
+    if preset != PAPER_PRESET:  # another robot: from its preset's gains
+        base = make_config(preset)
+        start_at = (base.ozc.kp, base.ozc.kd)
     es = cma.CMAEvolutionStrategy(
-        list(np.log(STARTS[family])), STEP0,
+        list(np.log(start_at)), STEP0,
         {"bounds": [list(lo), list(hi)], "popsize": popsize, "seed": seed + 1,
          "verbose": -9, "maxiter": generations})
     history: list[dict[str, Any]] = []
@@ -189,10 +202,9 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
         es.tell(xs, scores)
     if best is None:
         raise ParameterError(f"--family {family}: no candidate had a fixed point")
-    say(f"verification: the best ({best['label']}) and the paper's three on "
+    say(f"verification: the best ({best['label']}) and {references_name(preset)} on "
         f"{verify_walks} fresh walks each")
-    pts = [(PAPER_FAMILY[k], k, dict(v)) for k, v in GAIT_CONTROLLERS.items()]
-    pts.append((family, f"tuned {best['label']}", best["overrides"]))
+    pts = [*refs, (family, f"tuned {best['label']}", best["overrides"])]
     verified = walk_points(pts, (sigma,), walks=verify_walks, max_steps=max_steps,
                            workers=workers, preset=preset, seed0=VERIFY_SEED0)
     front = RobustFrontier(sigmas=(sigma,), points=verified, sr_min=None, sr_min_speed=None,
@@ -205,7 +217,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
                                 "generations": generations, "popsize": popsize,
                                 "verify_walks": verify_walks, "seed": seed, "preset": preset,
                                 "bounds": {b[0]: [b[1], b[2]] for b in bounds},
-                                "start": dict(zip([b[0] for b in bounds], STARTS[family],
+                                "start": dict(zip([b[0] for b in bounds], start_at,
                                                   strict=True))})
 
 
@@ -215,6 +227,7 @@ def _row(p: RobustPoint) -> str:
 
 def render_tune(res: TuneResult) -> str:
     s = res.settings
+    refs = references_name(s["preset"])
     v = res.verdict()
     tuned = v["tuned"]
     L = [f"# Tuned for both: {res.family.upper()} at sigma = {res.sigma:g} N m", "",
@@ -222,7 +235,7 @@ def render_tune(res: TuneResult) -> str:
          f"{s['start']}, first step a factor e), {s['generations']} generations of {s['popsize']}: "
          f"{len(res.history)} candidates, each {s['walks']} walks of at most "
          f"{s['max_steps']} steps on the same seeds. Objective: the longest MFPT with an SR "
-         f"of whole walks at most {res.sr_max:.4f}, the paper's lowest on those seeds "
+         f"of whole walks at most {res.sr_max:.4f}, the lowest of {refs} on those seeds "
          f"(their longest MFPT: {res.mfpt_target:.3g} steps).", "",
          f"Best in the search: {res.best['label']}, SR {res.best['sr']:.4f}, MFPT "
          f"{res.best['mfpt']:.3g} steps (tuning walks: selected, so optimistic).", "",
@@ -233,13 +246,13 @@ def render_tune(res: TuneResult) -> str:
                                   key=lambda p: p.sr if p.sr is not None else math.inf)]
     L.append("")
     if v["dominates"]:
-        L.append(f"**{tuned['label']} dominates the paper's three controllers** (MFPT at least "
+        L.append(f"**{tuned['label']} dominates {refs}** (MFPT at least "
                  f"{v['target']['mfpt_at_least']:.3g} steps of {v['target']['of']}, SR at "
                  f"most {v['target']['sr_at_most']:.4f} of {v['target']['of_sr']}); the "
                  f"intervals {'clear' if v['intervals_clear'] else 'do not clear'} theirs.")
     else:
         t = v.get("target", {})
-        L.append(f"**The tuned controller does not dominate the paper's three controllers** on "
+        L.append(f"**The tuned controller does not dominate {refs}** on "
                  f"the fresh walks: it has SR {tuned['sr']:.4f} against their lowest "
                  f"{t.get('sr_at_most', math.nan):.4f} and MFPT "
                  f"{_mfpt_or_bound(res.verified.points[-1]):.3g} against their longest "

@@ -454,6 +454,14 @@ def _gait_config(preset: str, model: str | None, controller: str | None, slope: 
                                                "ground.slope": slope})
 
 
+def _wrote(command: str, report: Path, summary: dict[str, Any] | None) -> None:
+    """The end of a command that writes a directory: its JSON summary on stdout (``--json``:
+    ``summary`` given), and on stderr where its report went."""
+    if summary is not None:
+        _print_json(summary, True)
+    typer.echo(f"rimless {command}: wrote {report}", err=True)
+
+
 def _print_json(out: dict[str, Any], as_json: bool, drop: tuple[str, ...] = ()) -> None:
     """One JSON object on stdout (``--json``), else indented on stderr without ``drop``."""
     if as_json:
@@ -691,9 +699,7 @@ def gait_frontier_cmd(
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return
-    if json_:
-        _print_json(res.to_json(), True)
-    typer.echo(f"rimless gait frontier: wrote {out / 'frontier.md'}", err=True)
+    _wrote("gait frontier", out / "frontier.md", res.to_json() if json_ else None)
 
 
 @gait_app.command("tune")
@@ -730,9 +736,7 @@ def gait_tune_cmd(
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return
-    if json_:
-        _print_json(res.to_json(), True)
-    typer.echo(f"rimless gait tune: wrote {out / 'tune.md'}", err=True)
+    _wrote("gait tune", out / "tune.md", res.to_json() if json_ else None)
 
 
 @gait_app.command("report")

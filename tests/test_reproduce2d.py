@@ -86,7 +86,8 @@ def test_gain_report_says_whether_the_best_gains_sit_on_the_grid_edge():
     assert "Kp" not in grid_position_text(grid_edges(100.0, 5.0, kp, kd)).split("at its")[1]
 
 
-@pytest.mark.parametrize("args", [["4d"], ["2d", "--seeds", "1"], ["2d", "--sigma", "-1"]])
+@pytest.mark.parametrize("args", [["4d"], ["2d", "--seeds", "1"], ["2d", "--sigma", "-1"],
+                                  ["2d", "--frontier-walks", "1"]])
 def test_reproduce_bad_arguments_exit_2_with_one_line(tmp_path, args):
     r = subprocess.run([PY, "-m", "rimless.cli", "reproduce", *args, "--out",
                         str(tmp_path / "o")], capture_output=True, text=True, timeout=60)

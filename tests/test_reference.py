@@ -1,5 +1,5 @@
 """The reference integration (DOP853 at 1e-12 in the one hybrid loop) and what it says of the
-default RK4: its own convergence, and the default's distance to it."""
+integrators: its own convergence, and RK4's and DOP853's distance to it."""
 
 from __future__ import annotations
 
@@ -20,7 +20,8 @@ def test_the_reference_is_converged_and_rk4_converges_to_it():
     post-impact states to 1e-11.  RK4 at the default 0.5 ms substeps has the post-impact states
     of the reference to 1e-10 but its SR only to 2e-5: the actuator power |u (dtheta2 -
     dtheta1)| has kinks where it changes sign, which fixed steps integrate to low order; at
-    1/8 of the substep its SR is within 1e-7."""
+    1/8 of the substep its SR is within 1e-7.  DOP853 at one 5 ms step per sample, which
+    integrates the work between the power's sign changes, has SR within 1e-8."""
     cfg = make_config("paper-2d", {"controller": "ozc"})
     ref = reference_walk(cfg)
     tighter = distance(_walk(cfg, 1e-13), ref)
@@ -30,6 +31,9 @@ def test_the_reference_is_converged_and_rk4_converges_to_it():
     assert 1e-7 < rk4.sr_rel < 2e-5
     fine = distance(simulate(cfg.replace(**{"sim.substep": 6.25e-5})), ref)
     assert fine.sr_rel < 1e-7 < rk4.sr_rel
+    # DOP853, one 5 ms step per sample, the work integrated between the power's sign changes
+    dop = distance(simulate(cfg.replace(**{"sim.integrator": "dop853"})), ref)
+    assert dop.same_steps and dop.sr_rel < 1e-8 and dop.x_plus_max < 1e-8
 
 
 def test_the_reference_walk_is_the_same_walk():

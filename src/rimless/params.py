@@ -223,8 +223,13 @@ class SimParams(_Validated):
     x0: tuple[float, ...] = _vec(
         (-0.20, 0.35, 1.50, 0.00), "initial state of the model [rad, rad/s]: [theta1, theta2, "
         "dtheta1, dtheta2] (rimless-torso) or [theta1, dtheta1] (rimless)", None, role=RUNTIME)
-    substep: float = _f(5e-4, "largest RK4 step of the integrator between samples [s]; "
-                        "5e-4 changes SR by < 1e-5 (relative) against 1e-4", 1e-6, 0.01, role=CODE)
+    integrator: Literal["rk4", "dop853"] = field(
+        default="rk4", metadata={"doc": "the fixed-step Runge-Kutta method between samples: "
+                                        "'rk4' (classical, order 4) or 'dop853' (Dormand and "
+                                        "Prince's order-8 method)", "role": CODE})
+    substep: float | None = _f(None, "largest step of the integrator between samples [s]; "
+                               "None: the method's own (rk4 5e-4, dop853 5e-3)", 1e-6, 0.01,
+                               role=CODE)
     impact_detection: Literal["exact", "next_sample"] = field(
         default="exact", metadata={"doc": "locate impacts by root finding ('exact', paper notes "
                                           "11) or apply them at the next sample ('next_sample')",

@@ -111,7 +111,8 @@ class OutputZeroingController:
         t_in, x_in, imp_in, p_in = f.inputs[0], f.inputs[1], f.inputs[2], f.inputs[4]
         out = f.outputs[0]
         u, du = np.zeros(self.n_u), np.zeros(self.n_u)
-        clock, ev, nan, gains = time.perf_counter, f.eval, math.nan, self._gains
+        clock, nan, gains = time.perf_counter, math.nan, self._gains
+        run = f.bind(f.inputs, f.outputs)  # f.eval() without its per-call checks
 
         def into(t: float, x: np.ndarray, impact: bool) -> tuple[float, float]:
             t_start = clock()
@@ -119,8 +120,9 @@ class OutputZeroingController:
             imp_in[:] = 0.0
             p_in[:] = gains
             x_in[:] = x
-            ev()
-            u[:] = out.reshape(self.n_u)
+            if run():
+                raise RuntimeError(f"{f.name}: evaluation failed")
+            u[:] = out
             return nan, clock() - t_start
         return into, u, du
 

@@ -58,7 +58,7 @@ def plant(config: Config, period: float) -> Plant:
     sim = config.sim
     h_max = min(float(period), float(sim.disturbance_dt))
     key = (config.model, section_code_key(config.robot), section_code_key(config.ground),
-           round(h_max, 12), sim.substep, float(period))
+           round(h_max, 12), sim.substep, sim.integrator, float(period))
     with _LOCK:
         hit = _PLANTS.get(key)
     if hit is not None:
@@ -68,7 +68,7 @@ def plant(config: Config, period: float) -> Plant:
         raise ParameterError(f"model: the environments need a robot with an input (the "
                              f"action); {config.model!r} has none")
     system = WalkerHybridSystem(model)
-    stepper, n = build_stepper(system, h_max, sim.substep)
+    stepper, n = build_stepper(system, h_max, sim.substep, sim.integrator)
     out = Plant(model=model, system=system, stepper=stepper,
                 checks=CompiledFunction(system.checks), h_max=h_max, n_substeps=n,
                 period=float(period), total_mass=float(model.total_mass), g=float(model.g),

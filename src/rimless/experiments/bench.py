@@ -343,16 +343,19 @@ def run_bench(settings: BenchSettings | None = None, *, log: Any = None) -> dict
         say(f"controller service: {s.server_samples} NMPC steps back to back and paced at 5 ms")
         out["server"] = _server_latency(s.server_samples)
     if s.reference_seeds:
-        say(f"the integrator against the reference: {4 * s.reference_seeds + 2} Table IV walks")
-        out["integrator"] = _against_reference(s.reference_seeds, walks)
+        say(f"the integrators against the reference: {2 * s.reference_seeds + 2} Table IV walks")
+        out["integrator"] = _against_reference(s.reference_seeds, cfgs, s.native_repeats)
     out["machine"]["load_avg_1m_end"] = os.getloadavg()[0]
     return out
 
 
-def _against_reference(seeds: int, walks: dict[str, float]) -> dict[str, Any]:
-    """The default integrator (RK4, ``sim.substep``; the native walk, equal to the Python walk
-    to the bit) against the reference on the Table IV walks: per walk the distance
-    (:func:`rimless.sim.reference.distance`), over all the largest, and the times."""
+def _against_reference(seeds: int, cfgs: dict[str, Any], repeats: int) -> dict[str, Any]:
+    """Every integrator (:data:`rimless.sim.integrator.METHODS` at its default substep; the
+    native walk, equal to the Python walk to the bit) against the reference on the Table IV
+    walks: per walk the distance (:func:`rimless.sim.reference.distance`), per method the
+    largest, and the 20-step native walks of ``cfgs`` timed in this run, the methods
+    alternating (``repeats`` each)."""
+    from rimless.sim.integrator import DEFAULT_SUBSTEP, METHODS
     from rimless.sim.reference import ATOL, RTOL, distance, reference_walk
 
     rows, ref_s = [], []
@@ -364,22 +367,41 @@ def _against_reference(seeds: int, walks: dict[str, float]) -> dict[str, Any]:
             t0 = time.perf_counter()
             ref = reference_walk(cfg)
             ref_s.append(time.perf_counter() - t0)
-            d = distance(simulate_native(cfg), ref)
-            rows.append({"controller": c, "seed": seed, "sigma": sigma, **d.as_dict()})
+            for m in METHODS:
+                d = distance(simulate_native(cfg.replace(**{"sim.integrator": m})), ref)
+                rows.append({"controller": c, "seed": seed, "sigma": sigma, "integrator": m,
+                             **d.as_dict()})
+    timed = {(c, m): cfgs[c].replace(**{"sim.integrator": m})
+             for c in ("ozc", "nmpc") for m in METHODS}
+    for cfg in timed.values():
+        simulate_native(cfg)  # compiled before the clock runs
+    times: dict[tuple[str, str], list[float]] = {k: [] for k in timed}
+    for _ in range(repeats):
+        for k, cfg in timed.items():
+            t0 = time.perf_counter()
+            simulate_native(cfg)
+            times[k].append(time.perf_counter() - t0)
 
-    def worst(k: str) -> float:
-        return float(np.nanmax([r[k] for r in rows]))
+    def summary(m: str) -> dict[str, Any]:
+        mine = [r for r in rows if r["integrator"] == m]
 
-    return {"reference": f"DOP853, rtol {RTOL:g}, atol {ATOL:g}, touchdowns by Brent's method",
-            "default": "rk4",
-            "walks": rows,
-            "rk4": {"sr_rel_max": worst("sr_rel"), "speed_rel_max": worst("speed_rel"),
-                    "x_plus_max": worst("x_plus_max"),
-                    "sr_rel_median": float(np.nanmedian([r["sr_rel"] for r in rows])),
-                    "same_steps": all(r["same_steps"] for r in rows),
-                    "walk_20_steps_ms": {c: walks[f"{c}/native"] * 1e3
-                                         for c in ("ozc", "nmpc")}},
-            "reference_walk_s_median": float(np.median(ref_s))}
+        def worst(k: str) -> float:
+            return float(np.nanmax([r[k] for r in mine]))
+        return {"substep_s": DEFAULT_SUBSTEP[m], "sr_rel_max": worst("sr_rel"),
+                "speed_rel_max": worst("speed_rel"), "x_plus_max": worst("x_plus_max"),
+                "sr_rel_median": float(np.nanmedian([r["sr_rel"] for r in mine])),
+                "same_steps": all(r["same_steps"] for r in mine),
+                "walk_20_steps_ms": {c: float(np.median(times[(c, m)])) * 1e3
+                                     for c in ("ozc", "nmpc")}}
+
+    out = {"reference": f"DOP853, rtol {RTOL:g}, atol {ATOL:g}, touchdowns by Brent's method",
+           "default": cfgs["ozc"].sim.integrator, "walks": rows,
+           **{m: summary(m) for m in METHODS},
+           "reference_walk_s_median": float(np.median(ref_s))}
+    out["dop853_over_rk4_walk_time"] = {
+        c: out["dop853"]["walk_20_steps_ms"][c] / out["rk4"]["walk_20_steps_ms"][c]
+        for c in ("ozc", "nmpc")}
+    return out
 
 
 def _sample_states(traj: Any) -> np.ndarray:
@@ -436,12 +458,19 @@ def format_report(res: dict[str, Any]) -> str:
         lines.append(f"  paced / back to back = {srv['paced_over_back_to_back']:.2f}x")
     ig = res.get("integrator")
     if ig:
-        r = ig["rk4"]
-        lines.append(f"integrator {ig['default']} against the reference ({ig['reference']}), "
-                     f"{len(ig['walks'])} Table IV walks: SR within {r['sr_rel_max']:.1e} "
-                     f"(median {r['sr_rel_median']:.1e}), speed within "
-                     f"{r['speed_rel_max']:.1e}, post-impact states within "
-                     f"{r['x_plus_max']:.1e}; same steps: {r['same_steps']}; a reference walk "
+        n_walks = len(ig["walks"]) // len([k for k in ("rk4", "dop853") if k in ig])
+        lines.append(f"integrators against the reference ({ig['reference']}), {n_walks} Table "
+                     f"IV walks (default {ig['default']}); a reference walk "
                      f"{ig['reference_walk_s_median']:.1f} s")
+        for meth in ("rk4", "dop853"):
+            r = ig[meth]
+            w = r["walk_20_steps_ms"]
+            lines.append(f"  {meth} ({1e3 * r['substep_s']:g} ms steps): SR within "
+                         f"{r['sr_rel_max']:.1e} (median {r['sr_rel_median']:.1e}), speed "
+                         f"within {r['speed_rel_max']:.1e}, post-impact states within "
+                         f"{r['x_plus_max']:.1e}; same steps: {r['same_steps']}; 20-step "
+                         f"native walk ozc {w['ozc']:.2f} ms, nmpc {w['nmpc']:.2f} ms")
+        q = ig["dop853_over_rk4_walk_time"]
+        lines.append(f"  dop853 / rk4 walk time: ozc {q['ozc']:.2f}x, nmpc {q['nmpc']:.2f}x")
     lines.append(f"load at the end: {m.get('load_avg_1m_end', float('nan')):.2f}")
     return "\n".join(lines)

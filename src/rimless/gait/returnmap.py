@@ -117,7 +117,8 @@ class ReturnMap:
         self.g = model.g
         self.memory0 = np.array(spec.memory, float)
 
-        step_fn, _ = build_stepper(system, min(self.period, self.dt_d), cfg.sim.substep)
+        step_fn, _ = build_stepper(system, min(self.period, self.dt_d), cfg.sim.substep,
+                                   cfg.sim.integrator)
         # the simulator's own loop on its own interval (values); one step from the section,
         # so the clocks' restart at the touchdown never happens here
         self._loop = HybridLoop(system, step_fn, dt_d=self.dt_d,

@@ -3,7 +3,7 @@
  * The C twin of rimless.sim.hybrid_loop.HybridLoop, used by the native walk (driver.c) and
  * the vector environment (rimless/envs/vec2d.c).  It is appended, after brentq.c, to
  * CasADi-generated C that defines
- *   rl_nw_step(xs, du, w, h) -> (xs_next, g)       RK4 over [x, u, E] (rimless.sim.integrator)
+ *   rl_nw_step(xs, du, w, h) -> (xs_next, g)       one interval over [x, u, E] (rimless.sim.integrator)
  *   rl_nw_guard(x) -> g                             front-foot height (the guard)
  *   rl_nw_checks(x) -> (rule, hub)                  the hybrid system's terminal rule that holds
  *                                                   (-1: none) and the hub offset

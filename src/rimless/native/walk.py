@@ -166,7 +166,7 @@ class NativeProgram:
         n_x, n_u, n_q = system.n_x, system.n_u, model.n_q
         # The integrator of the Python path: same interval bound, same substeps, same code.
         h_max = min(self.period, float(config.sim.disturbance_dt))
-        step = build_stepper(system, h_max, config.sim.substep)[0].fn
+        step = build_stepper(system, h_max, config.sim.substep, config.sim.integrator)[0].fn
 
         impact = _renamed(model.reset_map, "nw_impact")  # impact, relabelling, foot shift
         sample = spec.sample

@@ -8,11 +8,11 @@ stance foot, the clocks, the terrain offset of the step under way) and does the 
 * :meth:`~HybridLoop.redraw`: at a new time, the disturbance row of a redraw that is due;
 * :meth:`~HybridLoop.hold`: the input of a control sample from now on (u, ramping by du);
 * :meth:`~HybridLoop.check`: the hybrid system's terminal rules, then the time rule;
-* :meth:`~HybridLoop.advance`: one compiled RK4 call to the next cut; when the guard minus the
-  step's terrain offset crosses zero from above inside it, the crossing is located by Brent's
-  method on the same interval (scipy's ``brentq``; |g - c| above the guard tolerance takes the
-  bracket's end) and the loop stops there, the reset pending (``impact_detection =
-  "next_sample"``: at the cut instead);
+* :meth:`~HybridLoop.advance`: one compiled integrator call to the next cut; when the guard
+  minus the step's terrain offset crosses zero from above inside it, the crossing is located
+  by Brent's method on the same interval (scipy's ``brentq``; |g - c| above the guard
+  tolerance takes the bracket's end) and the loop stops there, the reset pending
+  (``impact_detection = "next_sample"``: at the cut instead);
 * :meth:`~HybridLoop.touchdown`: the reset (impact map, relabelling, foot advance), then the
   clocks restarted when ``sim.sample_clock = "impact"`` (paper notes 28) and the next step's
   terrain offset.
@@ -50,7 +50,7 @@ class HybridLoop:
     ----------
     system : HybridSystem
     stepper : CompiledFunction
-        The RK4 interval ``step(xs, du, w, h) -> (xs_next, g)`` of
+        The integrator's interval ``step(xs, du, w, h) -> (xs_next, g)`` of
         :func:`rimless.sim.integrator.build_stepper` (cloned: the loop owns its buffers).
     dt_d : float
         Period of the disturbance redraws [s].

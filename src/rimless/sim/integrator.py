@@ -1,11 +1,22 @@
-"""The integrator between samples: classical RK4 over the augmented state [x, u, E].
+"""The integrator between samples: an explicit Runge-Kutta method over the augmented state
+[x, u, E].
 
-One call integrates one interval of length h (at most ``h_max``) with ``n`` equal RK4 steps,
-where n = ceil(h_max / substep) is fixed when the function is built (so the generated code is
-straight-line).  Within the interval the disturbance w is constant and the plant input ramps,
-u' = du (du = 0 is a zero-order hold).  E integrates the actuator power (eq 33) with the
-dynamics, not by summing samples (paper notes 12).  The function also returns the guard at the
-end so one call per interval suffices.
+One call integrates one interval of length h (at most ``h_max``) with ``n`` equal steps of the
+chosen method, where n = ceil(h_max / substep) is fixed when the function is built (so the
+generated code is straight-line).  Within the interval the disturbance w is constant and the
+plant input ramps, u' = du (du = 0 is a zero-order hold).  E integrates the actuator power
+(eq 33) with the dynamics, not by summing samples (paper notes 12).  The function also returns
+the guard at the end so one call per interval suffices.
+
+The methods (``sim.integrator``):
+
+* ``"dop853"``: the 12-stage, order-8 method of Dormand and Prince's 8(5,3) pair (Hairer,
+  Norsett and Wanner, *Solving Ordinary Differential Equations I*, 2nd ed., II.10), used with
+  fixed steps; its coefficients are scipy's (``scipy.integrate.DOP853``'s tableau);
+* ``"rk4"``: the classical 4-stage, order-4 method.
+
+Both are one CasADi expression, so the Python loop, the C loop and the return map's Jacobian
+integrate with the very same arithmetic.
 """
 
 from __future__ import annotations
@@ -13,12 +24,66 @@ from __future__ import annotations
 import math
 
 import casadi as ca
+import numpy as np
 
 from rimless.codegen import CompiledFunction
 
+#: The methods, and each one's largest step when ``sim.substep`` is None [s]: RK4's 0.5 ms
+#: keeps SR within 1e-5 (relative) of the reference (:mod:`rimless.sim.reference`), DOP853's
+#: 5 ms (one step per control sample of the paper's walk) within 1e-7.
+METHODS = ("dop853", "rk4")
+DEFAULT_SUBSTEP = {"dop853": 5e-3, "rk4": 5e-4}
 
-def build_stepper(system, h_max: float, substep: float) -> tuple[CompiledFunction, int]:
-    """Compiled ``step(xs, du, w, h) -> (xs_next, g_next)`` with xs = [x; u; E]."""
+
+def tableau(method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A, b, c) of ``method`` (one of :data:`METHODS`)."""
+    if method == "rk4":
+        A = np.zeros((4, 4))
+        A[1, 0] = A[2, 1] = 0.5
+        A[3, 2] = 1.0
+        return A, np.array([1.0, 2.0, 2.0, 1.0]) / 6.0, np.array([0.0, 0.5, 0.5, 1.0])
+    if method == "dop853":
+        dp = _dop853()
+        s = dp.N_STAGES
+        return (np.array(dp.A[:s, :s], float), np.array(dp.B, float),
+                np.array(dp.C[:s], float))
+    raise ValueError(f"sim.integrator: one of {', '.join(METHODS)}, got {method!r}")
+
+
+def _dop853():
+    from scipy.integrate._ivp import dop853_coefficients
+
+    return dop853_coefficients
+
+
+def abs_terms(expr: ca.SX) -> list[ca.SX] | None:
+    """The terms v_i of ``expr`` = sum_i |v_i| (a scalar SX); [] for a constant zero, None
+    when ``expr`` is not such a sum."""
+    if expr.is_zero():
+        return []
+    if expr.op() == ca.OP_FABS:
+        return [expr.dep(0)]
+    if expr.op() == ca.OP_ADD:
+        a, b = abs_terms(expr.dep(0)), abs_terms(expr.dep(1))
+        return None if a is None or b is None else a + b
+    return None
+
+
+#: Gauss-Legendre nodes (on [0, 1]) and weights of the power's quadrature: exact for the
+#: polynomials of degree 9, so for the product of the order-7 interpolant and a linear input.
+_GL_NODES, _GL_WEIGHTS = ((np.polynomial.legendre.leggauss(5)[0] + 1.0) / 2.0,
+                          np.polynomial.legendre.leggauss(5)[1] / 2.0)
+#: Safeguarded Newton iterations for a sign change of a power term inside a step.
+_ROOT_ITERATIONS = 4
+
+
+def build_stepper(system, h_max: float, substep: float | None = None, method: str = "rk4"
+                  ) -> tuple[CompiledFunction, int]:
+    """Compiled ``step(xs, du, w, h) -> (xs_next, g_next)`` with xs = [x; u; E]; ``substep``
+    None is the method's :data:`DEFAULT_SUBSTEP`."""
+    tableau(method)  # the name is checked before any expression is built
+    if substep is None:
+        substep = DEFAULT_SUBSTEP[method]
     n_x, n_u, n_w = system.n_x, system.n_u, system.n_w
     n = max(1, math.ceil(h_max / substep - 1e-9))
     xs = ca.SX.sym("xs", n_x + n_u + 1)
@@ -32,13 +97,186 @@ def build_stepper(system, h_max: float, substep: float) -> tuple[CompiledFunctio
 
     z = xs
     s = h / n
-    for _ in range(n):
-        k1 = rhs(z)
-        k2 = rhs(z + 0.5 * s * k1)
-        k3 = rhs(z + 0.5 * s * k2)
-        k4 = rhs(z + s * k3)
-        z = z + (s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    if method == "rk4":  # the classical form (the arithmetic of the earlier releases)
+        for _ in range(n):
+            k1 = rhs(z)
+            k2 = rhs(z + 0.5 * s * k1)
+            k3 = rhs(z + 0.5 * s * k2)
+            k4 = rhs(z + s * k3)
+            z = z + (s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    else:
+        z = _dop853_interval(system, xs, du, w, s, n)
     g = system.guard(z[:n_x])
-    fn = ca.Function(f"rk4_step_{n}", [xs, du, w, h], [z, g], ["xs", "du", "w", "h"],
+    fn = ca.Function(f"{method}_step_{n}", [xs, du, w, h], [z, g], ["xs", "du", "w", "h"],
                      ["xs_next", "g"])
     return CompiledFunction(fn), n
+
+
+def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int) -> ca.SX:
+    """n fixed DOP853 steps of length s over y = [x, u]; the work E by the power's terms on
+    each step's continuous extension (module docstring of :func:`build_stepper`'s caller)."""
+    dp = _dop853()
+    n_x, n_u = system.n_x, system.n_u
+    ny = n_x + n_u
+    ysym = ca.SX.sym("y", ny)
+    terms = abs_terms(system.power(ysym[:n_x], ysym[n_x:]))
+    with_e = terms is None  # a power that is no sum of |terms|: E rides in the stages
+
+    def f(y: ca.SX) -> ca.SX:
+        x, u = y[:n_x], y[n_x:ny]
+        parts = [system.flow(x, u, w), du]
+        if with_e:
+            parts.append(system.power(x, u))
+        return ca.vertcat(*parts)
+
+    A, B, D = dp.A, dp.B, dp.D
+    stages = dp.N_STAGES
+    y = xs if with_e else xs[:ny]
+    E = xs[ny]
+    k0 = f(y)
+    absint = None if with_e else _abs_integral(ysym, terms, n_x)
+    for _ in range(n):
+        K = [k0]
+        for i in range(1, stages):
+            dz = sum((float(A[i, j]) * K[j] for j in range(i) if A[i, j] != 0.0), ca.SX(0))
+            K.append(f(y + s * dz))
+        y_new = y + s * sum((float(B[i]) * K[i] for i in range(stages) if B[i] != 0.0),
+                            ca.SX(0))
+        k_new = f(y_new)
+        if not with_e:
+            K.append(k_new)
+            for i in range(stages + 1, dp.N_STAGES_EXTENDED):
+                dz = sum((float(A[i, j]) * K[j] for j in range(i) if A[i, j] != 0.0),
+                         ca.SX(0))
+                K.append(f(y + s * dz))
+            dy = y_new - y
+            F = [dy, s * k0 - dy, 2 * dy - s * (k_new + k0)]
+            F += [s * sum((float(D[r, j]) * K[j] for j in range(len(K)) if D[r, j] != 0.0),
+                          ca.SX(0)) for r in range(D.shape[0])]
+            E = E + s * absint(y, ca.horzcat(*F).T)
+        y, k0 = y_new, k_new
+    return y if with_e else ca.vertcat(y, E)
+
+
+def _power_basis() -> np.ndarray:
+    """M with y(theta) - y0 = sum_k theta^k (M F)_k for the continuous extension's nested
+    form (scipy's ``Dop853DenseOutput``: theta and 1 - theta alternately, F_6 innermost)."""
+    from numpy.polynomial import polynomial as npoly
+
+    M = np.zeros((8, 7))
+    for i in range(7):
+        acc = np.zeros(1)
+        for j in range(6, -1, -1):
+            if j == i:
+                acc = npoly.polyadd(acc, [1.0])
+            acc = npoly.polymul(acc, [0.0, 1.0] if (6 - j) % 2 == 0 else [1.0, -1.0])
+        M[:len(acc), i] = acc
+    return M
+
+
+def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
+    """``absint(y0, F) -> sum_i int_0^1 |v_i(y(theta))| dtheta`` on the continuous extension
+    y(theta) = y0 + sum_k theta^k (M F)_k of a step (:func:`_power_basis`).
+
+    A term that is a product (u_i times a joint rate, the actuator power's form) has its
+    factors' sign changes located apart (a factor changes sign at most once in a step, so a
+    term at most twice), and the term is integrated exactly between them:
+
+    * a factor linear in y is a polynomial in theta, its coefficients those of y combined
+      once per step; an input u_i ramps (u' = du), so it is u_i(0) + theta Delta u_i, and its
+      sign change is that line's; any other's is found by safeguarded Newton iterations;
+    * a term whose factors are all linear is their product polynomial, integrated through its
+      antiderivative; any other term by Gauss-Legendre quadrature of the extension itself.
+    """
+    if not terms:
+        return lambda y0, F: ca.SX(0)
+    ny = ysym.numel()
+    M = _power_basis()
+    th = ca.SX.sym("theta")
+    y0s = ca.SX.sym("y0", ny)
+    Fs = ca.SX.sym("F", 7, ny)
+    y_th = y0s + ca.mtimes(Fs.T, ca.mtimes(ca.DM(M).T, ca.vertcat(*[th ** k
+                                                                     for k in range(8)])))
+    zero = ca.DM.zeros(ny)
+
+    def horner(a: list, t) -> tuple[ca.SX, ca.SX]:
+        v, d = a[-1], ca.SX(0)
+        for k in range(len(a) - 2, -1, -1):
+            d = d * t + v
+            v = v * t + a[k]
+        return v, d
+
+    def factor(fac: ca.SX):
+        """A maker, per step, of the factor's polynomial coefficients (None: not linear)
+        and of its value and derivative at theta."""
+        if not ca.is_linear(fac, ysym):
+            e = ca.substitute(fac, ysym, y_th)
+            fn = ca.Function("power_factor", [th, y0s, Fs], [e, ca.jacobian(e, th)])
+            return lambda y0, F: (None, lambda t: tuple(fn(t, y0, F)))
+        c = ca.evalf(ca.substitute(ca.jacobian(fac, ysym), ysym, zero)).full().ravel()
+        c0 = float(ca.evalf(ca.substitute(fac, ysym, zero)))
+        nz = [j for j in range(ny) if c[j] != 0.0]
+        ramp = c0 == 0.0 and len(nz) == 1 and c[nz[0]] == 1.0 and nz[0] >= n_x
+
+        def per_step(y0, F):
+            if ramp:  # an input: exactly linear in the step
+                a = [y0[nz[0]], F[0, nz[0]]]
+            else:
+                g = [sum((float(c[j]) * F[i, j] for j in nz), ca.SX(0)) for i in range(7)]
+                a = [c0 + sum((float(c[j]) * y0[j] for j in nz), ca.SX(0))]
+                a += [sum((float(M[k, i]) * g[i] for i in range(7) if M[k, i] != 0.0),
+                          ca.SX(0)) for k in range(1, 8)]
+            return a, lambda t: horner(a, t)
+        return per_step
+
+    plan = []
+    for v in terms:
+        facs = [v.dep(0), v.dep(1)] if v.op() == ca.OP_MUL else [v]
+        plan.append([factor(f) for f in facs])
+
+    def root(a, at) -> ca.SX:
+        """The factor's sign change in (0, 1), or 1.0 when its ends have one sign."""
+        p0, p1 = (a[0], sum(a, ca.SX(0))) if a is not None else (at(0.0)[0], at(1.0)[0])
+        cross = p0 * p1 < 0
+        r = ca.if_else(cross, p0 / ca.if_else(cross, p0 - p1, 1.0), 0.5)
+        if a is not None and len(a) == 2:
+            return ca.if_else(cross, r, 1.0)
+        lo, hi = ca.SX(0.0), ca.SX(1.0)
+        for _ in range(_ROOT_ITERATIONS):
+            v, dv = at(r)
+            above = v * p0 > 0  # the root is above r
+            lo, hi = ca.if_else(above, r, lo), ca.if_else(above, hi, r)
+            newton = r - v / ca.if_else(dv == 0, 1.0, dv)
+            # closed bounds: at a root found (v = 0) the step is zero and r stays
+            inside = ca.logic_and(newton >= lo, newton <= hi)
+            r = ca.if_else(ca.logic_and(inside, dv != 0), newton, 0.5 * (lo + hi))
+        return ca.if_else(cross, r, 1.0)
+
+    def absint(y, F) -> ca.SX:
+        total = ca.SX(0)
+        for makers in plan:
+            polys = [mk(y, F) for mk in makers]
+            rs = [root(a, at) for a, at in polys]
+            cuts = [ca.SX(0.0), *(rs if len(rs) == 1 else [ca.fmin(*rs), ca.fmax(*rs)]),
+                    ca.SX(1.0)]
+            if all(a is not None for a, _ in polys):
+                prod = [ca.SX(1)]
+                for a, _ in polys:  # the term's polynomial
+                    prod = [sum((prod[i] * a[k - i] for i in range(len(prod))
+                                 if 0 <= k - i < len(a)), ca.SX(0))
+                            for k in range(len(prod) + len(a) - 1)]
+                anti = [ca.SX(0)] + [prod[k] / (k + 1) for k in range(len(prod))]
+                q = [ca.SX(0)] + [horner(anti, t)[0] for t in cuts[1:-1]] + [sum(anti, ca.SX(0))]
+                pieces = [q[i + 1] - q[i] for i in range(len(q) - 1)]
+            else:
+                def term(t, polys=polys):
+                    out = polys[0][1](t)[0]
+                    for _, at in polys[1:]:
+                        out = out * at(t)[0]
+                    return out
+                pieces = [(b - a) * sum(float(wk) * term(a + (b - a) * float(tk))
+                                        for tk, wk in zip(_GL_NODES, _GL_WEIGHTS, strict=True))
+                          for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+            total = total + sum((ca.fabs(pc) for pc in pieces), ca.SX(0))
+        return total
+    return absint

@@ -63,11 +63,11 @@ def terrain_offsets(ground: GroundParams, steps: int | None = None) -> np.ndarra
     return np.ascontiguousarray(dh * math.cos(ground.slope))
 
 
-def _stepper(system: HybridSystem, h_max: float, substep: float):
-    key = (id(system), round(h_max, 12), substep)
+def _stepper(system: HybridSystem, h_max: float, substep: float, method: str):
+    key = (id(system), round(h_max, 12), substep, method)
     hit = _STEPPERS.get(key)
     if hit is None or hit[0] is not system:
-        hit = (system, *build_stepper(system, h_max, substep))
+        hit = (system, *build_stepper(system, h_max, substep, method))
         _STEPPERS[key] = hit
     return hit[1]
 
@@ -141,7 +141,7 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
         disturbance = disturbance[:, :n_w]
     sampler = ControlSampler(controller, t0=t0, n_u=n_u)
     if stepper is None:
-        stepper = _stepper(system, min(sampler.clock.period, dt_d), sim.substep)
+        stepper = _stepper(system, min(sampler.clock.period, dt_d), sim.substep, sim.integrator)
     loop = HybridLoop(system, stepper,
                       dt_d=dt_d, clock=sampler.clock, exact=sim.impact_detection == "exact",
                       resync=resync)

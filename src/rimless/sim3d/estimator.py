@@ -64,15 +64,23 @@ class StateEstimator:
         self._foot_spoke = robot.foot_spoke
         self._fall = robot.fall_geom
         self._ground = robot.ground_geom
+        self._data: mujoco.MjData | None = None
 
     def reset(self, stance: int) -> None:
         self.stance = stance
         self._off_since = None
 
     # ------------------------------------------------------------------------------------
+    def _bind(self, data: mujoco.MjData) -> None:
+        """Keep ``data``'s arrays (views into its buffers, valid for its life)."""
+        self._data, self._xmat, self._qvel = data, data.xmat, data.qvel
+
     def pitch_angles(self, data: mujoco.MjData) -> tuple[float, float, float, float]:
         """(psi, theta2, roll, yaw): wheel pitch, torso pitch, hub-axis tilt, heading [rad]."""
-        R = data.xmat[self._wb].tolist()
+        if data is not self._data:
+            self._bind(data)
+        M = self._xmat.tolist()
+        R, T = M[self._wb], M[self._tb]
         y0, y1, y2 = R[1], R[4], R[7]
         n = math.hypot(y0, y1)
         f0, f1 = y1 / n, -y0 / n  # f = y_w x z (normalised), f2 = 0
@@ -80,7 +88,6 @@ class StateEstimator:
         u0, u1, u2 = f1 * y2, -f0 * y2, f0 * y1 - f1 * y0
         ez0, ez1, ez2 = R[2], R[5], R[8]
         psi = math.atan2(ez0 * f0 + ez1 * f1, ez0 * u0 + ez1 * u1 + ez2 * u2)
-        T = data.xmat[self._tb].tolist()
         a0, a1, a2 = T[2], T[5], T[8]
         th2 = math.atan2(a0 * f0 + a1 * f1, a0 * u0 + a1 * u1 + a2 * u2)
         return psi, th2, math.asin(max(-1.0, min(1.0, y2))), math.atan2(f1, f0)
@@ -93,10 +100,8 @@ class StateEstimator:
         """Spokes whose foot touches the ground, and whether the hub or torso does."""
         spokes: list[int] = []
         fall = False
-        ncon = data.ncon
-        if ncon:
-            geoms = data.contact.geom[:ncon]
-            for g1, g2 in geoms.tolist():
+        if data.ncon:
+            for g1, g2 in data.contact.geom.tolist():  # the ncon contacts' geom pairs
                 other = g2 if g1 == self._ground else g1 if g2 == self._ground else -1
                 if other < 0:
                     continue
@@ -116,7 +121,8 @@ class StateEstimator:
         switched = 0
         theta_prev = float("nan")
         if spokes:
-            th_front, front = min((self.spoke_angle(psi, k), k) for k in spokes)
+            alpha = self.alpha
+            th_front, front = min((_wrap(psi + k * alpha), k) for k in spokes)
             th_now = self.spoke_angle(psi, self.stance)
             if self.stance in spokes:
                 self._off_since = None
@@ -135,8 +141,8 @@ class StateEstimator:
                 self._off_since = None
         elif self._off_since is None:
             self._off_since = t
-        qvel = data.qvel
-        w = float(qvel[4])  # gyro: free-joint angular velocity is in the wheel frame
-        x = (self.spoke_angle(psi, self.stance), th2, w, w + float(qvel[self._hip_v]))
+        qvel = self._qvel.tolist()
+        w = qvel[4]  # gyro: free-joint angular velocity is in the wheel frame
+        x = (self.spoke_angle(psi, self.stance), th2, w, w + qvel[self._hip_v])
         return Estimate(x=x, stance=self.stance, switched=switched, theta_prev=theta_prev,
                         n_contact=len(spokes), fall_contact=fall, roll=roll, yaw=yaw)

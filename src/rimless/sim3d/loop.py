@@ -245,9 +245,10 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     loop = MujocoLoop(config, robot, data)
     loop.start(x0)
     loop0 = time.perf_counter()
-    n_steps, l1 = loop.n_phys, r.l1
+    l1 = r.l1
     # one row per physics step: t, x (4), tau, work, hub x, hub z, roll, yaw
-    rec = np.zeros((n_steps + 1, 11))
+    rows: list[tuple[float, ...]] = []
+    add_row = rows.append
     impacts: list[Impact] = []
     open_impact: dict | None = None
     sampler = ControlSampler(controller, t0=0.0, n_u=1)
@@ -257,6 +258,7 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
     if on_step is not None:
         on_step(data, 0)
     row = 0
+    cos, sin, h = math.cos, math.sin, loop.h
     while True:
         loop.measure()
         t, e, stop = loop.t, loop.e, loop.stop
@@ -281,16 +283,17 @@ def run_walk3d(config: Config, *, controller: Controller | None = None,
             while sampler.due(t):  # a control period shorter than the physics step
                 sampler.clock.advance()
         tau = loop.torque()
-        rec[row] = (t, *x, tau, loop.work, hub_x, hub_z, e.roll, e.yaw)
+        add_row((t, *x, tau, loop.work, hub_x, hub_z, e.roll, e.yaw))
         row += 1
         if stop is not None:
             break
         loop.step(tau)
         # progress along the robot's own heading (the free joint's linear velocity is in world)
-        heading_dist += (qvel[0] * math.cos(e.yaw) + qvel[1] * math.sin(e.yaw)) * loop.h
+        v0, v1 = qvel[:2].tolist()
+        heading_dist += (v0 * cos(e.yaw) + v1 * sin(e.yaw)) * h
         if on_step is not None:
             on_step(data, loop.i)
-    rec = rec[:row]
+    rec = np.array(rows, float).reshape(row, 11)
     if open_impact is not None:
         impacts.append(_close(open_impact, tuple(rec[-1, 1:5])))
     end = time.perf_counter()

@@ -1,0 +1,114 @@
+"""The integrators between samples (``sim.integrator``): their tableaux, the work integral
+across the power's kinks, the same walk on every path, the exact gait tools on top."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.integrate import quad, solve_ivp
+from scipy.optimize import brentq
+
+from rimless import native
+from rimless.gait.fixedpoint import find_fixed_point
+from rimless.gait.returnmap import ReturnMap
+from rimless.hybrid import WalkerHybridSystem
+from rimless.model import build_model
+from rimless.params import ParameterError, make_config
+from rimless.sim import simulate
+from rimless.sim.integrator import METHODS, abs_terms, build_stepper, tableau
+from test_gait import GAMMA, A, analytic_omega, drake_wheel
+from test_native import assert_same_walk
+
+
+@pytest.mark.parametrize("method,order", [("rk4", 4), ("dop853", 8)])
+def test_tableau_has_its_order_on_quadrature(method, order):
+    """b . c^k = 1 / (k + 1) for k < order (the quadrature conditions), rows of A sum to c,
+    A strictly lower triangular (explicit)."""
+    A_, b, c = tableau(method)
+    assert np.allclose(np.triu(A_), 0.0)
+    assert np.allclose(A_.sum(axis=1), c, atol=1e-14)
+    for k in range(order):
+        assert b @ c ** k == pytest.approx(1.0 / (k + 1), abs=1e-14)
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ParameterError, match="sim.integrator"):
+        make_config("paper-2d", {"sim.integrator": "euler"})
+    with pytest.raises(ValueError, match="sim.integrator"):
+        tableau("euler")
+    assert set(METHODS) == {"rk4", "dop853"}
+
+
+def test_abs_terms_splits_a_sum_of_absolute_values():
+    x = ca.SX.sym("x", 3)
+    two = abs_terms(ca.sum1(ca.fabs(x[:2] * x[2])))
+    assert [str(t) for t in two] == ["(x_0*x_2)", "(x_1*x_2)"]
+    assert abs_terms(ca.SX(0)) == []
+    assert abs_terms(x[0] ** 2 + ca.fabs(x[1])) is None
+
+
+def _system():
+    cfg = make_config("paper-2d")
+    return WalkerHybridSystem(build_model(cfg.model, cfg.robot, cfg.ground))
+
+
+def test_dop853_interval_has_the_work_across_both_kinks():
+    """One 5 ms interval in which the ramped torque and the hip's rate both change sign, so
+    |u (dtheta2 - dtheta1)| has two kinks: one DOP853 step has the state of a tight adaptive
+    integration to 1e-11 and the work of a quadrature of |p| on it to 1e-12 J (RK4 at 0.5 ms:
+    its work is 2.6e-6 J off, 0.3% of the interval's)."""
+    system = _system()
+    xs = np.array([-0.3789, 0.364, 1.4637, 1.7020, 0.0279, 0.0])
+    du, w, h = np.array([-870.0]), np.array([3.0, -3.0]), 0.005
+    z = ca.SX.sym("z", 6)
+    rhs = ca.Function("rhs", [z], [ca.vertcat(system.flow(z[:4], z[4:5], w), du,
+                                              system.power(z[:4], z[4:5]))])
+    sol = solve_ivp(lambda t, y: np.asarray(rhs(y)).ravel(), (0.0, h), xs, method="DOP853",
+                    rtol=1e-13, atol=1e-14, dense_output=True)
+    ts = np.linspace(0.0, h, 2001)
+    Y = sol.sol(ts)
+    u, om = Y[4], Y[3] - Y[2]
+    assert np.count_nonzero(np.diff(np.sign(u))) == 1
+    assert np.count_nonzero(np.diff(np.sign(om))) == 1
+    kinks = [brentq(lambda t: sol.sol(t)[4], 0.0, h),
+             brentq(lambda t: sol.sol(t)[3] - sol.sol(t)[2], 0.0, h)]
+    work = quad(lambda t: abs(sol.sol(t)[4] * (sol.sol(t)[3] - sol.sol(t)[2])), 0.0, h,
+                points=kinks, epsabs=1e-16, epsrel=1e-14, limit=200)[0]
+    dp, n = build_stepper(system, h, None, "dop853")
+    assert n == 1
+    x_next = np.asarray(dp(xs, du, w, h)[0]).ravel()
+    assert np.max(np.abs(x_next[:5] - sol.y[:5, -1])) < 1e-11
+    assert abs(x_next[5] - work) < 1e-12
+    rk4, n4 = build_stepper(system, h, None, "rk4")
+    assert n4 == 10
+    e_rk4 = float(np.asarray(rk4(xs, du, w, h)[0]).ravel()[5])
+    assert abs(e_rk4 - work) > 1e-7  # 2.6e-6 J, 0.3% of the interval's work
+
+
+@pytest.mark.parametrize("overrides", [
+    {"controller": "ozc", "disturbance_std_contact": 0.3, "disturbance_std_hip": 0.3,
+     "sim.seed": 11},
+    {"controller": "nmpc", "disturbance_std_contact": 0.3, "disturbance_std_hip": 0.3,
+     "sim.seed": 11},
+    {"model": "rimless", "controller": "none", "slope": 0.1,
+     "sim.x0": [0.1 - math.pi / 8, 1.2], "sim.steps": 8},
+], ids=["ozc-disturbed", "nmpc-disturbed", "passive"])
+def test_dop853_walk_is_the_same_on_both_paths(overrides):
+    cfg = make_config("paper-2d", {**overrides, "sim.integrator": "dop853"})
+    a, b = simulate(cfg), native.simulate_native(cfg)
+    assert_same_walk(a, b)
+    assert a.status == "ok"
+
+
+def test_passive_wheel_multiplier_is_exact_with_dop853():
+    """The return map through DOP853 steps and their event: the passive wheel's fixed point
+    and multiplier cos^2(2a) to 1e-9, as with RK4."""
+    cfg = drake_wheel().replace(**{"sim.integrator": "dop853"})
+    fp = find_fixed_point(ReturnMap(cfg))
+    assert fp.status == "ok"
+    assert abs(fp.x[1] - analytic_omega()) < 1e-9
+    assert abs(fp.x[0] - (-A + GAMMA)) < 1e-12
+    assert abs(np.max(np.abs(fp.multipliers)) - math.cos(2 * A) ** 2) < 1e-9

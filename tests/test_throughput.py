@@ -176,9 +176,13 @@ def test_bench_reports_overhead_outside_the_walks_and_the_service():
     res = run_bench(BenchSettings(native_repeats=2, python_repeats=1, ipopt_repeats=0,
                                   mc_runs=40, mc_workers=(1, 2), server_samples=60,
                                   reference_seeds=1))
-    ig = res["integrator"]  # the default against the reference, on 4 Table IV walks
-    assert len(ig["walks"]) == 4 and ig["rk4"]["same_steps"]
+    ig = res["integrator"]  # both integrators against the reference, on 4 Table IV walks
+    assert len(ig["walks"]) == 8 and ig["rk4"]["same_steps"] and ig["dop853"]["same_steps"]
     assert 0 < ig["rk4"]["sr_rel_max"] < 2e-5 and ig["rk4"]["x_plus_max"] < 1e-6
+    assert ig["dop853"]["sr_rel_max"] < 1e-7 and ig["dop853"]["x_plus_max"] < 1e-8
+    for c in ("ozc", "nmpc"):
+        assert ig["dop853_over_rk4_walk_time"][c] == pytest.approx(
+            ig["dop853"]["walk_20_steps_ms"][c] / ig["rk4"]["walk_20_steps_ms"][c])
     assert "against the reference" in format_report(res)
     mc = res["monte_carlo"]["1"]
     assert mc["status"] == {"ok": 40} and mc["native_walks"] == 40

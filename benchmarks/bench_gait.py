@@ -4,6 +4,7 @@ walks until its 95% interval is within 5% of it, and by the Markov chain on thre
 by side with their first-passage values.
 
     .venv/bin/python benchmarks/bench_gait.py [--json] [--workers 2] [--grid 100] [--sigma 8]
+                                              [--integrator rk4|dop853]
 
 Targets (2 cores): fixed point and multipliers of the NMPC closed loop < 2 s; the 100 x 100
 basin < 60 s; one MFPT converged to 5% at sigma = 8 N m < 10 s.
@@ -23,6 +24,7 @@ from rimless.gait.fixedpoint import find_fixed_point
 from rimless.gait.mfpt import mfpt_markov
 from rimless.gait.returnmap import ReturnMap
 from rimless.params import make_config
+from rimless.sim.integrator import METHODS
 
 
 def main() -> None:
@@ -31,10 +33,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--grid", type=int, default=100, help="basin cells per axis")
     ap.add_argument("--sigma", type=float, default=8.0, help="MFPT disturbance [N m]")
+    ap.add_argument("--integrator", choices=METHODS, default=None,
+                    help="sim.integrator of every walk (default: the configuration's)")
     args = ap.parse_args()
-    out: dict = {"loadavg_start": os.getloadavg()[0], "workers": args.workers}
+    sim = {} if args.integrator is None else {"sim.integrator": args.integrator}
+    out: dict = {"loadavg_start": os.getloadavg()[0], "workers": args.workers,
+                 "integrator": make_config("paper-2d", sim).sim.integrator}
 
-    nmpc = make_config("paper-2d", {"controller": "nmpc"})
+    nmpc = make_config("paper-2d", {"controller": "nmpc", **sim})
     ReturnMap(nmpc)  # compile (or load from the disk cache) once, as any second run does
     t = time.perf_counter()
     rm = ReturnMap(nmpc)
@@ -44,14 +50,15 @@ def main() -> None:
                                "total_s": t_build + fp.wall_s, "iterations": fp.iterations,
                                "residual": fp.residual, "spectral_radius": fp.spectral_radius}
 
-    ozc = make_config("paper-2d", {"controller": "ozc"})
+    ozc = make_config("paper-2d", {"controller": "ozc", **sim})
     fp_ozc = find_fixed_point(ozc)
     b = basin_slice(ozc, fp_ozc, n=(args.grid, args.grid), workers=args.workers)
     out["ozc_basin"] = {"grid": args.grid, "wall_s": b.wall_s,
                         "converged_fraction": b.converged_fraction,
                         "cells_per_s": args.grid ** 2 / b.wall_s}
 
-    retuned = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
+    retuned = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0,
+                                       **sim})
     fp_r = find_fixed_point(retuned)
     t = time.perf_counter()
     radii = (1.0, 0.7, 0.5)
@@ -99,8 +106,8 @@ def main() -> None:
     print("first-passage values (SR of whole walks, J and m per failure): chain "
           + ", ".join(f"{r.detail[k]:.4g}" for k in fp_keys) + "; Monte Carlo "
           + ", ".join(f"{mc.detail[k]:.4g}" for k in fp_keys))
-    print(f"load average {out['loadavg_start']:.2f} -> {out['loadavg_end']:.2f}; targets: "
-          f"{out['targets']}")
+    print(f"integrator {out['integrator']}; load average {out['loadavg_start']:.2f} -> "
+          f"{out['loadavg_end']:.2f}; targets: {out['targets']}")
 
 
 if __name__ == "__main__":

@@ -739,6 +739,61 @@ def gait_tune_cmd(
     _wrote("gait tune", out / "tune.md", res.to_json() if json_ else None)
 
 
+def _gain_pairs(text: str) -> tuple[tuple[float, float], ...]:
+    """``Kp/Kd,Kp/Kd,...`` of --gains, or a one-line UsageError."""
+    pairs = []
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        try:
+            kp, kd = (float(v) for v in item.split("/"))
+        except ValueError:
+            raise UsageError(f"--gains: expected Kp/Kd pairs separated by commas, got "
+                             f"{text!r}") from None
+        if not (kp > 0 and kd > 0):
+            raise UsageError(f"--gains: Kp and Kd must be > 0, got {item!r}")
+        pairs.append((kp, kd))
+    if len(pairs) < 2:
+        raise UsageError(f"--gains: at least two Kp/Kd pairs, got {text!r}")
+    return tuple(pairs)
+
+
+@gait_app.command("switch")
+def gait_switch_cmd(
+    gains: Annotated[str, typer.Option(help="OZC gains Kp/Kd, comma-separated")
+                     ] = "5000/90,100/15,100/45",
+    sigma: Annotated[float, typer.Option(help="disturbance sigma [N m]")] = 8.0,
+    radius: Annotated[float, typer.Option(help="mesh radius [std]")] = 1.5,
+    samples: Annotated[int, typer.Option(help="one-step walks per mesh state and "
+                                                "controller")] = 30,
+    max_states: Annotated[int, typer.Option(help="mesh states at most")] = 3000,
+    walks: Annotated[int, typer.Option(help="walks of the policy and of each controller")
+                     ] = 300,
+    max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 600,
+    seed: Annotated[int, typer.Option(help="seed of the mesh's and the walks' draws")] = 1,
+    preset: Preset = "paper-2d", workers: Workers = 2, json_: Json = False,
+) -> None:
+    """Switching at every touchdown: the policy iteration's choice of controller per
+    post-impact state (one Markov chain mesh under all of them), walked against each
+    controller alone on the same draws."""
+    try:
+        pairs = _gain_pairs(gains)
+        if not sigma > 0 or not radius > 0:
+            raise UsageError("--sigma, --radius: must be > 0")
+        if min(samples, max_states, walks, max_steps) < 1:
+            raise UsageError("--samples, --max-states, --walks, --max-steps: must be >= 1")
+        from rimless.experiments.switching import format_switching, switching_study
+
+        res = switching_study(pairs, sigma, preset=preset, radius=radius, samples=samples,
+                              max_states=max_states, walks=walks, max_steps=max_steps,
+                              seed=seed, workers=workers)
+    except (ParameterError, UsageError) as e:
+        fail(str(e))
+        return
+    if json_:
+        _print_json(res, True)
+    else:
+        typer.echo(format_switching(res))
+
+
 @gait_app.command("report")
 def gait_report_cmd(
     out: Annotated[Path, typer.Option(help="output directory (created)")],

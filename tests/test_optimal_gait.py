@@ -273,8 +273,11 @@ def test_cli_infeasible_speed_exits_zero():
 
 
 def test_cli_without_a_torque_bound_is_not_an_optimum_exit_1():
-    """`--torque-limit 0` at the paper speed: SR changes by < 0.5% from 80 to 160 intervals, but
-    the torque peak doubles, so the run says "unbounded" and exits 1 (JSON still on stdout)."""
+    """`--torque-limit 0` at the paper speed: SR changes by < 0.5% from one mesh to the next,
+    but the torque peak grows like 1/h, so the run says "unbounded" and exits 1 (JSON still on
+    stdout).  From the default start (a simulated walk) the peak's growth shows at 80
+    intervals (14.1, 19.7, 54.2 N m at 20, 40, 80); from the RK4 walk's start it showed at
+    160."""
     r = invoke("optimal-gait", "--torque-limit", "0", "--replay-steps", "0", "--json")
     assert r.exit_code == 1, r.output
     out = json.loads(r.stdout)
@@ -282,8 +285,10 @@ def test_cli_without_a_torque_bound_is_not_an_optimum_exit_1():
     mesh = out["mesh"]
     assert not mesh["converged"] and mesh["rel_change"] < 5e-3  # the SR test alone was fooled
     peaks = [m["max_abs_torque_nm"] for m in mesh["history"]]
-    assert [m["intervals"] for m in mesh["history"]] == [20, 40, 80, 160]
-    assert peaks[-1] > 1.5 * peaks[-2] and peaks[-1] > 60
+    intervals = [m["intervals"] for m in mesh["history"]]
+    assert intervals[:3] == [20, 40, 80] and intervals == [20 * 2 ** k for k in
+                                                           range(len(intervals))]
+    assert peaks[-1] > 1.5 * peaks[-2] and peaks[-1] > 50
     assert "torque peak" in out["reason"] and "no minimiser" in out["reason"]
     assert out["reason"] in r.stderr and "Traceback" not in r.output
 

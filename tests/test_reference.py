@@ -1,5 +1,5 @@
 """The reference integration (DOP853 at 1e-12 in the one hybrid loop) and what it says of the
-integrators: its own convergence, and RK4's and DOP853's distance to it."""
+integrators: its own convergence, and RK4's and the default DOP853's distance to it."""
 
 from __future__ import annotations
 
@@ -26,13 +26,16 @@ def test_the_reference_is_converged_and_rk4_converges_to_it():
     ref = reference_walk(cfg)
     tighter = distance(_walk(cfg, 1e-13), ref)
     assert tighter.same_steps and tighter.sr_rel < 1e-8 and tighter.x_plus_max < 1e-11
-    rk4 = distance(simulate(cfg), ref)
+    rk4_cfg = cfg.replace(**{"sim.integrator": "rk4"})
+    rk4 = distance(simulate(rk4_cfg), ref)
     assert rk4.same_steps and rk4.x_plus_max < 1e-10 and rk4.speed_rel < 1e-10
     assert 1e-7 < rk4.sr_rel < 2e-5
-    fine = distance(simulate(cfg.replace(**{"sim.substep": 6.25e-5})), ref)
+    fine = distance(simulate(rk4_cfg.replace(**{"sim.substep": 6.25e-5})), ref)
     assert fine.sr_rel < 1e-7 < rk4.sr_rel
-    # DOP853, one 5 ms step per sample, the work integrated between the power's sign changes
-    dop = distance(simulate(cfg.replace(**{"sim.integrator": "dop853"})), ref)
+    # the default, DOP853: one 5 ms step per sample, the work integrated between the power's
+    # sign changes
+    assert cfg.sim.integrator == "dop853"
+    dop = distance(simulate(cfg), ref)
     assert dop.same_steps and dop.sr_rel < 1e-8 and dop.x_plus_max < 1e-8
 
 
@@ -42,8 +45,8 @@ def test_the_reference_walk_is_the_same_walk():
     cfg = make_config("paper-2d", {"controller": "nmpc", "seed": 2,
                                    "disturbance_std_contact": 2.733,
                                    "disturbance_std_hip": 2.733})
-    ref, rk4 = reference_walk(cfg), simulate(cfg)
-    assert ref.status == rk4.status == "ok" and len(ref.impacts) == len(rk4.impacts) == 20
-    assert ref.sample_t[:100] == pytest.approx(rk4.sample_t[:100], abs=1e-12)
-    assert distance(rk4, ref).x_plus_max < 1e-6
+    ref, walk = reference_walk(cfg), simulate(cfg)
+    assert ref.status == walk.status == "ok" and len(ref.impacts) == len(walk.impacts) == 20
+    assert ref.sample_t[:100] == pytest.approx(walk.sample_t[:100], abs=1e-12)
+    assert distance(walk, ref).x_plus_max < 1e-6
     assert ref.metadata["integrator"].startswith("reference")

@@ -224,7 +224,7 @@ class SimParams(_Validated):
         (-0.20, 0.35, 1.50, 0.00), "initial state of the model [rad, rad/s]: [theta1, theta2, "
         "dtheta1, dtheta2] (rimless-torso) or [theta1, dtheta1] (rimless)", None, role=RUNTIME)
     integrator: Literal["rk4", "dop853"] = field(
-        default="rk4", metadata={"doc": "the fixed-step Runge-Kutta method between samples: "
+        default="dop853", metadata={"doc": "the fixed-step Runge-Kutta method between samples: "
                                         "'rk4' (classical, order 4) or 'dop853' (Dormand and "
                                         "Prince's order-8 method)", "role": CODE})
     substep: float | None = _f(None, "largest step of the integrator between samples [s]; "

@@ -2,7 +2,7 @@
 
 :func:`plant` gives, for a configuration's code-shaping settings (robot, ground, substep,
 disturbance period, control period), the walker model, its :class:`WalkerHybridSystem`, the
-compiled RK4 interval of :func:`rimless.sim.integrator.build_stepper` (the function
+compiled integration interval of :func:`rimless.sim.integrator.build_stepper` (the function
 :func:`rimless.sim.simulator.run` calls, same interval bound, same substeps, so the same
 generated code and the same compiled library) and the walker's compiled terminal checks.
 """

@@ -4,7 +4,7 @@ Every sub-environment is a :class:`~rimless.envs.walk2d.Walk2DEnv` (same options
 reward and episode ends); one :meth:`~Walk2DVectorEnv.step` advances all of them by one control
 period in one call of ``vec2d.c``, which is ``Walk2DEnv.step`` in C on the one C hybrid loop
 (``rimless/native/loop.c``, the twin of the loop ``Walk2DEnv`` runs) with the same floating-point
-operations on the same generated functions (the simulator's RK4 interval, guard, terminal
+operations on the same generated functions (the simulator's integration interval, guard, terminal
 checks and impact map, compiled by :func:`rimless.codegen.compile_library` with the native
 walk's flags), so walk ``i`` equals the single environment's walk of the same seed and actions
 to the last bit.

@@ -3,7 +3,7 @@
 One environment step is one control period (``control_period``, default the config's
 controller period: 5 ms for ``paper-2d``).  Within it the loop of
 :func:`rimless.sim.simulator.run` runs unchanged: the period is cut at the disturbance
-redraws, each cut is one call of the simulator's compiled RK4 interval
+redraws, each cut is one call of the simulator's compiled integration interval
 (:func:`rimless.sim.integrator.build_stepper`), a guard crossing is located by scipy's
 ``brentq`` on the same interval with the simulator's tolerances and the
 :class:`~rimless.hybrid.WalkerHybridSystem` reset (impact map, leg relabelling, foot advance)
@@ -251,7 +251,7 @@ class Walk2DEnv(gym.Env):
             self.observe_impact, self.observe_time, self.torque_limit, _period, action_mode,
             n_q=self.system.n_x // 2, n_u=self.system.n_u)
 
-        # the one hybrid loop (cuts, touchdowns, clocks), on the plant's RK4 interval
+        # the one hybrid loop (cuts, touchdowns, clocks), on the plant's integration interval
         self._n_x = self.system.n_x
         self._loop = HybridLoop(self.system, p.stepper, dt_d=self._dt_d,
                                 clock=SampleClock(0.0, _period), exact=self._exact,

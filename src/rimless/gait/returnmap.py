@@ -11,14 +11,14 @@ analysed with its horizon at full length (``nmpc.horizon_alpha = 0``, paper note
 growing horizon of the paper's walks makes the closed loop time-varying, and the analysis needs
 a controller whose sample does not depend on the time.
 
-**Values** come from the same compiled functions as the simulator's: the RK4 interval of
+**Values** come from the same compiled functions as the simulator's: the integration interval of
 :func:`rimless.sim.integrator.build_stepper`, the controller's generated sample, the impact map;
 the cuts and the touchdown are the simulator's own loop
 (:class:`rimless.sim.hybrid_loop.HybridLoop`) with w = 0, so P(z) is what a walk started at z
 gives.
 
-**Jacobian** by automatic differentiation: CasADi Jacobians of the RK4 interval (with respect
-to [x, u, E], the input rate and the interval length) and of the controller's sample (with
+**Jacobian** by automatic differentiation: CasADi Jacobians of the integration interval (with
+respect to [x, u, E], the input rate and the interval length) and of the controller's sample (with
 respect to x and its memory) are chained sample by sample; at the touchdown the crossing time
 s solves g(x(s)) = 0, so ds/dz = -(dg/dz) / (dg/ds) (the saltation of the discretised flow),
 and the impact map's Jacobian closes the step.  The result is the derivative of the discretised

@@ -1,6 +1,6 @@
 """Whole 2D walks in native code: one ctypes call runs the entire hybrid simulation.
 
-The program of a configuration is one C library: the CasADi-generated C of the RK4 step over
+The program of a configuration is one C library: the CasADi-generated C of the integration step over
 [x, u, E] (the very function :func:`rimless.sim.integrator.build_stepper` builds), the guard,
 the walker's terminal checks (:attr:`rimless.hybrid.WalkerHybridSystem.checks`, the function
 the Python path calls), the impact map with relabelling and foot advance (eqs 2-5, paper notes

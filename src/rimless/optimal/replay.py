@@ -9,7 +9,7 @@ optional weak PD feedback on the torso towards the optimal node states:
 :func:`replay` walks step by step: each step is one :func:`rimless.sim.run` call with
 ``steps = 1`` started at the previous touchdown (time, state and stance foot), so the control
 samples fall on the collocation nodes of every step, whatever clock the simulator runs (the
-guard, the impact map, the RK4 integration and the work integral are the simulator's).  The SR
+guard, the impact map, the integration and the work integral are the simulator's).  The SR
 is computed from the simulator's own work integral and hub positions over the whole replay.
 """
 

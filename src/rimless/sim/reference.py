@@ -4,7 +4,7 @@ Every integrator of the walk is judged against the same walk integrated with sci
 Dormand-Prince 8(5,3) (``DOP853``) at relative and absolute tolerance 1e-12 between the cuts,
 with the touchdowns located exactly (Brent's method of :class:`~rimless.sim.hybrid_loop.HybridLoop`
 on the adaptive flow, to its tolerances).  :class:`ReferenceStepper` has the interface of the
-compiled RK4 interval of :func:`rimless.sim.integrator.build_stepper` (``clone``, ``bind``:
+compiled integration interval of :func:`rimless.sim.integrator.build_stepper` (``clone``, ``bind``:
 ``step(xs, du, w, h) -> (xs_next, g)``), so the loop, the control samples, the disturbance and
 the records are the ones of every walk: only the integration between cuts differs.
 
@@ -36,7 +36,8 @@ RTOL = ATOL = 1e-12
 
 class ReferenceStepper:
     """``step(xs, du, w, h) -> (xs_next, g)`` by DOP853 at :data:`RTOL` / :data:`ATOL` over
-    [x, u, E] with the same right-hand side as the RK4 interval (flow, input ramp, power)."""
+    [x, u, E] with the same right-hand side as the integration interval (flow, input ramp,
+    power)."""
 
     def __init__(self, system: Any, *, rtol: float = RTOL, atol: float = ATOL) -> None:
         n_x, n_u, n_w = system.n_x, system.n_u, system.n_w

@@ -2,7 +2,7 @@
 
 The time axis is cut at every control sample (period of the controller) and every disturbance
 redraw (``sim.disturbance_dt``).  Between cuts the input ramps as the controller asked (zero-order
-hold when du = 0), the disturbance is constant, and one compiled RK4 call integrates
+hold when du = 0), the disturbance is constant, and one compiled integrator call integrates
 [x, u, E].  When the guard crosses zero from above inside an interval the crossing time is
 located by Brent's method on the same integrator, the reset is applied, and the interval is
 finished from the event (paper notes 11).  ``impact_detection="next_sample"`` applies the reset
@@ -124,7 +124,8 @@ def run(system: HybridSystem, controller: Controller, *, x0: np.ndarray, sim: Si
     stepper : optional
         The integration between cuts, with the interface of
         :func:`rimless.sim.integrator.build_stepper`'s function (``clone``, ``bind``); by
-        default that RK4 interval (the reference of :mod:`rimless.sim.reference` measures it).
+        default that integration interval (the reference of :mod:`rimless.sim.reference`
+        measures it).
     """
     n_x, n_u, n_w = system.n_x, system.n_u, system.n_w
     x0 = np.asarray(x0, float)

@@ -90,6 +90,7 @@ def test_switching_refuses_what_it_cannot_do():
     (["--gains", "5000/x,100/15"], "Kp/Kd pairs"),
     (["--gains", "5000/90,-1/15"], "must be > 0"),
     (["--walks", "0"], "must be >= 1"),
+    (["--set", "sim.integrator=euler"], "sim.integrator"),
 ])
 def test_cli_switch_refuses_bad_input_in_one_line(args, msg):
     r = CliRunner().invoke(app, ["gait", "switch", *args])
@@ -100,8 +101,10 @@ def test_cli_switch_refuses_bad_input_in_one_line(args, msg):
 def test_switching_study_reports_the_policy_against_each_controller_alone():
     from rimless.experiments.switching import format_switching, switching_study
 
-    res = switching_study(((5000.0, 90.0), (100.0, 45.0)), 8.0, radius=3.0, samples=4,
-                          max_states=200, walks=6, max_steps=15, seed=3, workers=1)
+    base = make_config("paper-2d", {"sim.integrator": "rk4"})
+    res = switching_study(((5000.0, 90.0), (100.0, 45.0)), 8.0, base=base, radius=3.0,
+                          samples=4, max_states=200, walks=6, max_steps=15, seed=3, workers=1)
+    assert res["settings"]["integrator"] == "rk4"
     names = [r["name"] for r in res["walked"]]
     assert names == ["OZC Kp 5000 Kd 90", "OZC Kp 100 Kd 45", "switching policy"]
     best = next(r for r in res["walked"] if r["name"] == res["best_single"])

@@ -769,7 +769,7 @@ def gait_switch_cmd(
                      ] = 300,
     max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 600,
     seed: Annotated[int, typer.Option(help="seed of the mesh's and the walks' draws")] = 1,
-    preset: Preset = "paper-2d", workers: Workers = 2, json_: Json = False,
+    preset: Preset = "paper-2d", set_: Sets = None, workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Switching at every touchdown: the policy iteration's choice of controller per
     post-impact state (one Markov chain mesh under all of them), walked against each
@@ -782,9 +782,10 @@ def gait_switch_cmd(
             raise UsageError("--samples, --max-states, --walks, --max-steps: must be >= 1")
         from rimless.experiments.switching import format_switching, switching_study
 
-        res = switching_study(pairs, sigma, preset=preset, radius=radius, samples=samples,
-                              max_states=max_states, walks=walks, max_steps=max_steps,
-                              seed=seed, workers=workers)
+        base = build_config(preset, None, set_, {})
+        res = switching_study(pairs, sigma, preset=preset, base=base, radius=radius,
+                              samples=samples, max_states=max_states, walks=walks,
+                              max_steps=max_steps, seed=seed, workers=workers)
     except (ParameterError, UsageError) as e:
         fail(str(e))
         return

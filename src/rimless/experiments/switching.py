@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rimless.gait.switching import best_policy, policy_walks, switching_chain
-from rimless.params import ParameterError, make_config
+from rimless.params import Config, ParameterError, make_config
 
 #: The default controllers: the paper's OZC, its retuned gains, and the gains of the
 #: efficiency-robustness section that beat both at sigma = 8 N m.
@@ -24,16 +24,18 @@ DEFAULT_GAINS = ((5000.0, 90.0), (100.0, 15.0), (100.0, 45.0))
 
 
 def switching_study(gains=DEFAULT_GAINS, sigma: float = 8.0, *, preset: str = "paper-2d",
-                    radius: float = 1.5, samples: int = 30, max_states: int = 3000,
-                    walks: int = 300, max_steps: int = 600, seed: int = 1, workers: int = 2
-                    ) -> dict[str, Any]:
-    """The policy and the controllers alone (module docstring), as one JSON-able dict."""
+                    base: Config | None = None, radius: float = 1.5, samples: int = 30,
+                    max_states: int = 3000, walks: int = 300, max_steps: int = 600,
+                    seed: int = 1, workers: int = 2) -> dict[str, Any]:
+    """The policy and the controllers alone (module docstring), as one JSON-able dict;
+    every controller is ``base`` (default: the preset's configuration) with its gains."""
     gains = [(float(kp), float(kd)) for kp, kd in gains]
     if len(gains) < 2:
         raise ParameterError("gains: switching needs at least two Kp/Kd pairs")
     if len(set(gains)) != len(gains):
         raise ParameterError("gains: every Kp/Kd pair once")
-    cfgs = [make_config(preset, {"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd})
+    base = make_config(preset) if base is None else base
+    cfgs = [base.replace(**{"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd})
             for kp, kd in gains]
     chain = switching_chain(cfgs, sigma, radius=radius, samples=samples,
                             max_states=max_states, seed=seed, workers=workers)
@@ -61,6 +63,7 @@ def switching_study(gains=DEFAULT_GAINS, sigma: float = 8.0, *, preset: str = "p
     apart = lo_sw is not None and (hi_best is not None and lo_sw > hi_best)
     return {
         "settings": {"gains": [list(g) for g in gains], "sigma": sigma, "preset": preset,
+                     "integrator": base.sim.integrator,
                      "radius": radius, "samples": samples, "max_states": max_states,
                      "walks": walks, "max_steps": max_steps, "seed": seed},
         "mesh": {"states": chain.n_states, "capped": chain.capped, "wall_s": chain.wall_s},

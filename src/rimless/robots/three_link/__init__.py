@@ -161,7 +161,8 @@ def _build(robot: ThreeLinkParams, ground: GroundParams) -> ThreeLinkBiped:
 def _preset() -> Config:
     # level ground, the torso held 30 degrees forward (the published set point pi / 6), the
     # outputs zeroed at 1 kHz (or tracked by C/GMRES NMPC at 1 kHz over the paper's 0.05 s
-    # horizon, the weights on the outputs in the paper's slots); started near the limit cycle
+    # horizon, the weights on the outputs in the paper's slots); started near the limit cycle.
+    # RK4: with a cut every 1 ms, DOP853's 16 stages per cut cost 2.5 times RK4's 8
     return Config(model="three-link-biped", controller="ozc", robot=ThreeLinkParams(),
                   ground=GroundParams(slope=0.0),
                   ozc=OZCParams(kp=400.0, kd=40.0, theta2d=math.pi / 6, dt=0.001),
@@ -169,7 +170,7 @@ def _preset() -> Config:
                                   Tf=0.05, horizon_alpha=0.9, N=5, dt=0.001, zeta=1000.0,
                                   kmax=2, fd_step=0.001, tolerance=1e-8, theta2d=math.pi / 6),
                   sim=SimParams(x0=(-math.pi / 8, math.pi / 8, math.pi / 6, 1.2, -1.2, 0.0),
-                                steps=20))
+                                steps=20, integrator="rk4"))
 
 
 register_robot("three-link-biped", build=_build, states=STATES, params=ThreeLinkParams,

@@ -112,3 +112,30 @@ def test_passive_wheel_multiplier_is_exact_with_dop853():
     assert abs(fp.x[1] - analytic_omega()) < 1e-9
     assert abs(fp.x[0] - (-A + GAMMA)) < 1e-12
     assert abs(np.max(np.abs(fp.multipliers)) - math.cos(2 * A) ** 2) < 1e-9
+
+
+def test_dop853_integrates_a_power_of_another_form_in_its_stages():
+    """A power that is no sum of |terms| with linear factors (here the square of the hip's
+    power) rides the 12 stages with the flow: one DOP853 step has the state to 1e-11 of a tight
+    adaptive integration and the work to 1e-9 J (measured 1.8e-10 of 2.5e-4 J)."""
+    base = _system()
+
+    class Squared:
+        n_x, n_u, n_w = base.n_x, base.n_u, base.n_w
+        flow, guard = base.flow, base.guard
+
+        def power(self, x, u):
+            return (u[0] * (x[3] - x[2])) ** 2
+
+    system = Squared()
+    xs = np.array([-0.3789, 0.364, 1.4637, 1.7020, 0.0279, 0.0])
+    du, w, h = np.array([-870.0]), np.array([3.0, -3.0]), 0.005
+    z = ca.SX.sym("z", 6)
+    rhs = ca.Function("rhs", [z], [ca.vertcat(system.flow(z[:4], z[4:5], w), du,
+                                              system.power(z[:4], z[4:5]))])
+    sol = solve_ivp(lambda t, y: np.asarray(rhs(y)).ravel(), (0.0, h), xs, method="DOP853",
+                    rtol=1e-13, atol=1e-14)
+    dp, _ = build_stepper(system, h, None, "dop853")
+    x_next = np.asarray(dp(xs, du, w, h)[0]).ravel()
+    assert np.max(np.abs(x_next[:5] - sol.y[:5, -1])) < 1e-11
+    assert abs(x_next[5] - sol.y[5, -1]) < 1e-9 and x_next[5] > 1e-4

@@ -69,10 +69,6 @@ def abs_terms(expr: ca.SX) -> list[ca.SX] | None:
     return None
 
 
-#: Gauss-Legendre nodes (on [0, 1]) and weights of the power's quadrature: exact for the
-#: polynomials of degree 9, so for the product of the order-7 interpolant and a linear input.
-_GL_NODES, _GL_WEIGHTS = ((np.polynomial.legendre.leggauss(5)[0] + 1.0) / 2.0,
-                          np.polynomial.legendre.leggauss(5)[1] / 2.0)
 #: Safeguarded Newton iterations for a sign change of a power term inside a step.
 _ROOT_ITERATIONS = 4
 
@@ -120,7 +116,9 @@ def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int) -
     ny = n_x + n_u
     ysym = ca.SX.sym("y", ny)
     terms = abs_terms(system.power(ysym[:n_x], ysym[n_x:]))
-    with_e = terms is None  # a power that is no sum of |terms|: E rides in the stages
+    # a power that is no sum of |terms| whose factors are linear in y: E rides in the stages
+    with_e = terms is None or not all(ca.is_linear(f, ysym) for v in terms
+                                      for f in _factors(v))
 
     def f(y: ca.SX) -> ca.SX:
         x, u = y[:n_x], y[n_x:ny]
@@ -174,29 +172,28 @@ def _power_basis() -> np.ndarray:
     return M
 
 
+def _factors(v: ca.SX) -> list[ca.SX]:
+    """The factors of a power term: both sides of a product (u_i times a joint rate), else the
+    term itself."""
+    return [v.dep(0), v.dep(1)] if v.op() == ca.OP_MUL else [v]
+
+
 def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
     """``absint(y0, F) -> sum_i int_0^1 |v_i(y(theta))| dtheta`` on the continuous extension
-    y(theta) = y0 + sum_k theta^k (M F)_k of a step (:func:`_power_basis`).
+    y(theta) = y0 + sum_k theta^k (M F)_k of a step (:func:`_power_basis`), for terms whose
+    factors are linear in y (the caller checks).
 
-    A term that is a product (u_i times a joint rate, the actuator power's form) has its
-    factors' sign changes located apart (a factor changes sign at most once in a step, so a
-    term at most twice), and the term is integrated exactly between them:
-
-    * a factor linear in y is a polynomial in theta, its coefficients those of y combined
-      once per step; an input u_i ramps (u' = du), so it is u_i(0) + theta Delta u_i, and its
-      sign change is that line's; any other's is found by safeguarded Newton iterations;
-    * a term whose factors are all linear is their product polynomial, integrated through its
-      antiderivative; any other term by Gauss-Legendre quadrature of the extension itself.
+    Each factor is then a polynomial in theta, its coefficients those of y combined once per
+    step; an input u_i ramps (u' = du), so it is u_i(0) + theta Delta u_i.  The factors' sign
+    changes are located apart (a factor changes sign at most once in a step, so a term at most
+    twice): the ramp's exactly, any other's by safeguarded Newton iterations on Horner's rule.
+    The term, the product polynomial, is integrated exactly between them through its
+    antiderivative.
     """
     if not terms:
         return lambda y0, F: ca.SX(0)
     ny = ysym.numel()
     M = _power_basis()
-    th = ca.SX.sym("theta")
-    y0s = ca.SX.sym("y0", ny)
-    Fs = ca.SX.sym("F", 7, ny)
-    y_th = y0s + ca.mtimes(Fs.T, ca.mtimes(ca.DM(M).T, ca.vertcat(*[th ** k
-                                                                     for k in range(8)])))
     zero = ca.DM.zeros(ny)
 
     def horner(a: list, t) -> tuple[ca.SX, ca.SX]:
@@ -207,43 +204,33 @@ def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
         return v, d
 
     def factor(fac: ca.SX):
-        """A maker, per step, of the factor's polynomial coefficients (None: not linear)
-        and of its value and derivative at theta."""
-        if not ca.is_linear(fac, ysym):
-            e = ca.substitute(fac, ysym, y_th)
-            fn = ca.Function("power_factor", [th, y0s, Fs], [e, ca.jacobian(e, th)])
-            return lambda y0, F: (None, lambda t: tuple(fn(t, y0, F)))
+        """A maker, per step, of the factor's polynomial coefficients in theta."""
         c = ca.evalf(ca.substitute(ca.jacobian(fac, ysym), ysym, zero)).full().ravel()
         c0 = float(ca.evalf(ca.substitute(fac, ysym, zero)))
         nz = [j for j in range(ny) if c[j] != 0.0]
         ramp = c0 == 0.0 and len(nz) == 1 and c[nz[0]] == 1.0 and nz[0] >= n_x
 
-        def per_step(y0, F):
+        def per_step(y0, F) -> list:
             if ramp:  # an input: exactly linear in the step
-                a = [y0[nz[0]], F[0, nz[0]]]
-            else:
-                g = [sum((float(c[j]) * F[i, j] for j in nz), ca.SX(0)) for i in range(7)]
-                a = [c0 + sum((float(c[j]) * y0[j] for j in nz), ca.SX(0))]
-                a += [sum((float(M[k, i]) * g[i] for i in range(7) if M[k, i] != 0.0),
-                          ca.SX(0)) for k in range(1, 8)]
-            return a, lambda t: horner(a, t)
+                return [y0[nz[0]], F[0, nz[0]]]
+            g = [sum((float(c[j]) * F[i, j] for j in nz), ca.SX(0)) for i in range(7)]
+            a = [c0 + sum((float(c[j]) * y0[j] for j in nz), ca.SX(0))]
+            return a + [sum((float(M[k, i]) * g[i] for i in range(7) if M[k, i] != 0.0),
+                            ca.SX(0)) for k in range(1, 8)]
         return per_step
 
-    plan = []
-    for v in terms:
-        facs = [v.dep(0), v.dep(1)] if v.op() == ca.OP_MUL else [v]
-        plan.append([factor(f) for f in facs])
+    plan = [[factor(f) for f in _factors(v)] for v in terms]
 
-    def root(a, at) -> ca.SX:
+    def root(a: list) -> ca.SX:
         """The factor's sign change in (0, 1), or 1.0 when its ends have one sign."""
-        p0, p1 = (a[0], sum(a, ca.SX(0))) if a is not None else (at(0.0)[0], at(1.0)[0])
+        p0, p1 = a[0], sum(a, ca.SX(0))
         cross = p0 * p1 < 0
         r = ca.if_else(cross, p0 / ca.if_else(cross, p0 - p1, 1.0), 0.5)
-        if a is not None and len(a) == 2:
+        if len(a) == 2:
             return ca.if_else(cross, r, 1.0)
         lo, hi = ca.SX(0.0), ca.SX(1.0)
         for _ in range(_ROOT_ITERATIONS):
-            v, dv = at(r)
+            v, dv = horner(a, r)
             above = v * p0 > 0  # the root is above r
             lo, hi = ca.if_else(above, r, lo), ca.if_else(above, hi, r)
             newton = r - v / ca.if_else(dv == 0, 1.0, dv)
@@ -256,27 +243,16 @@ def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
         total = ca.SX(0)
         for makers in plan:
             polys = [mk(y, F) for mk in makers]
-            rs = [root(a, at) for a, at in polys]
-            cuts = [ca.SX(0.0), *(rs if len(rs) == 1 else [ca.fmin(*rs), ca.fmax(*rs)]),
-                    ca.SX(1.0)]
-            if all(a is not None for a, _ in polys):
-                prod = [ca.SX(1)]
-                for a, _ in polys:  # the term's polynomial
-                    prod = [sum((prod[i] * a[k - i] for i in range(len(prod))
-                                 if 0 <= k - i < len(a)), ca.SX(0))
-                            for k in range(len(prod) + len(a) - 1)]
-                anti = [ca.SX(0)] + [prod[k] / (k + 1) for k in range(len(prod))]
-                q = [ca.SX(0)] + [horner(anti, t)[0] for t in cuts[1:-1]] + [sum(anti, ca.SX(0))]
-                pieces = [q[i + 1] - q[i] for i in range(len(q) - 1)]
-            else:
-                def term(t, polys=polys):
-                    out = polys[0][1](t)[0]
-                    for _, at in polys[1:]:
-                        out = out * at(t)[0]
-                    return out
-                pieces = [(b - a) * sum(float(wk) * term(a + (b - a) * float(tk))
-                                        for tk, wk in zip(_GL_NODES, _GL_WEIGHTS, strict=True))
-                          for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
-            total = total + sum((ca.fabs(pc) for pc in pieces), ca.SX(0))
+            rs = [root(a) for a in polys]
+            cuts = [*(rs if len(rs) == 1 else [ca.fmin(*rs), ca.fmax(*rs)])]
+            prod = [ca.SX(1)]
+            for a in polys:  # the term's polynomial
+                prod = [sum((prod[i] * a[k - i] for i in range(len(prod))
+                             if 0 <= k - i < len(a)), ca.SX(0))
+                        for k in range(len(prod) + len(a) - 1)]
+            anti = [ca.SX(0)] + [prod[k] / (k + 1) for k in range(len(prod))]
+            q = [ca.SX(0)] + [horner(anti, t)[0] for t in cuts] + [sum(anti, ca.SX(0))]
+            total = total + sum((ca.fabs(q[i + 1] - q[i]) for i in range(len(q) - 1)),
+                                ca.SX(0))
         return total
     return absint

@@ -21,7 +21,7 @@ from rimless.params import ParameterError, make_config
 
 def _toy(Qs, fails):
     n = len(fails[0])
-    return SwitchingChain(radius=1.0, coords=(0,), scale=np.ones(1),
+    return SwitchingChain(radius=1.0, sigma=1.0, step_configs=(), coords=(0,), scale=np.ones(1),
                           states=np.zeros((n, 4)), Q=[sp.csr_matrix(q) for q in Qs],
                           fail=[np.array(f) for f in fails], samples=1, wall_s=0.0,
                           capped=False)
@@ -65,13 +65,13 @@ def test_the_mesh_holds_every_controllers_transitions(small):
 def test_policy_walks_are_the_same_on_any_number_of_workers(small):
     cfgs, chain = small
     choice = best_policy(chain).choice
-    a = policy_walks(cfgs, chain, choice, 8.0, walks=6, max_steps=15, seed=5, workers=1)
-    b = policy_walks(cfgs, chain, choice, 8.0, walks=6, max_steps=15, seed=5, workers=2)
+    a = policy_walks(chain, choice, walks=6, max_steps=15, seed=5, workers=1)
+    b = policy_walks(chain, choice, walks=6, max_steps=15, seed=5, workers=2)
     assert a.steps.tolist() == b.steps.tolist() and a.failed.tolist() == b.failed.tolist()
     assert a.sr == b.sr and np.array_equal(a.share, b.share)
     assert a.share.sum() == pytest.approx(1.0) and 0 < a.sr < 1
     # a constant policy takes every step with its controller
-    c = policy_walks(cfgs, chain, np.ones(chain.n_states, int), 8.0, walks=6, max_steps=15,
+    c = policy_walks(chain, np.ones(chain.n_states, int), walks=6, max_steps=15,
                      seed=5)
     assert c.share.tolist() == [0.0, 1.0]
 

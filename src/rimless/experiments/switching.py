@@ -42,8 +42,8 @@ def switching_study(gains=DEFAULT_GAINS, sigma: float = 8.0, *, preset: str = "p
     pol = best_policy(chain)
 
     def walked(name: str, choice: np.ndarray) -> dict[str, Any]:
-        r = policy_walks(cfgs, chain, choice, sigma, walks=walks, max_steps=max_steps,
-                         seed=seed, workers=workers)
+        r = policy_walks(chain, choice, walks=walks, max_steps=max_steps, seed=seed,
+                         workers=workers)
         return {"name": name, "mfpt_steps": _num(r.mfpt.mfpt_steps),
                 "interval": [_num(v) for v in r.mfpt.interval],
                 "failures": int(r.failed.sum()), "walks": walks,

@@ -55,6 +55,8 @@ class SwitchingChain:
     """The controllers' chains on one mesh."""
 
     radius: float
+    sigma: float  # the disturbance [N m]
+    step_configs: tuple[Config, ...]  # per controller: its one-step walk under the disturbance
     coords: tuple[int, ...]
     scale: np.ndarray
     states: np.ndarray  # mesh states (n, n_x); state 0 is the first controller's fixed point
@@ -153,7 +155,8 @@ def switching_chain(configs: list[Config], sigma: float, *, radius: float = 1.5,
     n = len(states)
     Q = [sp.coo_matrix((np.full(len(r), 1.0 / samples), (r, c)), shape=(n, n)).tocsr()
          for r, c in trans]
-    return SwitchingChain(radius=radius, coords=coords, scale=np.asarray(std),
+    return SwitchingChain(radius=radius, sigma=float(sigma), step_configs=tuple(cfgs),
+                          coords=coords, scale=np.asarray(std),
                           states=np.array(states), Q=Q, fail=[np.array(f) for f in fails],
                           samples=samples, wall_s=time.perf_counter() - start,
                           capped=n >= max_states)
@@ -297,16 +300,14 @@ def _walk_chunk(cfgs: list[Config], states: np.ndarray, coords: tuple[int, ...],
     return steps, failed, work, advance, used
 
 
-def policy_walks(configs: list[Config], chain: SwitchingChain, choice: np.ndarray,
-                 sigma: float, *, walks: int = 300, max_steps: int = 600, seed: int = 1,
-                 workers: int = 1) -> WalksResult:
+def policy_walks(chain: SwitchingChain, choice: np.ndarray, *, walks: int = 300,
+                 max_steps: int = 600, seed: int = 1, workers: int = 1) -> WalksResult:
     """``walks`` walks from the first mesh state, each step by controller ``choice[j]`` at the
     mesh state j nearest to the post-impact state (module docstring, 3); walk i's draws are
     its own (seed and step), so they are the same for every policy and every ``workers``."""
     if walks < 1 or max_steps < 1:
         raise ParameterError("walks, max_steps: must be >= 1")
-    fps = _memoryless(configs)
-    cfgs = [_step_config(c, sigma, fp.period) for c, fp in zip(configs, fps, strict=True)]
+    cfgs = list(chain.step_configs)
     start = time.perf_counter()
     seeds = seed * 1_000_003 + np.arange(walks)
     args = (cfgs, chain.states, chain.coords, chain.scale, np.asarray(choice))
@@ -326,6 +327,6 @@ def policy_walks(configs: list[Config], chain: SwitchingChain, choice: np.ndarra
     used = np.sum([p[4] for p in parts], axis=0)
     model = program(cfgs[0]).model
     sr = specific_resistance(work, model.total_mass, model.g, advance)  # totals: their ratio
-    res = mfpt_from_walks(steps, failed, sigma, wall_s=time.perf_counter() - start)
+    res = mfpt_from_walks(steps, failed, chain.sigma, wall_s=time.perf_counter() - start)
     return WalksResult(mfpt=res, sr=float(sr), share=used / max(1.0, used.sum()), steps=steps,
                        failed=failed)

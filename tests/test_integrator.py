@@ -55,19 +55,29 @@ def _system():
     return WalkerHybridSystem(build_model(cfg.model, cfg.robot, cfg.ground))
 
 
+#: One 5 ms interval of the paper's robot ([x, u, E], the input rate, the disturbance, h) in
+#: which the ramped torque and the hip's rate both change sign.
+KINKED = (np.array([-0.3789, 0.364, 1.4637, 1.7020, 0.0279, 0.0]), np.array([-870.0]),
+          np.array([3.0, -3.0]), 0.005)
+
+
+def _tight(system, xs, du, w, h):
+    """The interval by scipy's adaptive DOP853 at 1e-13 over [x, u, E], with dense output."""
+    z = ca.SX.sym("z", 6)
+    rhs = ca.Function("rhs", [z], [ca.vertcat(system.flow(z[:4], z[4:5], w), du,
+                                              system.power(z[:4], z[4:5]))])
+    return solve_ivp(lambda t, y: np.asarray(rhs(y)).ravel(), (0.0, h), xs, method="DOP853",
+                     rtol=1e-13, atol=1e-14, dense_output=True)
+
+
 def test_dop853_interval_has_the_work_across_both_kinks():
     """One 5 ms interval in which the ramped torque and the hip's rate both change sign, so
     |u (dtheta2 - dtheta1)| has two kinks: one DOP853 step has the state of a tight adaptive
     integration to 1e-11 and the work of a quadrature of |p| on it to 1e-12 J (RK4 at 0.5 ms:
     its work is 2.6e-6 J off, 0.3% of the interval's)."""
     system = _system()
-    xs = np.array([-0.3789, 0.364, 1.4637, 1.7020, 0.0279, 0.0])
-    du, w, h = np.array([-870.0]), np.array([3.0, -3.0]), 0.005
-    z = ca.SX.sym("z", 6)
-    rhs = ca.Function("rhs", [z], [ca.vertcat(system.flow(z[:4], z[4:5], w), du,
-                                              system.power(z[:4], z[4:5]))])
-    sol = solve_ivp(lambda t, y: np.asarray(rhs(y)).ravel(), (0.0, h), xs, method="DOP853",
-                    rtol=1e-13, atol=1e-14, dense_output=True)
+    xs, du, w, h = KINKED
+    sol = _tight(system, *KINKED)
     ts = np.linspace(0.0, h, 2001)
     Y = sol.sol(ts)
     u, om = Y[4], Y[3] - Y[2]
@@ -128,13 +138,8 @@ def test_dop853_integrates_a_power_of_another_form_in_its_stages():
             return (u[0] * (x[3] - x[2])) ** 2
 
     system = Squared()
-    xs = np.array([-0.3789, 0.364, 1.4637, 1.7020, 0.0279, 0.0])
-    du, w, h = np.array([-870.0]), np.array([3.0, -3.0]), 0.005
-    z = ca.SX.sym("z", 6)
-    rhs = ca.Function("rhs", [z], [ca.vertcat(system.flow(z[:4], z[4:5], w), du,
-                                              system.power(z[:4], z[4:5]))])
-    sol = solve_ivp(lambda t, y: np.asarray(rhs(y)).ravel(), (0.0, h), xs, method="DOP853",
-                    rtol=1e-13, atol=1e-14)
+    xs, du, w, h = KINKED
+    sol = _tight(system, *KINKED)
     dp, _ = build_stepper(system, h, None, "dop853")
     x_next = np.asarray(dp(xs, du, w, h)[0]).ravel()
     assert np.max(np.abs(x_next[:5] - sol.y[:5, -1])) < 1e-11

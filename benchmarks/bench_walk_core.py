@@ -42,6 +42,7 @@ from rimless.codegen import compile_library
 from rimless.experiments.bench import _timed
 from rimless.native.walk import NativeProgram, _c_source, native_flags, program
 from rimless.params import make_config
+from rimless.sim.integrator import DEFAULT_SUBSTEP
 
 SIGMA = 2.733  # N m, the calibrated sigma (README, "Paper versus ours")
 SUBSTEPS = (1e-4, 5e-4, 1e-3, 1.25e-3, 2.5e-3, 5e-3)
@@ -49,7 +50,7 @@ SUBSTEPS = (1e-4, 5e-4, 1e-3, 1.25e-3, 2.5e-3, 5e-3)
 # -- the instrumented copy of driver.c --------------------------------------------------------
 _PRELUDE = r"""
 #include <time.h>
-static long long nwb_n[8];   /* step, brent step, guard, checks, impact, ctrl */
+static long long nwb_n[8];   /* step, brent step, guard, checks, impact, ctrl, guard_at, state_at */
 static int nwb_in_brent;
 static double nwb_s[8];
 static double nwb_clock(void) {
@@ -80,10 +81,14 @@ _EDITS = [
      "  if (rc_) *err = NW_ERR_EVAL;"),
     ("  rl_nw_guard(m->arg, m->res, m->iw, m->w, 0);",
      "  NWB(2, rl_nw_guard(m->arg, m->res, m->iw, m->w, 0));"),
+    ("  rl_nw_guard_at(m->arg, m->res, m->iw, m->w, 0);",
+     "  NWB(6, rl_nw_guard_at(m->arg, m->res, m->iw, m->w, 0));"),
+    ("  rl_nw_state_at(m->arg, m->res, m->iw, m->w, 0);",
+     "  NWB(7, rl_nw_state_at(m->arg, m->res, m->iw, m->w, 0));"),
     ("  rl_nw_checks(m->arg, m->res, m->iw, m->w, 0);",
      "  NWB(3, rl_nw_checks(m->arg, m->res, m->iw, m->w, 0));"),
-    ("      rl_nw_impact(m.arg, m.res, m.iw, m.w, 0);",
-     "      NWB(4, rl_nw_impact(m.arg, m.res, m.iw, m.w, 0));"),
+    ("  rl_nw_impact(m->arg, m->res, m->iw, m->w, 0);",
+     "  NWB(4, rl_nw_impact(m->arg, m->res, m->iw, m->w, 0));"),
     ("        if (rl_nw_ctrl(m.arg, m.res, m.iw, m.w, 0)) { rc = NW_ERR_EVAL; goto done; }",
      "        int rc_c; NWB(5, rc_c = rl_nw_ctrl(m.arg, m.res, m.iw, m.w, 0));\n"
      "        if (rc_c) { rc = NW_ERR_EVAL; goto done; }"),
@@ -93,7 +98,7 @@ _EDITS = [
 def with_driver(prog: NativeProgram, driver: str, instrument: bool = False
                 ) -> tuple[NativeProgram, Any]:
     """A shallow copy of ``prog`` whose exact-impact library is built from the C source
-    ``driver`` (driver.c's text), instrumented or not."""
+    ``driver`` (loop.c and driver.c's text), instrumented or not."""
     if not instrument:
         head = "".join(f"#define {k} {v}\n" for k, v in prog._defines[True].items())
         return _with_library(prog, head + _c_source("brentq.c") + driver)
@@ -114,10 +119,10 @@ def _with_library(prog: NativeProgram, source: str) -> tuple[NativeProgram, Any]
 
 def instrumented(prog: NativeProgram, src: str | None = None) -> tuple[NativeProgram, Any]:
     """A shallow copy of ``prog`` whose exact-impact library is the instrumented driver."""
-    src = _c_source("driver.c") if src is None else src
+    src = _c_source("loop.c") + _c_source("driver.c") if src is None else src
     for old, new in _EDITS:
-        if src.count(old) != 1:
-            raise RuntimeError(f"driver.c changed: cannot instrument {old.strip()!r}")
+        if src.count(old) > 1 or (src.count(old) == 0 and "_at(" not in old):
+            raise RuntimeError(f"loop.c, driver.c changed: cannot instrument {old.strip()!r}")
         src = src.replace(old, new)
     brent = _c_source("brentq.c")
     if brent.count("static double rl_brentq(") != 1:
@@ -132,8 +137,8 @@ def _sr(traj: Any) -> float:
     return float(s["specific_resistance"]) if s["status"] == "ok" else float("nan")
 
 
-def profile(controller: str, repeats: int) -> dict[str, Any]:
-    cfg = make_config("paper-2d", {"controller": controller})
+def profile(controller: str, repeats: int, integrator: str = "dop853") -> dict[str, Any]:
+    cfg = make_config("paper-2d", {"controller": controller, "sim.integrator": integrator})
     prog = program(cfg)
     prog.library()
     prog.run(cfg)
@@ -162,16 +167,20 @@ def profile(controller: str, repeats: int) -> dict[str, Any]:
     if not np.array_equal(ib.rows["x"][:ib.counts[0]], bufs.rows["x"][:bufs.counts[0]]):
         raise RuntimeError("the instrumented walk differs from the plain one")
     sec = np.median(np.array([p[1] for p in per]), axis=0)
-    n_sub = int(np.ceil(min(prog.period, cfg.sim.disturbance_dt) / cfg.sim.substep - 1e-9))
+    substep = cfg.sim.substep or DEFAULT_SUBSTEP[cfg.sim.integrator]
+    n_sub = int(np.ceil(min(prog.period, cfg.sim.disturbance_dt) / substep - 1e-9))
     rk4 = int(counts[0]) * n_sub
     return {
-        "controller": controller, "sr": _sr(traj), "run_ms": run_s * 1e3,
+        "controller": controller, "integrator": integrator, "sr": _sr(traj),
+        "run_ms": run_s * 1e3,
         "native_call_ms": call_s * 1e3, "instrumented_call_ms": float(np.median(calls)) * 1e3,
         "ctrl_ms_update_s": ctrl_s * 1e3, "ctrl_ms_instr": sec[5] * 1e3,
         "samples": int(counts[5]), "impacts": int(counts[4]),
         "step_calls": int(counts[0]), "brent_step_calls": int(counts[1]),
         "substeps_per_call": n_sub, "rk4_steps": rk4,
         "guard_evals": int(counts[0] + counts[2]), "checks_calls": int(counts[3]),
+        "guard_at_calls": int(counts[6]), "state_at_calls": int(counts[7]),
+        "dense_ms": (sec[6] + sec[7]) * 1e3,
         "step_ms": sec[0] * 1e3, "checks_ms": sec[3] * 1e3, "guard_ms": sec[2] * 1e3,
         "impact_ms": sec[4] * 1e3, "ns_per_rk4_step": sec[0] / rk4 * 1e9,
         "us_per_ctrl_sample": sec[5] / max(counts[5], 1) * 1e6,
@@ -253,23 +262,28 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--skip-table", action="store_true")
     ap.add_argument("--json-out", default=None)
+    ap.add_argument("--integrators", default="dop853,rk4",
+                    help="the profile's integrators, comma-separated")
     ap.add_argument("--compare-driver", default=None, metavar="DRIVER_C",
                     help="also time this driver.c against the package's, alternately")
     a = ap.parse_args()
     out: dict[str, Any] = {"load_avg_1m_start": os.getloadavg()[0], "flags": native_flags()}
     print(f"load {out['load_avg_1m_start']:.2f}; native flags {' '.join(native_flags())}")
-    out["profile"] = [profile(c, a.repeats) for c in ("nmpc", "ozc")]
+    out["profile"] = [profile(c, a.repeats, m) for m in a.integrators.split(",")
+                      for c in ("nmpc", "ozc")]
     print("\n== 20-step walk, paper-2d, no disturbance (medians of", a.repeats, "walks)")
     for p in out["profile"]:
         other = (p["instrumented_call_ms"] - p["step_ms"] - p["ctrl_ms_instr"] - p["checks_ms"]
-                 - p["guard_ms"] - p["impact_ms"])
-        print(f"{p['controller']:5s} run {p['run_ms']:.3f} ms | native call "
+                 - p["guard_ms"] - p["impact_ms"] - p["dense_ms"])
+        print(f"{p['integrator']} {p['controller']:5s} run {p['run_ms']:.3f} ms | native call "
               f"{p['native_call_ms']:.3f} ms (instrumented {p['instrumented_call_ms']:.3f}) | "
               f"controller {p['ctrl_ms_update_s']:.3f} ms ({p['samples']} samples, "
               f"{p['us_per_ctrl_sample']:.3f} us each) | step {p['step_ms']:.3f} ms "
               f"({p['step_calls']} calls, {p['brent_step_calls']} in Brent, "
-              f"{p['substeps_per_call']} RK4 steps each = {p['rk4_steps']} RK4 steps, "
-              f"{p['ns_per_rk4_step']:.1f} ns per RK4 step) | guard evaluations "
+              f"{p['substeps_per_call']} method steps each = {p['rk4_steps']} steps, "
+              f"{p['ns_per_rk4_step']:.1f} ns per step) | dense output "
+              f"{p['guard_at_calls']} guard_at + {p['state_at_calls']} state_at calls "
+              f"{p['dense_ms']:.3f} ms | guard evaluations "
               f"{p['guard_evals']} | checks {p['checks_calls']} calls {p['checks_ms']:.3f} ms"
               f" | impacts {p['impacts']} ({p['impact_ms']:.3f} ms) | rest of the native "
               f"call (instrumented: loop, rows, Brent, clocks) {other:.3f} ms | Python around it "

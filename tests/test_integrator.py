@@ -98,6 +98,78 @@ def test_dop853_interval_has_the_work_across_both_kinks():
     assert abs(e_rk4 - work) > 1e-7  # 2.6e-6 J, 0.3% of the interval's work
 
 
+@pytest.mark.parametrize("substep", [None, 0.005 / 3])
+def test_dop853_dense_output_is_the_flow_inside_the_interval(substep):
+    """The continuous extension the step returns, on the kinked interval (one step of 5 ms, or
+    three): the state s into it within 1e-11 of the tight integration at 41 points, its work
+    (integrated exactly to s, across both kinks) within 1e-12 J, ``guard_at`` the guard of
+    ``state_at``'s state, and at s = h the step's own end to rounding (measured 4e-13, 1e-13)."""
+    system = _system()
+    xs, du, w, h = KINKED
+    sol = _tight(system, *KINKED)
+    st, n = build_stepper(system, h, substep, "dop853")
+    assert n == (1 if substep is None else 3)
+    end = st(xs, du, w, h)
+    assert st.n_ext == n * (6 + 7 * 5) == end[2].size
+    for s in np.linspace(0.0, h, 41):
+        x_s, g_s = st.state_at(end[2], h, s)
+        assert np.max(np.abs(x_s[:5] - sol.sol(s)[:5])) < 1e-11
+        assert abs(x_s[5] - sol.sol(s)[5]) < 1e-12
+        assert st.guard_at(end[2], h, s)[0][0] == g_s[0]
+        assert g_s[0] == pytest.approx(float(system.guard(x_s[:4])), abs=1e-15)
+    np.testing.assert_allclose(st.state_at(end[2], h, 0.0)[0], xs, rtol=0, atol=0)
+    np.testing.assert_allclose(st.state_at(end[2], h, h)[0], end[0], rtol=1e-15, atol=1e-16)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_touchdown_is_located_on_the_extension_or_by_integrating_again(method):
+    """DOP853's touchdown is the root of ``guard_at`` (Brent's method makes no step call) and
+    its state is ``state_at``'s, within 1e-12 of integrating the interval again to the crossing
+    (the way RK4's is located, to the bit); the guard there is zero to the loop's tolerance."""
+    from rimless.sim.hybrid_loop import HybridLoop
+    from rimless.sim.loop import SampleClock
+    from rimless.status import LOOP
+
+    system = _system()
+    st, _ = build_stepper(system, 0.005, None, method)
+    calls = {"step": 0}
+
+    class Counted:  # the stepper, its step calls counted
+        guard_at, state_at, n_ext = st.guard_at, st.state_at, st.n_ext
+
+        def clone(self):
+            return self
+
+        def bind(self, inputs, outputs):
+            run = st.bind(inputs, outputs)
+
+            def counted():
+                calls["step"] += 1
+                return run()
+            return counted
+
+    loop = HybridLoop(system, Counted(), dt_d=0.005, clock=SampleClock(0.0, 0.005))
+    loop.start(np.array([-0.3, 0.3, 1.4, 0.0]), t0=0.0, t_stop=2.0)
+    while True:
+        loop.redraw()
+        if loop.clock.due(loop.t):
+            loop.hold(np.zeros(1), np.zeros(1))
+        xs0 = loop.xs.copy()
+        n_before = calls["step"]
+        if loop.advance():
+            break
+    assert loop.dense == (method == "dop853")
+    assert 0.0 < loop.last_h < loop.cut_h
+    again = st(xs0, np.zeros(1), np.zeros(2), loop.last_h)[0]
+    assert abs(float(system.guard(loop.xs[:4]))) <= LOOP.guard
+    if method == "dop853":
+        assert calls["step"] == n_before + 1  # the interval, and no step again
+        assert np.max(np.abs(loop.xs - again)) < 1e-12
+    else:
+        assert calls["step"] > n_before + 3  # Brent's trial steps, then the crossing
+        np.testing.assert_array_equal(loop.xs, again)
+
+
 @pytest.mark.parametrize("overrides", [
     {"controller": "ozc", "disturbance_std_contact": 0.3, "disturbance_std_hip": 0.3,
      "sim.seed": 11},

@@ -17,6 +17,7 @@ from rimless.native import native_supported, simulate_native
 from rimless.params import ParameterError, make_config
 from rimless.sim import simulate
 from rimless.sim.simulator import TERRAIN_STEPS, terrain_offsets
+from rimless.status import LOOP
 
 ROUGH = {"ground.roughness": 0.005, "ground.terrain_seed": 3}
 
@@ -86,7 +87,10 @@ def test_a_step_up_shortens_and_a_step_down_lengthens_the_step(dh):
     cfg = make_config("paper-2d", {"ground.terrain_heights": [dh, 0.0, 0.0, 0.0]})
     traj = simulate(cfg)
     f0, f1 = flat.impacts[0], traj.impacts[0]
-    assert f0.foot[1] == 0.0
+    # on flat ground the new foot is on the ground line: its height is the guard at the
+    # touchdown, zero to the loop's tolerance (and to rounding: -4e-17 with DOP853's crossing
+    # on the continuous extension)
+    assert abs(f0.foot[1]) <= LOOP.guard
     assert f1.foot[1] == pytest.approx(dh, abs=1e-9)
     half = math.pi / cfg.robot.n_legs  # alpha / 2: the stance angle at a flat touchdown
     assert f0.x_minus[0] == pytest.approx(half, abs=1e-9)

@@ -19,7 +19,7 @@ from rimless.control import controller_info
 from rimless.hybrid import WalkerHybridSystem
 from rimless.model import build_model
 from rimless.params import Config, ParameterError, section_code_key
-from rimless.sim.integrator import build_stepper
+from rimless.sim.integrator import Stepper, build_stepper
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class Plant:
 
     model: Any
     system: WalkerHybridSystem
-    stepper: CompiledFunction  # step(xs, du, w, h) -> (xs_next, g), xs = [x, u, E]
+    stepper: Stepper  # step(xs, du, w, h) -> (xs_next, g[, ext]), xs = [x, u, E]
     checks: CompiledFunction  # checks(x) -> (rule, hub offset)
     h_max: float
     n_substeps: int

@@ -53,7 +53,8 @@ int rl_vec_layout(long long *out) {
 }
 
 static int ve_alloc(nw_mem *m) {
-  nw_work_fn fns[] = {rl_nw_step_work, rl_nw_guard_work, rl_nw_checks_work, rl_nw_impact_work};
+  nw_work_fn fns[] = {rl_nw_step_work, rl_nw_guard_work, rl_nw_checks_work, rl_nw_impact_work
+                      NW_DENSE_WORK};
   return nw_alloc(m, fns, (int)(sizeof(fns) / sizeof(fns[0])));
 }
 

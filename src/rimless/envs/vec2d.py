@@ -25,7 +25,6 @@ import threading
 from importlib import resources
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -33,7 +32,7 @@ from gymnasium.vector.utils import batch_space
 
 from rimless.codegen import compile_library
 from rimless.envs.walk2d import Walk2DEnv, walk_summary
-from rimless.native.walk import native_flags
+from rimless.native.walk import dense_defines, dense_functions, native_flags, renamed
 from rimless.params import ParameterError
 from rimless.sim.disturbance import disturbance_sequence
 from rimless.status import OUT_OF_TIME, Status
@@ -56,11 +55,6 @@ _LAYOUT = ("nd", "ni", "t", "hub", "hub0", "work", "row", "steps", "env_steps", 
 _LOCK = threading.Lock()
 
 
-def _renamed(fn: ca.Function, name: str) -> ca.Function:
-    args = fn.sx_in()
-    return ca.Function(name, args, fn.call(args), list(fn.name_in()), list(fn.name_out()))
-
-
 def _library(env: Walk2DEnv) -> Any:
     """The compiled batch step of the environment's plant (once per process and plant)."""
     p = env.plant
@@ -70,10 +64,11 @@ def _library(env: Walk2DEnv) -> Any:
         if lib is not None:
             return lib[1]
     system = p.system
-    fns = [_renamed(p.stepper.fn, "nw_step"), _renamed(system.guard, "nw_guard"),
-           _renamed(system.checks, "nw_checks"), _renamed(p.model.reset_map, "nw_impact")]
+    fns = [renamed(p.stepper.fn, "nw_step"), renamed(system.guard, "nw_guard"),
+           renamed(system.checks, "nw_checks"), renamed(p.model.reset_map, "nw_impact"),
+           *dense_functions(p.stepper)]
     defines = {"NW_NX": system.n_x, "NW_NU": system.n_u, "NW_NW": system.n_w,
-               **status_defines(system.rules)}
+               **dense_defines(p.stepper), **status_defines(system.rules)}
     head = "".join(f"#define {k} {v}\n" for k, v in defines.items())
     native = resources.files("rimless.native")
     source = (native.joinpath("brentq.c").read_text() + native.joinpath("loop.c").read_text()

@@ -124,14 +124,22 @@ class ReturnMap:
         self._loop = HybridLoop(system, step_fn, dt_d=self.dt_d,
                                 clock=SampleClock(0.0, self.period), exact=True, resync=True)
         xs, du, w, h = step_fn.fn.sx_in()
-        xs1, g1 = step_fn.fn.call([xs, du, w, h])
-        out = ca.vertcat(xs1, g1)
-        # The two Jacobians are large generated files (NMPC's sample Jacobian 1.6 MB of C)
+        step_out = step_fn.fn.call([xs, du, w, h])
+        out = ca.vertcat(*step_out[:2])
+        # The Jacobians are large generated files (NMPC's sample Jacobian 1.6 MB of C)
         # evaluated a few times per Newton step: -O1 compiles them about ten times faster than
         # -O3 (6 against 59 s for NMPC's), and to the same bits (no fast-math, no contraction)
         self._step_jac = CompiledFunction(ca.Function(
             "gait_step_jac", [xs, du, w, h], [ca.densify(ca.jacobian(out, ca.vertcat(xs, du, h)))]),
             compile=compile, extra_flags=JACOBIAN_FLAGS)
+        self._event_jac = None
+        if step_fn.state_at is not None:  # a touchdown on the interval's extension
+            s = ca.SX.sym("s")
+            ev = ca.vertcat(*step_fn.state_at.fn.call([step_out[2], h, s]))
+            self._event_jac = CompiledFunction(ca.Function(
+                "gait_event_jac", [xs, du, w, h, s],
+                [ca.densify(ca.jacobian(ev, ca.vertcat(xs, du, s)))]),
+                compile=compile, extra_flags=JACOBIAN_FLAGS)
         self._sample = CompiledFunction(sample, compile=compile)
         u, du_o, mem1 = outs[0], outs[1], outs[2]
         self._sample_jac = CompiledFunction(ca.Function(
@@ -226,8 +234,8 @@ class ReturnMap:
                 x_plus, R, shift = (np.array(a, float)
                                     for a in self._reset.call_into((x_minus,)))
                 J = None
-                if jacobian:
-                    Jst = self._step_jacobian(xs0, du0, w, s_ev)
+                if jacobian:  # d/d[xs, du, s] of the state at the crossing s
+                    Jst = self._step_jacobian(xs0, du0, w, s_ev, loop.cut_h)
                     dz = Jst[:, :nxs] @ J_xs + Jst[:, nxs:nxs + n_u] @ J_du  # at fixed s
                     dh = Jst[:, -1:]
                     ds = -dz[-1:] / dh[-1, 0]  # the touchdown: g(x(s)) = 0
@@ -240,10 +248,16 @@ class ReturnMap:
                 Jst = self._step_jacobian(xs0, du0, w, loop.last_h)
                 J_xs = Jst[:nxs, :nxs] @ J_xs + Jst[:nxs, nxs:nxs + n_u] @ J_du
 
-    def _step_jacobian(self, xs: np.ndarray, du: np.ndarray, w: np.ndarray, h: float
-                       ) -> np.ndarray:
+    def _step_jacobian(self, xs: np.ndarray, du: np.ndarray, w: np.ndarray, h: float,
+                       cut: float | None = None) -> np.ndarray:
+        """d[xs, g]/d[xs, du, h] of the interval of length h; with ``cut``, the interval to
+        the cut whose extension the loop's crossing at h was located on (when h is not the
+        cut itself: d/d[xs, du, s] of ``state_at`` at s = h)."""
         nxs = self.n_x + self.n_u + 1
-        J = self._step_jac.call_into((xs, du, w, np.array([h])))[0]
+        if cut is not None and self._event_jac is not None and h != cut:
+            J = self._event_jac.call_into((xs, du, w, np.array([cut]), np.array([h])))[0]
+        else:
+            J = self._step_jac.call_into((xs, du, w, np.array([h])))[0]
         return np.array(J, float).reshape(nxs + 1, nxs + self.n_u + 1, order="F")
 
     def fd_jacobian(self, z: np.ndarray, step: float = 1e-6) -> np.ndarray:

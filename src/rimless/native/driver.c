@@ -105,7 +105,7 @@ int rl_native_walk(const double *cfg_d, const long long *cfg_i, const double *x0
   int impact_pending = 0, status = -1, rc = 0, reason_kind = 0, reason = 0;
   double mem_next[NW_NMEM1];
   nw_work_fn fns[] = {rl_nw_step_work, rl_nw_guard_work, rl_nw_checks_work,
-                      rl_nw_impact_work, rl_nw_ctrl_work};
+                      rl_nw_impact_work, rl_nw_ctrl_work NW_DENSE_WORK};
   counts[0] = counts[1] = counts[2] = counts[3] = counts[4] = 0;
   if ((rc = nw_alloc(&m, fns, (int)(sizeof(fns) / sizeof(fns[0])))) != 0) {
     nw_free(&m);

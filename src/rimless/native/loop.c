@@ -3,11 +3,14 @@
  * The C twin of rimless.sim.hybrid_loop.HybridLoop, used by the native walk (driver.c) and
  * the vector environment (rimless/envs/vec2d.c).  It is appended, after brentq.c, to
  * CasADi-generated C that defines
- *   rl_nw_step(xs, du, w, h) -> (xs_next, g)       one interval over [x, u, E] (rimless.sim.integrator)
+ *   rl_nw_step(xs, du, w, h) -> (xs_next, g[, ext]) one interval over [x, u, E] (rimless.sim.integrator)
  *   rl_nw_guard(x) -> g                             front-foot height (the guard)
  *   rl_nw_checks(x) -> (rule, hub)                  the hybrid system's terminal rule that holds
  *                                                   (-1: none) and the hub offset
  *   rl_nw_impact(x) -> (x_plus, impulse, shift)     impact map, relabelling, foot advance
+ * and, with NW_DENSE 1 (a method with a continuous extension, ext of NW_NEXT entries),
+ *   rl_nw_guard_at(ext, h, s) -> g                  the guard s into the interval
+ *   rl_nw_state_at(ext, h, s) -> (xs, g)            the state there
  * and, before it, macros written from Python: the sizes NW_NX, NW_NU, NW_NW, the status codes
  * NW_OK ... NW_TIME_LIMIT, the rule table NW_RULE_STATUS_TABLE and the loop's tolerances
  * NW_TIME_TOL, NW_GUARD_TOL, NW_BRENT_XTOL, NW_BRENT_RTOL, NW_BRENT_MAXITER
@@ -44,6 +47,17 @@
 #define NW_ERR_DIST -9
 
 #define NW_NXS (NW_NX + NW_NU + 1)
+#ifndef NW_DENSE
+#define NW_DENSE 0
+#define NW_NEXT 0
+#endif
+#define NW_NEXT1 (NW_NEXT > 0 ? NW_NEXT : 1)
+/* the dense output's functions, for the drivers' work arrays (after their other functions) */
+#if NW_DENSE
+#define NW_DENSE_WORK , rl_nw_guard_at_work, rl_nw_state_at_work
+#else
+#define NW_DENSE_WORK
+#endif
 /* zero-length arrays are not C: pad the input dimension of the passive wheel */
 #define NW_NU1 (NW_NU > 0 ? NW_NU : 1)
 
@@ -108,9 +122,10 @@ typedef struct {
   long long n_off;    /* 0: flat, offset 0.0 */
 } nw_loop_cfg;
 
-/* one step call: xs_out = step(xs, du, w, h); returns the guard at the end */
+/* one step call: xs_out = step(xs, du, w, h) (and its extension to ext when NW_DENSE; ext
+ * may be NULL); returns the guard at the end */
 static double nw_step(nw_mem *m, const double *xs, const double *du, const double *w, double h,
-                      double *xs_out, int *err) {
+                      double *xs_out, double *ext, int *err) {
   double g = 0.0;
   m->arg[0] = xs;
   m->arg[1] = du;
@@ -118,9 +133,34 @@ static double nw_step(nw_mem *m, const double *xs, const double *du, const doubl
   m->arg[3] = &h;
   m->res[0] = xs_out;
   m->res[1] = &g;
+  m->res[2] = ext;
   if (rl_nw_step(m->arg, m->res, m->iw, m->w, 0)) *err = NW_ERR_EVAL;
   return g;
 }
+
+#if NW_DENSE
+/* the interval's extension s into it: the guard, or the state (xs_out) and its guard */
+static double nw_guard_on(nw_mem *m, const double *ext, double h, double s) {
+  double g = 0.0;
+  m->arg[0] = ext;
+  m->arg[1] = &h;
+  m->arg[2] = &s;
+  m->res[0] = &g;
+  rl_nw_guard_at(m->arg, m->res, m->iw, m->w, 0);
+  return g;
+}
+
+static double nw_state_on(nw_mem *m, const double *ext, double h, double s, double *xs_out) {
+  double g = 0.0;
+  m->arg[0] = ext;
+  m->arg[1] = &h;
+  m->arg[2] = &s;
+  m->res[0] = xs_out;
+  m->res[1] = &g;
+  rl_nw_state_at(m->arg, m->res, m->iw, m->w, 0);
+  return g;
+}
+#endif
 
 static double nw_guard(nw_mem *m, const double *x) {
   double g = 0.0;
@@ -208,14 +248,16 @@ static void nw_hold(double *s, long long *si, const double *u, const double *du)
 }
 
 /* the guard of the step's interval at s minus the terrain offset, for rl_brentq (brentq.c).
- * The step is a pure function of (xs, du, w, s), so no call is made twice with the same
- * arguments: the whole interval's step (s = h, made before the crossing was seen: g_h, x_h)
- * and the last NW_MEMO evaluations of Brent's method (the root it returns is one of them,
- * nw_memo) are reused, bit for bit.  Arguments are compared by their bits (0.0 != -0.0). */
+ * At s = h it is the whole interval's step (made before the crossing was seen: g_h, x_h).
+ * With NW_DENSE, elsewhere it is the interval's extension (ext).  Without, the step is
+ * integrated again to s; it is a pure function of (xs, du, w, s), so no call is made twice
+ * with the same arguments: the last NW_MEMO evaluations of Brent's method (the root it
+ * returns is one of them, nw_memo) are reused, bit for bit.  Arguments are compared by their
+ * bits (0.0 != -0.0). */
 #define NW_MEMO 8
 typedef struct {
   nw_mem *m;
-  const double *xs, *du, *w;
+  const double *xs, *du, *w, *ext;
   double c;
   double h, g_h;
   const double *x_h;
@@ -228,10 +270,14 @@ static int nw_same(double a, double b) { return memcmp(&a, &b, sizeof(double)) =
 static double nw_guard_at(void *p, double s) {
   nw_guard_ctx *g = (nw_guard_ctx *)p;
   if (nw_same(s, g->h)) return g->g_h - g->c;
+#if NW_DENSE
+  return nw_guard_on(g->m, g->ext, g->h, s) - g->c;
+#else
   int k = g->n++ % NW_MEMO;
   g->s[k] = s;
-  g->g[k] = nw_step(g->m, g->xs, g->du, g->w, s, g->x[k], &g->err);
+  g->g[k] = nw_step(g->m, g->xs, g->du, g->w, s, g->x[k], NULL, &g->err);
   return g->g[k] - g->c;
+#endif
 }
 
 /* the step to s if nw_guard_at made it (its state; *gs its guard), else NULL */
@@ -252,7 +298,7 @@ static const double *nw_memo(const nw_guard_ctx *g, double s, double *gs) {
 static int nw_advance(nw_mem *m, const nw_loop_cfg *c, double *s, long long *si, int *fired,
                       double *err_x) {
   double *xs = s + NW_S_XS, *du = s + NW_S_DU, *w = s + NW_S_W;
-  double xs_next[NW_NXS], xs_tmp[NW_NXS];
+  double xs_next[NW_NXS], xs_tmp[NW_NXS], ext[NW_NEXT1];
   int err = 0;
   double t = s[NW_S_T];
   double a = s[NW_S_C0] + (double)si[NW_I_KC] * c->dt_c;
@@ -261,7 +307,7 @@ static int nw_advance(nw_mem *m, const nw_loop_cfg *c, double *s, long long *si,
   if (b < t_next) t_next = b;
   if (c->t_stop < t_next) t_next = c->t_stop;
   double h = t_next - t;
-  double g_next = nw_step(m, xs, du, w, h, xs_next, &err);
+  double g_next = nw_step(m, xs, du, w, h, xs_next, ext, &err);
   if (err) return err;
   double off = s[NW_S_OFF];
   *fired = 0;
@@ -283,6 +329,7 @@ static int nw_advance(nw_mem *m, const nw_loop_cfg *c, double *s, long long *si,
     gc.h = h;
     gc.g_h = g_next;
     gc.x_h = xs_next;
+    gc.ext = ext;
     gc.err = 0;
     gc.n = 0;
     double s_ev = rl_brentq(nw_guard_at, &gc, 0.0, h, NW_BRENT_XTOL, NW_BRENT_RTOL,
@@ -294,7 +341,11 @@ static int nw_advance(nw_mem *m, const nw_loop_cfg *c, double *s, long long *si,
     if (x_ev)
       memcpy(xs_tmp, x_ev, sizeof(xs_tmp));
     else
-      g_ev = nw_step(m, xs, du, w, s_ev, xs_tmp, &err);
+#if NW_DENSE
+      g_ev = nw_state_on(m, ext, h, s_ev, xs_tmp);
+#else
+      g_ev = nw_step(m, xs, du, w, s_ev, xs_tmp, NULL, &err);
+#endif
     if (err) return err;
     if (fabs(g_ev - off) > NW_GUARD_TOL) { /* the bracket's end is the better root */
       s_ev = h;

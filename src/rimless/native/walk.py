@@ -45,7 +45,7 @@ from rimless.model import build_model, robot_info
 from rimless.model.registry import REGISTRATIONS
 from rimless.params import Config, ParameterError, code_key
 from rimless.sim.disturbance import disturbance_sequence
-from rimless.sim.integrator import build_stepper
+from rimless.sim.integrator import Stepper, build_stepper
 from rimless.sim.loop import diverged_detail, divergence_limit
 from rimless.sim.simulator import disturbance_rows, terrain_offsets
 from rimless.sim.trajectory import Impact, Trajectory
@@ -166,21 +166,22 @@ class NativeProgram:
         n_x, n_u, n_q = system.n_x, system.n_u, model.n_q
         # The integrator of the Python path: same interval bound, same substeps, same code.
         h_max = min(self.period, float(config.sim.disturbance_dt))
-        step = build_stepper(system, h_max, config.sim.substep, config.sim.integrator)[0].fn
+        stepper = build_stepper(system, h_max, config.sim.substep, config.sim.integrator)[0]
 
-        impact = _renamed(model.reset_map, "nw_impact")  # impact, relabelling, foot shift
+        impact = renamed(model.reset_map, "nw_impact")  # impact, relabelling, foot shift
         sample = spec.sample
         defines: dict[str, Any] = dict(NW_NX=n_x, NW_NU=n_u, NW_NW=system.n_w, NW_NQ=n_q,
                                        NW_NMEM=self.layout.n_mem, NW_NP=self.layout.n_p,
                                        NW_TIMED=int(spec.timed),
+                                       **dense_defines(stepper),
                                        **status_defines(system.rules))
         # One library per impact detection mode (compiled on first use).
         self._defines = {exact: {**defines, "NW_EXACT": int(exact)} for exact in (True, False)}
         self._libs: dict[bool, Any] = {}
         self._controllers: dict[tuple, Any] = {_controller_key(config): controller}
-        self._functions = [_renamed(step, "nw_step"), _renamed(system.guard, "nw_guard"),
-                           _renamed(system.checks, "nw_checks"), impact,
-                           _renamed(sample, "nw_ctrl")]
+        self._functions = [renamed(stepper.fn, "nw_step"), renamed(system.guard, "nw_guard"),
+                           renamed(system.checks, "nw_checks"), impact,
+                           renamed(sample, "nw_ctrl"), *dense_functions(stepper)]
         self._lock = threading.Lock()
 
     # -- construction ------------------------------------------------------------------
@@ -662,10 +663,23 @@ def _controller_key(config: Config) -> tuple:
     return controller_info(config.controller).settings_key(config)
 
 
-def _renamed(fn: ca.Function, name: str) -> ca.Function:
+def renamed(fn: ca.Function, name: str) -> ca.Function:
     """``fn`` under another name (the generated C symbol rl_<name>), same expression graph."""
     args = fn.sx_in()
     return ca.Function(name, args, fn.call(args), list(fn.name_in()), list(fn.name_out()))
+
+
+def dense_functions(stepper: Stepper) -> list[ca.Function]:
+    """The interval's dense output for loop.c (rl_nw_guard_at, rl_nw_state_at), if any."""
+    if stepper.guard_at is None:
+        return []
+    return [renamed(stepper.guard_at.fn, "nw_guard_at"),
+            renamed(stepper.state_at.fn, "nw_state_at")]
+
+
+def dense_defines(stepper: Stepper) -> dict[str, int]:
+    """loop.c's NW_DENSE and NW_NEXT for ``stepper`` (none: no continuous extension)."""
+    return {} if stepper.guard_at is None else {"NW_DENSE": 1, "NW_NEXT": stepper.n_ext}
 
 
 def _c_source(name: str) -> str:

@@ -12,7 +12,10 @@ stance foot, the clocks, the terrain offset of the step under way) and does the 
   minus the step's terrain offset crosses zero from above inside it, the crossing is located
   by Brent's method on the same interval (scipy's ``brentq``; |g - c| above the guard
   tolerance takes the bracket's end) and the loop stops there, the reset pending
-  (``impact_detection = "next_sample"``: at the cut instead);
+  (``impact_detection = "next_sample"``: at the cut instead).  With a continuous extension
+  (DOP853: :class:`rimless.sim.integrator.Stepper`'s ``guard_at``) Brent's method runs on it
+  and the state at the crossing is one ``state_at``; without one (RK4) each trial time
+  integrates the interval again to it;
 * :meth:`~HybridLoop.touchdown`: the reset (impact map, relabelling, foot advance), then the
   clocks restarted when ``sim.sample_clock = "impact"`` (paper notes 28) and the next step's
   terrain offset.
@@ -64,7 +67,8 @@ class HybridLoop:
     Attributes (read by the callers; written only through the methods): ``t``, ``xs``
     ([x, u, E], the buffer the stepper reads), ``du``, ``w``, ``foot``, ``steps`` (touchdowns),
     ``clock``, ``redraws`` (the redraw clock), ``last_h`` (the length of the last interval:
-    up to the crossing when it ended at a touchdown).
+    up to the crossing when it ended at a touchdown), ``cut_h`` (the length of the last
+    interval integrated, to its cut), ``dense`` (touchdowns on the continuous extension).
     """
 
     def __init__(self, system: HybridSystem, stepper: CompiledFunction, *, dt_d: float,
@@ -80,12 +84,23 @@ class HybridLoop:
         self._xs_next, self._g = np.zeros(nxs), np.zeros(1)
         self._xs_b, self._g_b = np.zeros(nxs), np.zeros(1)
         step = stepper.clone()
-        self._step = step  # keeps the work arrays of both bindings
-        self._run = step.bind([self.xs, self.du, self.w, self._h], [self._xs_next, self._g])
-        self._run_b = step.bind([self.xs, self.du, self.w, self._hb], [self._xs_b, self._g_b])
+        self._step = step  # keeps the work arrays of the bindings
+        self.dense = getattr(step, "guard_at", None) is not None
+        if self.dense:  # the crossing on the interval's continuous extension
+            self._ext = np.zeros(step.n_ext)
+            self._run = step.bind([self.xs, self.du, self.w, self._h],
+                                  [self._xs_next, self._g, self._ext])
+            self._guard_run = step.guard_at.bind([self._ext, self._h, self._hb], [self._g_b])
+            self._run_b = step.state_at.bind([self._ext, self._h, self._hb],
+                                             [self._xs_b, self._g_b])
+        else:  # the crossing by integrating the interval again
+            self._run = step.bind([self.xs, self.du, self.w, self._h], [self._xs_next, self._g])
+            self._run_b = step.bind([self.xs, self.du, self.w, self._hb],
+                                    [self._xs_b, self._g_b])
+            self._guard_run = self._run_b
         self.t = 0.0
         self.steps = 0
-        self.last_h = 0.0
+        self.last_h = self.cut_h = 0.0
         self.foot = np.zeros(2)
         self.redraws = SampleClock(0.0, self.dt_d)
 
@@ -168,6 +183,7 @@ class HybridLoop:
         t_next = min(self.clock.next_time, self.redraws.next_time, self.t_stop)
         h = t_next - t
         self._h[0] = h
+        self.cut_h = h
         self._run()
         g_next = float(self._g[0])
         c = self.offset
@@ -176,8 +192,12 @@ class HybridLoop:
             if self.exact:
                 s = brentq(self._guard_at, 0.0, h, xtol=LOOP.brent_xtol, rtol=LOOP.brent_rtol,
                            maxiter=LOOP.brent_maxiter)
-                self._hb[0] = s
-                self._run_b()
+                if self.dense and s == h:  # the interval's own end (not its extension's)
+                    self._xs_b[:] = self._xs_next
+                    self._g_b[0] = g_next
+                else:
+                    self._hb[0] = s
+                    self._run_b()
                 if abs(self._g_b[0] - c) > LOOP.guard:  # the bracket's end is the better root
                     s = h
                     xs[:] = self._xs_next
@@ -197,9 +217,12 @@ class HybridLoop:
         return False
 
     def _guard_at(self, s: float) -> float:
-        """The guard minus the step's terrain offset ``s`` seconds into the interval."""
+        """The guard minus the step's terrain offset ``s`` seconds into the interval (at its
+        end: the interval's own guard)."""
+        if self.dense and s == self._h[0]:
+            return float(self._g[0]) - self.offset
         self._hb[0] = s
-        self._run_b()
+        self._guard_run()
         return float(self._g_b[0]) - self.offset
 
     def touchdown(self) -> tuple[np.ndarray, Reset]:

@@ -17,6 +17,15 @@ The methods (``sim.integrator``):
 
 Both are one CasADi expression, so the Python loop, the C loop and the return map's Jacobian
 integrate with the very same arithmetic.
+
+**Dense output.**  DOP853's interval also returns its continuous extension ``ext`` (per step of
+the interval: the state [y, E] at its start and the seven vectors F of Hairer's order-7
+extension), and :class:`Stepper` carries two functions of it: ``guard_at(ext, h, s) -> g``,
+the guard s seconds into the interval, and ``state_at(ext, h, s) -> (xs, g)``, the whole state
+there, its work integrated exactly to s as over the whole step.  The loops locate a touchdown
+on them (Brent's method on ``guard_at``, then one ``state_at``) without integrating again.
+RK4 has no extension of its order: its touchdowns are located by integrating the interval
+again to each trial time.
 """
 
 from __future__ import annotations
@@ -73,10 +82,60 @@ def abs_terms(expr: ca.SX) -> list[ca.SX] | None:
 _ROOT_ITERATIONS = 4
 
 
+class Stepper:
+    """The compiled integration interval and, for a method with a continuous extension, its
+    dense output (module docstring).
+
+    Attributes
+    ----------
+    step : CompiledFunction
+        ``step(xs, du, w, h) -> (xs_next, g[, ext])`` with xs = [x; u; E] (``ext`` for DOP853).
+    n : int
+        Steps of the method per interval.
+    method : str
+    guard_at, state_at : CompiledFunction or None
+        ``guard_at(ext, h, s) -> g`` and ``state_at(ext, h, s) -> (xs, g)`` on the interval of
+        length h that gave ``ext``, 0 <= s <= h; None without a continuous extension.
+
+    ``fn``, ``clone``, ``bind``, ``call_into`` and calling are the step's.
+    """
+
+    def __init__(self, step: CompiledFunction, n: int, method: str,
+                 guard_at: CompiledFunction | None = None,
+                 state_at: CompiledFunction | None = None) -> None:
+        self.step, self.n, self.method = step, int(n), method
+        self.guard_at, self.state_at = guard_at, state_at
+
+    @property
+    def fn(self) -> ca.Function:
+        return self.step.fn
+
+    @property
+    def n_ext(self) -> int:
+        """Entries of ``ext`` (0 without a continuous extension)."""
+        return self.step.fn.numel_out(2) if self.step.fn.n_out() > 2 else 0
+
+    def clone(self) -> Stepper:
+        """Own buffers on the same compiled code (:meth:`CompiledFunction.clone`)."""
+        return Stepper(self.step.clone(), self.n, self.method,
+                       None if self.guard_at is None else self.guard_at.clone(),
+                       None if self.state_at is None else self.state_at.clone())
+
+    def bind(self, inputs, outputs):
+        return self.step.bind(inputs, outputs)
+
+    def call_into(self, args):
+        return self.step.call_into(args)
+
+    def __call__(self, *args):
+        return self.step(*args)
+
+
 def build_stepper(system, h_max: float, substep: float | None = None, method: str = "rk4"
-                  ) -> tuple[CompiledFunction, int]:
-    """Compiled ``step(xs, du, w, h) -> (xs_next, g_next)`` with xs = [x; u; E]; ``substep``
-    None is the method's :data:`DEFAULT_SUBSTEP`."""
+                  ) -> tuple[Stepper, int]:
+    """The :class:`Stepper` of ``step(xs, du, w, h) -> (xs_next, g_next[, ext])`` with
+    xs = [x; u; E], and its steps per interval; ``substep`` None is the method's
+    :data:`DEFAULT_SUBSTEP`."""
     tableau(method)  # the name is checked before any expression is built
     if substep is None:
         substep = DEFAULT_SUBSTEP[method]
@@ -100,17 +159,50 @@ def build_stepper(system, h_max: float, substep: float | None = None, method: st
             k3 = rhs(z + 0.5 * s * k2)
             k4 = rhs(z + s * k3)
             z = z + (s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    else:
-        z = _dop853_interval(system, xs, du, w, s, n)
+        g = system.guard(z[:n_x])
+        fn = ca.Function(f"{method}_step_{n}", [xs, du, w, h], [z, g], ["xs", "du", "w", "h"],
+                         ["xs_next", "g"])
+        return Stepper(CompiledFunction(fn), n, method), n
+    z, ext, dense = _dop853_interval(system, xs, du, w, s, n)
     g = system.guard(z[:n_x])
-    fn = ca.Function(f"{method}_step_{n}", [xs, du, w, h], [z, g], ["xs", "du", "w", "h"],
-                     ["xs_next", "g"])
-    return CompiledFunction(fn), n
+    fn = ca.Function(f"{method}_step_{n}", [xs, du, w, h], [z, g, ext],
+                     ["xs", "du", "w", "h"], ["xs_next", "g", "ext"])
+    guard_at, state_at = _dense_functions(system, dense, ext.numel(), n, f"{method}_{n}")
+    return Stepper(CompiledFunction(fn), n, method, guard_at, state_at), n
 
 
-def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int) -> ca.SX:
+def _dense_functions(system, dense, n_ext: int, n: int, tag: str
+                     ) -> tuple[CompiledFunction, CompiledFunction]:
+    """``guard_at`` and ``state_at`` of :class:`Stepper`: on the interval's step k that holds
+    s (the last that starts at or before it), theta = (s - k h/n) / (h/n) and ``dense``."""
+    ext = ca.SX.sym("ext", n_ext)
+    h, s = ca.SX.sym("h"), ca.SX.sym("s")
+    hs = h / n
+    m = n_ext // n
+    outs = []
+    for full in (False, True):
+        val = None
+        for k in range(n - 1, -1, -1):
+            piece = dense(ext[k * m:(k + 1) * m], hs, (s - k * hs) / hs, full)
+            val = piece if val is None else ca.if_else(s < (k + 1) * hs, piece, val)
+        outs.append(val)
+    xs_s = outs[1]
+    n_x = system.n_x
+    g_s = system.guard(xs_s[:n_x])
+    guard_at = ca.Function(f"{tag}_guard_at", [ext, h, s], [system.guard(outs[0])],
+                           ["ext", "h", "s"], ["g"])
+    state_at = ca.Function(f"{tag}_state_at", [ext, h, s], [xs_s, g_s], ["ext", "h", "s"],
+                           ["xs", "g"])
+    return CompiledFunction(guard_at), CompiledFunction(state_at)
+
+
+def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int):
     """n fixed DOP853 steps of length s over y = [x, u]; the work E by the power's terms on
-    each step's continuous extension (module docstring of :func:`build_stepper`'s caller)."""
+    each step's continuous extension (module docstring of :func:`build_stepper`'s caller).
+
+    Returns [y, E] at the end, ``ext`` (per step: [y, E] at its start, then F_0 ... F_6) and
+    ``dense(ext_k, s, theta, full)``: x (``full`` False) or [y, E] at theta in [0, 1] of a
+    step of length s with extension ``ext_k``."""
     dp = _dop853()
     n_x, n_u = system.n_x, system.n_u
     ny = n_x + n_u
@@ -133,6 +225,8 @@ def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int) -
     E = xs[ny]
     k0 = f(y)
     absint = None if with_e else _abs_integral(ysym, terms, n_x)
+    ly = ny + 1 if with_e else ny  # the components the extension carries
+    ext = []
     for _ in range(n):
         K = [k0]
         for i in range(1, stages):
@@ -141,19 +235,32 @@ def _dop853_interval(system, xs: ca.SX, du: ca.SX, w: ca.SX, s: ca.SX, n: int) -
         y_new = y + s * sum((float(B[i]) * K[i] for i in range(stages) if B[i] != 0.0),
                             ca.SX(0))
         k_new = f(y_new)
+        K.append(k_new)
+        for i in range(stages + 1, dp.N_STAGES_EXTENDED):
+            dz = sum((float(A[i, j]) * K[j] for j in range(i) if A[i, j] != 0.0), ca.SX(0))
+            K.append(f(y + s * dz))
+        dy = y_new - y
+        F = [dy, s * k0 - dy, 2 * dy - s * (k_new + k0)]
+        F += [s * sum((float(D[r, j]) * K[j] for j in range(len(K)) if D[r, j] != 0.0),
+                      ca.SX(0)) for r in range(D.shape[0])]
+        ext += [y if with_e else ca.vertcat(y, E), *F]
         if not with_e:
-            K.append(k_new)
-            for i in range(stages + 1, dp.N_STAGES_EXTENDED):
-                dz = sum((float(A[i, j]) * K[j] for j in range(i) if A[i, j] != 0.0),
-                         ca.SX(0))
-                K.append(f(y + s * dz))
-            dy = y_new - y
-            F = [dy, s * k0 - dy, 2 * dy - s * (k_new + k0)]
-            F += [s * sum((float(D[r, j]) * K[j] for j in range(len(K)) if D[r, j] != 0.0),
-                          ca.SX(0)) for r in range(D.shape[0])]
             E = E + s * absint(y, ca.horzcat(*F).T)
         y, k0 = y_new, k_new
-    return y if with_e else ca.vertcat(y, E)
+
+    def dense(ek: ca.SX, sk: ca.SX, theta: ca.SX, full: bool) -> ca.SX:
+        z0 = ek[:ny + 1]
+        Fk = [ek[ny + 1 + i * ly:ny + 1 + (i + 1) * ly] for i in range(7)]
+        nc = ly if full else n_x
+        acc = ca.SX.zeros(nc)
+        for i, Fi in enumerate(reversed(Fk)):  # scipy's Dop853DenseOutput, nested
+            acc = (acc + Fi[:nc]) * (theta if i % 2 == 0 else 1 - theta)
+        yk = z0[:nc] + acc
+        if not full or with_e:
+            return yk
+        return ca.vertcat(yk, z0[ny] + sk * absint(z0[:ny], ca.horzcat(*Fk).T, theta))
+
+    return (y if with_e else ca.vertcat(y, E)), ca.vertcat(*ext), dense
 
 
 def _power_basis() -> np.ndarray:
@@ -179,7 +286,8 @@ def _factors(v: ca.SX) -> list[ca.SX]:
 
 
 def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
-    """``absint(y0, F) -> sum_i int_0^1 |v_i(y(theta))| dtheta`` on the continuous extension
+    """``absint(y0, F, theta=None) -> sum_i int_0^theta |v_i(y(t))| dt`` (theta None: 1) on
+    the continuous extension
     y(theta) = y0 + sum_k theta^k (M F)_k of a step (:func:`_power_basis`), for terms whose
     factors are linear in y (the caller checks).
 
@@ -188,10 +296,10 @@ def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
     changes are located apart (a factor changes sign at most once in a step, so a term at most
     twice): the ramp's exactly, any other's by safeguarded Newton iterations on Horner's rule.
     The term, the product polynomial, is integrated exactly between them through its
-    antiderivative.
+    antiderivative (to theta: the sign changes above it clipped to it).
     """
     if not terms:
-        return lambda y0, F: ca.SX(0)
+        return lambda y0, F, theta=None: ca.SX(0)
     ny = ysym.numel()
     M = _power_basis()
     zero = ca.DM.zeros(ny)
@@ -239,19 +347,22 @@ def _abs_integral(ysym: ca.SX, terms: list[ca.SX], n_x: int):
             r = ca.if_else(ca.logic_and(inside, dv != 0), newton, 0.5 * (lo + hi))
         return ca.if_else(cross, r, 1.0)
 
-    def absint(y, F) -> ca.SX:
+    def absint(y, F, theta=None) -> ca.SX:
         total = ca.SX(0)
         for makers in plan:
             polys = [mk(y, F) for mk in makers]
             rs = [root(a) for a in polys]
             cuts = [*(rs if len(rs) == 1 else [ca.fmin(*rs), ca.fmax(*rs)])]
+            if theta is not None:
+                cuts = [ca.fmin(c, theta) for c in cuts]
             prod = [ca.SX(1)]
             for a in polys:  # the term's polynomial
                 prod = [sum((prod[i] * a[k - i] for i in range(len(prod))
                              if 0 <= k - i < len(a)), ca.SX(0))
                         for k in range(len(prod) + len(a) - 1)]
             anti = [ca.SX(0)] + [prod[k] / (k + 1) for k in range(len(prod))]
-            q = [ca.SX(0)] + [horner(anti, t)[0] for t in cuts] + [sum(anti, ca.SX(0))]
+            end = sum(anti, ca.SX(0)) if theta is None else horner(anti, theta)[0]
+            q = [ca.SX(0)] + [horner(anti, t)[0] for t in cuts] + [end]
             total = total + sum((ca.fabs(q[i + 1] - q[i]) for i in range(len(q) - 1)),
                                 ca.SX(0))
         return total

@@ -52,6 +52,9 @@ class ReferenceStepper:
         self.n_x, self.rtol, self.atol = n_x, float(rtol), float(atol)
         self.evaluations = 0
 
+    #: no continuous extension: the loop locates a touchdown by integrating again
+    guard_at = state_at = None
+
     def clone(self) -> ReferenceStepper:
         new = object.__new__(ReferenceStepper)
         new.__dict__.update(self.__dict__)

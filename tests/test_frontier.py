@@ -104,7 +104,8 @@ def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
 
 def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
     for args, word in ((["--sigmas", "0"], "--sigmas"), (["--walks", "1"], "--walks"),
-                       (["--ozc-kp", "x"], "--ozc-kp"), (["--seed0", "-1"], "--seed0")):
+                       (["--ozc-kp", "x"], "--ozc-kp"), (["--seed0", "-1"], "--seed0"),
+                       (["--set", "sim.integrator=euler"], "sim.integrator")):
         res = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out",
                               str(tmp_path / "o"), *args], capture_output=True, text=True,
                              timeout=120)
@@ -115,7 +116,7 @@ def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
 def test_another_robot_has_its_own_reference_and_the_ozc_family(tmp_path):
     """For the three-link biped the references are its preset's OZC, the family OZC's (no
     NMPC points); a preset whose controller is not OZC is refused in one line."""
-    from rimless.experiments.robust_frontier import reference_points
+    from rimless.experiments.robust_frontier import family_points, point_config, reference_points
     from rimless.params import ParameterError
 
     assert len(reference_points("paper-2d")) == 3
@@ -123,15 +124,23 @@ def test_another_robot_has_its_own_reference_and_the_ozc_family(tmp_path):
     assert ref[0] == "ozc" and ref[1] == "OZC of the preset (Kp 400, Kd 40)"
     with pytest.raises(ParameterError, match="--preset compass-gait"):
         reference_points("compass-gait")
+    # --set is every point's start; a point's own gains win over it
+    cfg = point_config("three-link-biped", {"ozc.kp": 200.0},
+                       {"sim.integrator": "dop853", "ozc.kp": 1.0})
+    assert cfg.sim.integrator == "dop853" and cfg.ozc.kp == 200.0
+    assert all(point_config("three-link-biped", ov, {"sim.integrator": "dop853"})
+               .sim.integrator == "dop853" for _, _, ov in family_points(
+                   "three-link-biped", [(200.0, 40.0)], sets={"sim.integrator": "dop853"}))
     out = tmp_path / "biped"
     r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--preset",
                         "three-link-biped", "--out", str(out), "--sigmas", "60", "--walks", "4",
                         "--max-steps", "20", "--ozc-kp", "200", "--ozc-kd", "40", "--no-bound",
-                        "--workers", "1", "--json"], capture_output=True, text=True,
-                       timeout=600)
+                        "--set", "sim.integrator=dop853", "--workers", "1", "--json"],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     d = json.loads(r.stdout)
     assert d["settings"]["preset"] == "three-link-biped" and d["settings"]["nmpc_grid"] == []
+    assert d["settings"]["set"] == {"sim.integrator": "dop853"}
     (paper,) = d["by_sigma"]["60.0"]["paper"]
     assert paper["label"] == ref[1] and paper["walks"] == 4
     assert "the preset's controller" in (out / "frontier.md").read_text()

@@ -60,7 +60,8 @@ def test_cli_tune_searches_then_verifies_on_fresh_seeds(tmp_path):
 
 @pytest.mark.parametrize(("args", "field"), [
     (["--family", "pid"], "--family"), (["--walks", "1"], "--walks"),
-    (["--generations", "0"], "--generations"), (["--sigma", "0"], "--sigma")])
+    (["--generations", "0"], "--generations"), (["--sigma", "0"], "--sigma"),
+    (["--set", "sim.integrator=euler"], "sim.integrator")])
 def test_cli_tune_refuses_bad_input_in_one_line(tmp_path, args, field):
     r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "tune", "--out",
                         str(tmp_path / "t"), *args], capture_output=True, text=True, timeout=60)

@@ -666,7 +666,7 @@ def gait_frontier_cmd(
     seed0: Annotated[int, typer.Option(
         help="first disturbance seed of every point's walks (another seed0: fresh walks, "
              "to verify a result)")] = 1,
-    preset: Preset = "paper-2d",
+    preset: Preset = "paper-2d", set_: Sets = None,
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Efficiency against robustness: the disturbed SR (whole walks) against the MFPT of every
@@ -687,10 +687,12 @@ def gait_frontier_cmd(
         )
         from rimless.outputs import prepare_output_dir
 
-        reference_points(preset)  # its controllers exist: before anything is written
+        sets = parse_assignments(set_ or [])
+        build_config(preset, None, set_, {})  # the settings are valid: before anything is
+        reference_points(preset, sets)  # written, and its controllers exist
         prepare_output_dir(out)
         res = gait_frontier(sigmas=sg, walks=walks, max_steps=max_steps, workers=workers,
-                            preset=preset,
+                            preset=preset, sets=sets,
                             ozc_grid=[(a, b) for a in kp for b in kd],
                             nmpc_grid=[(a, b, c) for a in rr for b in qq for c in tf],
                             bound=bound, seed0=seed0,
@@ -715,7 +717,7 @@ def gait_tune_cmd(
     verify_walks: Annotated[int, typer.Option(
         help="fresh walks of the best and of each paper controller")] = 500,
     seed: Annotated[int, typer.Option(help="CMA-ES seed")] = 0,
-    preset: Preset = "paper-2d",
+    preset: Preset = "paper-2d", set_: Sets = None,
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Tune a controller for both: CMA-ES for the longest MFPT at an SR of whole walks at most
@@ -727,7 +729,9 @@ def gait_tune_cmd(
 
         settings = {"family": family, "sigma": sigma, "walks": walks, "max_steps": max_steps,
                     "generations": generations, "popsize": popsize,
-                    "verify_walks": verify_walks, "workers": workers, "preset": preset}
+                    "verify_walks": verify_walks, "workers": workers, "preset": preset,
+                    "sets": parse_assignments(set_ or [])}
+        build_config(preset, None, set_, {})  # the settings are valid
         check_settings(**settings)  # before the directory is made: nothing half-written
         prepare_output_dir(out)
         res = tune(**settings, seed=seed,

@@ -42,7 +42,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,8 +65,8 @@ from rimless.outputs import atomic_write_text, write_json
 from rimless.params import Config, ParameterError, make_config
 
 __all__ = ["NMPC_GRID", "OZC_GRID", "RobustFrontier", "RobustPoint", "family_points",
-           "gait_frontier", "pareto", "reference_points", "references_name", "render_frontier",
-           "reproduction_section", "walk_points", "write_frontier"]
+           "gait_frontier", "pareto", "point_config", "reference_points", "references_name",
+           "render_frontier", "reproduction_section", "walk_points", "write_frontier"]
 
 #: OZC gains (Kp, Kd) of the OZC family.
 OZC_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -93,13 +93,21 @@ def _nmpc_overrides(base: Config, R: float, q: float, tf: float) -> dict[str, An
 PAPER_PRESET = "paper-2d"
 
 
-def reference_points(preset: str) -> list[tuple[str, str, dict[str, Any]]]:
+def point_config(preset: str, overrides: Mapping[str, Any] | None = None,
+                 sets: Mapping[str, Any] | None = None) -> Config:
+    """The configuration of a point: ``preset``, then ``sets`` (the command line's ``--set``,
+    common to every point), then the point's own ``overrides``."""
+    return make_config(preset, {**(sets or {}), **(overrides or {})})
+
+
+def reference_points(preset: str, sets: Mapping[str, Any] | None = None
+                     ) -> list[tuple[str, str, dict[str, Any]]]:
     """(family, label, overrides) of the controllers a preset's points are compared with: the
     paper's three for the paper's robot, the preset's own OZC for another robot (a one-line
-    error when its controller is not OZC)."""
+    error when its controller is not OZC); ``sets`` as in :func:`point_config`."""
     if preset == PAPER_PRESET:
         return [(PAPER_FAMILY[label], label, dict(ov)) for label, ov in GAIT_CONTROLLERS.items()]
-    cfg = make_config(preset)
+    cfg = point_config(preset, sets=sets)
     if cfg.controller != "ozc":
         raise ParameterError(f"--preset {preset}: its controller is {cfg.controller!r}; the "
                              f"frontier of another robot compares OZC gains with the preset's "
@@ -116,21 +124,22 @@ def references_name(preset: str) -> str:
 
 def family_points(preset: str, ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
+                  sets: Mapping[str, Any] | None = None,
                   ) -> list[tuple[str, str, dict[str, Any]]]:
     """(family, label, overrides) of every point: the references (:func:`reference_points`),
     then the families' grids without the points that are a reference's configuration (no NMPC
-    family for another robot)."""
-    base = make_config(preset)
-    pts = reference_points(preset)
+    family for another robot); ``sets`` as in :func:`point_config`."""
+    base = point_config(preset, sets=sets)
+    pts = reference_points(preset, sets)
     if preset != PAPER_PRESET:
         nmpc_grid = ()
-    seen = [make_config(preset, ov) for _, _, ov in pts]
+    seen = [point_config(preset, ov, sets) for _, _, ov in pts]
     grid = [("ozc", f"OZC Kp {kp:g} Kd {kd:g}",
              {"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd}) for kp, kd in ozc_grid]
     grid += [("nmpc", f"NMPC R {R:g} torso x{q:g} Tf {tf:g}", _nmpc_overrides(base, R, q, tf))
              for R, q, tf in nmpc_grid]
     for fam, label, ov in grid:
-        cfg = make_config(preset, ov)
+        cfg = point_config(preset, ov, sets)
         if cfg not in seen:
             pts.append((fam, label, ov))
             seen.append(cfg)
@@ -259,14 +268,15 @@ def _bootstrap_sr(work: np.ndarray, dist: np.ndarray, mass: float, g: float,
     return float(lo), float(hi)
 
 
-def _sr_min(preset: str) -> tuple[float | None, float | None]:
+def _sr_min(preset: str, sets: Mapping[str, Any] | None = None
+            ) -> tuple[float | None, float | None]:
     """SR_min of the energy-optimal periodic gait at the speed of the preset's undisturbed
     OZC walk (torque limit 10 N m; at free speed the optimum creeps and its mesh does not
     converge), and that speed."""
     from rimless.optimal.collocation import GaitSettings, optimal_gait
     from rimless.sim import simulate
 
-    cfg = make_config(preset, {"controller": "ozc"})
+    cfg = point_config(preset, {"controller": "ozc"}, sets)
     speed = simulate(cfg).summary().get("speed_mps")
     if speed is None or not math.isfinite(speed):
         return None, None
@@ -278,20 +288,21 @@ def _sr_min(preset: str) -> tuple[float | None, float | None]:
 
 def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence[float], *,
                 walks: int, max_steps: int, workers: int = 2, preset: str = "paper-2d",
-                client: Any = None, seed0: int = 1, log: Any = None) -> list[RobustPoint]:
+                client: Any = None, seed0: int = 1, log: Any = None,
+                sets: Mapping[str, Any] | None = None) -> list[RobustPoint]:
     """The :class:`RobustPoint` of every ``(family, label, overrides)`` at every sigma, in
     that order (point by point, sigma by sigma): its fixed point, then ``walks`` walks of at
     most ``max_steps`` steps from it on the seeds ``seed0`` on, all points' walks in one sweep
-    (module docstring)."""
+    (module docstring); ``sets`` as in :func:`point_config`."""
     def say(msg: str) -> None:
         if log is not None:
             log(msg)
 
-    refs = {label for _, label, _ in reference_points(preset)}
+    refs = {label for _, label, _ in reference_points(preset, sets)}
     runs, plan = [], []
     points: dict[tuple[int, int], RobustPoint] = {}
     for i, (fam, label, ov) in enumerate(pts):
-        cfg = make_config(preset, ov)
+        cfg = point_config(preset, ov, sets)
         say(f"fixed point {i + 1}/{len(pts)}: {label}")
         fp = find_fixed_point(cfg)
         model = build_model(cfg.model, cfg.robot, cfg.ground)
@@ -337,10 +348,11 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                   ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
                   bound: bool = True, client: Any = None, seed0: int = 1,
-                  log: Any = None) -> RobustFrontier:
+                  log: Any = None, sets: Mapping[str, Any] | None = None) -> RobustFrontier:
     """Walk every point of the families and the paper's controllers at every sigma (module
     docstring); the walks of every point use the disturbance seeds ``seed0`` on (common random
-    numbers: points differ by their controller, not by their draws)."""
+    numbers: points differ by their controller, not by their draws); ``sets``: settings every
+    point starts from (:func:`point_config`)."""
     sigmas = tuple(float(s) for s in sigmas)
     if not sigmas or any(not (math.isfinite(s) and s > 0) for s in sigmas):
         raise ParameterError(f"--sigma: expected numbers > 0, got {list(sigmas)}")
@@ -357,17 +369,18 @@ def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
             log(msg)
 
     start = time.perf_counter()
-    pts = family_points(preset, ozc_grid, nmpc_grid)
+    pts = family_points(preset, ozc_grid, nmpc_grid, sets)
     points = walk_points(pts, sigmas, walks=walks, max_steps=max_steps, workers=workers,
-                         preset=preset, client=client, seed0=seed0, log=log)
+                         preset=preset, client=client, seed0=seed0, log=log, sets=sets)
     sr_min = speed = None
     if bound:
         say("SR_min of the energy-optimal gait (torque limit 10 N m, OZC's speed)")
-        sr_min, speed = _sr_min(preset)
+        sr_min, speed = _sr_min(preset, sets)
     return RobustFrontier(sigmas=sigmas, points=points, sr_min=sr_min, sr_min_speed=speed,
                           wall_s=time.perf_counter() - start,
                           settings={"walks": walks, "max_steps": max_steps, "seed0": seed0,
                                     "workers": workers, "preset": preset,
+                                    "set": dict(sets or {}),
                                     "ozc_grid": [list(g) for g in ozc_grid],
                                     "nmpc_grid": [list(g) for g in nmpc_grid]
                                     if preset == PAPER_PRESET else []})

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,13 +46,14 @@ from rimless.experiments.robust_frontier import (
     _fmt_sr,
     _mfpt_or_bound,
     _nmpc_overrides,
+    point_config,
     reference_points,
     references_name,
     walk_points,
     write_frontier,
 )
 from rimless.outputs import atomic_write_text, write_json
-from rimless.params import ParameterError, make_config
+from rimless.params import ParameterError
 
 __all__ = ["FAMILIES", "VERIFY_SEED0", "TuneResult", "check_settings", "render_tune", "score",
            "tune", "write_tune"]
@@ -79,10 +80,11 @@ def score(sr: float | None, mfpt: float, sr_max: float) -> float:
     return -math.log(mfpt) + PENALTY * max(0.0, sr / sr_max - 1.0)
 
 
-def _overrides(family: str, values: Sequence[float], preset: str) -> dict[str, Any]:
+def _overrides(family: str, values: Sequence[float], preset: str,
+               sets: Mapping[str, Any] | None = None) -> dict[str, Any]:
     if family == "ozc":
         return {"controller": "ozc", "ozc.kp": float(values[0]), "ozc.kd": float(values[1])}
-    base = make_config(preset)
+    base = point_config(preset, sets=sets)
     return _nmpc_overrides(base, float(values[0]), float(values[1]), base.nmpc.Tf)
 
 
@@ -124,7 +126,7 @@ class TuneResult:
 
 def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
                    generations: int, popsize: int, verify_walks: int, workers: int,
-                   preset: str = PAPER_PRESET) -> None:
+                   preset: str = PAPER_PRESET, sets: Mapping[str, Any] | None = None) -> None:
     """A one-line :class:`ParameterError` naming the option for a setting :func:`tune`
     cannot use."""
     if family not in FAMILIES:
@@ -133,7 +135,7 @@ def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
     if family != "ozc" and preset != PAPER_PRESET:
         raise ParameterError(f"--family: {family!r} is for the paper's robot; another robot's "
                              f"preset ({preset}) tunes the 'ozc' family")
-    reference_points(preset)  # the preset's references exist (its controller is OZC)
+    reference_points(preset, sets)  # the preset's references exist (its controller is OZC)
     if not (math.isfinite(sigma) and sigma > 0):
         raise ParameterError(f"--sigma: must be > 0, got {sigma}")
     for name, v, lo in (("--walks", walks, 2), ("--max-steps", max_steps, 1),
@@ -145,21 +147,25 @@ def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
 
 def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps: int = 100,
          generations: int = 6, popsize: int = 6, verify_walks: int = 500, workers: int = 2,
-         preset: str = "paper-2d", seed: int = 0, log: Any = None) -> TuneResult:
-    """CMA-ES over ``family`` at ``sigma`` (module docstring), then the verification."""
+         preset: str = "paper-2d", seed: int = 0, log: Any = None,
+         sets: Mapping[str, Any] | None = None) -> TuneResult:
+    """CMA-ES over ``family`` at ``sigma`` (module docstring), then the verification;
+    ``sets``: settings every candidate starts from (``--set``,
+    :func:`rimless.experiments.robust_frontier.point_config`)."""
     import cma
 
     check_settings(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
                    generations=generations, popsize=popsize, verify_walks=verify_walks,
-                   workers=workers, preset=preset)
+                   workers=workers, preset=preset, sets=sets)
 
     def say(msg: str) -> None:
         if log is not None:
             log(msg)
 
     start = time.perf_counter()
-    kw = {"walks": walks, "max_steps": max_steps, "workers": workers, "preset": preset}
-    refs = reference_points(preset)
+    kw = {"walks": walks, "max_steps": max_steps, "workers": workers, "preset": preset,
+          "sets": sets}
+    refs = reference_points(preset, sets)
     say(f"{references_name(preset)}, {walks} walks each at sigma {sigma:g} N m")
     paper = walk_points(refs, (sigma,), **kw)
     ok = [p for p in paper if p.status == "ok" and p.sr is not None]
@@ -173,7 +179,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
     hi = np.log([b[2] for b in bounds])
     start_at = STARTS[family]
     if preset != PAPER_PRESET:  # another robot: from its preset's gains
-        base = make_config(preset)
+        base = point_config(preset, sets=sets)
         start_at = (base.ozc.kp, base.ozc.kd)
     es = cma.CMAEvolutionStrategy(
         list(np.log(start_at)), STEP0,
@@ -185,7 +191,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
         xs = es.ask()
         values = [tuple(float(v) for v in np.exp(x)) for x in xs]
         say(f"generation {gen + 1}/{generations}: {len(xs)} candidates")
-        pts = walk_points([(family, _label(family, v), _overrides(family, v, preset))
+        pts = walk_points([(family, _label(family, v), _overrides(family, v, preset, sets))
                            for v in values], (sigma,), **kw)
         scores = []
         for v, p in zip(values, pts, strict=True):
@@ -198,7 +204,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
             history.append(rec)
             scores.append(sc if math.isfinite(sc) else 1e6)
             if math.isfinite(sc) and (best is None or sc < best["score"]):
-                best = {**rec, "overrides": _overrides(family, v, preset)}
+                best = {**rec, "overrides": _overrides(family, v, preset, sets)}
         es.tell(xs, scores)
     if best is None:
         raise ParameterError(f"--family {family}: no candidate had a fixed point")
@@ -206,16 +212,18 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
         f"{verify_walks} fresh walks each")
     pts = [*refs, (family, f"tuned {best['label']}", best["overrides"])]
     verified = walk_points(pts, (sigma,), walks=verify_walks, max_steps=max_steps,
-                           workers=workers, preset=preset, seed0=VERIFY_SEED0)
+                           workers=workers, preset=preset, seed0=VERIFY_SEED0, sets=sets)
     front = RobustFrontier(sigmas=(sigma,), points=verified, sr_min=None, sr_min_speed=None,
                            wall_s=0.0, settings={"walks": verify_walks, "max_steps": max_steps,
-                                                 "seed0": VERIFY_SEED0, "preset": preset})
+                                                 "seed0": VERIFY_SEED0, "preset": preset,
+                                                 "set": dict(sets or {})})
     return TuneResult(family=family, sigma=sigma, sr_max=sr_max, mfpt_target=mfpt_target,
                       best=best, history=history, verified=front,
                       wall_s=time.perf_counter() - start,
                       settings={"walks": walks, "max_steps": max_steps,
                                 "generations": generations, "popsize": popsize,
                                 "verify_walks": verify_walks, "seed": seed, "preset": preset,
+                                "set": dict(sets or {}),
                                 "bounds": {b[0]: [b[1], b[2]] for b in bounds},
                                 "start": dict(zip([b[0] for b in bounds], start_at,
                                                   strict=True))})

@@ -21,7 +21,7 @@ import rimless
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 C_SOURCES = ("rimless/native/loop.c", "rimless/native/driver.c", "rimless/native/brentq.c",
-             "rimless/envs/vec2d.c")
+             "rimless/envs/vec2d.c", "rimless/sim3d/measure.c")
 
 
 def _run(cmd, **kw) -> subprocess.CompletedProcess:

@@ -48,6 +48,7 @@ __all__ = [
     "CACHE_STATS",
     "CompiledFunction",
     "cache_dir",
+    "compile_c",
     "compile_functions",
     "compile_library",
     "cpu_flags",
@@ -454,6 +455,15 @@ def compile_library(fns: Sequence[ca.Function], *, extra_source: str = "",
         raise RuntimeError(reason)
     wrappers = [_dense_wrapper(f, n) for f, n in zip(fns, names, strict=True)]
     return _build_library(wrappers, compiler, extra_source, extra_flags)
+
+
+def compile_c(source: str, name: str, *, extra_flags: Sequence[str] = ()) -> ctypes.CDLL:
+    """Compile hand-written C ``source`` (no generated functions) into a cached library named
+    after ``name`` and load it; RuntimeError when there is no compiler or it fails."""
+    compiler, reason = find_compiler()
+    if compiler is None:
+        raise RuntimeError(reason)
+    return _compile_source(source, name, compiler, extra_flags)
 
 
 def compile_functions(fns: Sequence[ca.Function], *,

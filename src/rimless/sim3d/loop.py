@@ -2,10 +2,11 @@
 
 Each physics step of ``mujoco.timestep``:
 
-1. ``mj_step1`` (positions, contacts), then measure the state
-   (:class:`~rimless.sim3d.estimator.StateEstimator`) and pass it through the link
-   (:class:`~rimless.sim3d.link.Link`: ``mujoco.link_period``, ``mujoco.sensing_delay``,
-   ``mujoco.estimate``; by default the controller sees every step's estimate at once);
+1. ``mj_step1`` (positions, contacts), then measure the state (:mod:`rimless.sim3d.estimator`)
+   and pass it through the link (:mod:`rimless.sim3d.link`: ``mujoco.link_period``,
+   ``mujoco.sensing_delay``, ``mujoco.estimate``; by default the controller sees every step's
+   estimate at once), both in one C call that also tests the fall rules
+   (:class:`~rimless.sim3d.measure.Measurement`);
 2. at the controller's samples (every ``controller.period``) ask it for a
    :class:`~rimless.control.ControlAction` on the state the link delivered, passing
    ``impact=True`` at the first sample after the link delivered a stance change;
@@ -46,8 +47,7 @@ from rimless.params import Config, GroundParams, ParameterError
 from rimless.sim.loop import ControlSampler
 from rimless.sim.trajectory import Impact, Trajectory
 from rimless.sim3d.builder import Robot3D, build_robot
-from rimless.sim3d.estimator import StateEstimator
-from rimless.sim3d.link import Link
+from rimless.sim3d.measure import Measurement
 from rimless.status import (
     COMPLETED,
     NOT_FINITE,
@@ -57,7 +57,6 @@ from rimless.status import (
     Stop,
     TerminalRule,
     time_stop,
-    torso_beyond_horizontal,
 )
 
 if TYPE_CHECKING:
@@ -133,15 +132,13 @@ class MujocoLoop:
         self.ramp = mj.hold == "controller"
         self.steps_target = sim.steps if sim.duration is None else None
         self._mj = mj
-        self._terrain = None if robot.terrain.is_flat else robot.terrain
-        self._xpos, self._qvel, self._ctrl = data.xpos, data.qvel, data.ctrl
-        self._wheel, self._hip_v = robot.wheel_body, robot.hip_joint_qvel
+        self._qvel, self._ctrl = data.qvel, data.ctrl
+        self._hip_v = robot.hip_joint_qvel
 
     def start(self, x0: np.ndarray) -> None:
         """The robot at ``x0`` at t = 0, before the first :meth:`measure`."""
         initial_state(self.robot, self.data, x0)
-        self.est = StateEstimator(self.robot, stance=0)
-        self.link = Link(self._mj, self.h, self.est.alpha)
+        self.meas = Measurement(self.robot, self._mj, self.h, self.data)
         self.i = 0
         self.t = 0.0
         self.work = 0.0
@@ -158,24 +155,23 @@ class MujocoLoop:
             # mj_step1: kinematics and contacts of the current state (after mj_step, xpos and
             # xmat would still be those of the state before the step); mj_step2 integrates.
             mujoco.mj_step1(self.model, self.data)
-        e = self.e = self.est.measure(self.data)
-        self.hub = hub_x, hub_y, _ = self._xpos[self._wheel].tolist()
+        meas = self.meas
+        e = self.e = meas.measure(i)
+        self.hub = meas.hub
         stop = None
         if e.switched:
             self.switches += 1
             if e.switched < 0:
                 stop = Stop.of(ROLLED_BACK)
-        if stop is None:
-            stop = _check_fall(e, hub_x, hub_y, self._terrain, self._mj)
+        if stop is None and meas.rule:
+            stop = _fall_stop(meas.rule, e)
         if stop is None and self.steps_target is not None \
                 and self.switches >= self.steps_target:
             stop = Stop.of(COMPLETED)
         if stop is None and i >= self.n_phys:
             stop = time_stop(t, self.t_stop, self.has_duration) or Stop.of(COMPLETED)
-        link = self.link
-        link.push(i, e.x, e.stance, e.switched)
-        self.x_seen = link.x
-        self.impact_seen = link.take_impact()
+        self.x_seen = meas.x_seen
+        self.impact_seen = meas.impact_seen
         self.stop = stop
 
     def hold(self, u: float, du: float) -> None:
@@ -346,20 +342,15 @@ def _close(open_impact: dict, x_now) -> Impact:
                   foot=np.array(open_impact["foot"], float))
 
 
-def _check_fall(e, hub_x: float, hub_y: float, terrain, mj) -> Stop | None:
-    """The first of :data:`RULES_3D` that holds (the stall rule is the estimator's, checked at
-    the leg switch); ``terrain`` None skips the on-terrain test."""
-    x = e.x
-    if not all(map(math.isfinite, x)):
-        return Stop.of(NOT_FINITE)
-    if e.fall_contact:
-        return Stop.of(BODY_CONTACT)
-    if torso_beyond_horizontal(x[1]):
-        return Stop.of(TORSO_DOWN)
-    if abs(e.roll) > mj.roll_limit:
-        return Stop.of(ROLLED_OVER, f"roll {e.roll:.2f} rad")
-    if abs(e.yaw) > mj.yaw_limit:
-        return Stop.of(TURNED, f"yaw {e.yaw:.2f} rad")
-    if terrain is not None and not terrain.contains(hub_x, hub_y, margin=0.3):
-        return Stop.of(OFF_TERRAIN)
-    return None
+def _fall_stop(rule: int, e) -> Stop:
+    """The stop of the fall rule ``measure.c`` found (its code: the index into
+    :data:`RULES_3D` plus one, in that order: not finite, hub or torso contact, the torso at
+    or below horizontal (:func:`rimless.status.torso_beyond_horizontal`), roll, yaw, off the
+    terrain less :data:`rimless.sim3d.measure.TERRAIN_MARGIN`; the stall rule is the
+    estimator's, checked at the leg switch)."""
+    r = RULES_3D[rule - 1]
+    if r is ROLLED_OVER:
+        return Stop.of(r, f"roll {e.roll:.2f} rad")
+    if r is TURNED:
+        return Stop.of(r, f"yaw {e.yaw:.2f} rad")
+    return Stop.of(r)

@@ -7,6 +7,9 @@ formulas evaluated in Python on the same MuJoCo state (``tests/measure3d_referen
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -69,3 +72,13 @@ def test_the_c_measurement_is_the_python_formulas_to_the_bit(case, monkeypatch):
         assert traj.status == "fell" and seen["rules"] - {0}
     else:
         assert traj.status == "ok" and seen["rules"] == {0}
+
+
+def test_without_a_compiler_the_3d_walk_says_so_in_one_line(tmp_path):
+    env = {**os.environ, "RIMLESS_NO_COMPILE": "1", "RIMLESS_CACHE_DIR": str(tmp_path)}
+    r = subprocess.run([sys.executable, "-m", "rimless.cli", "walk3d", "--duration", "0.1"],
+                       capture_output=True, text=True, timeout=120, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("rimless: error")]
+    assert len(errors) == 1  # (before it, the controller's warning that it runs on the VM)
+    assert "needs a C compiler" in errors[0] and "RIMLESS_NO_COMPILE" in errors[0]

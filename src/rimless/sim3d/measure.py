@@ -45,7 +45,11 @@ def library() -> Any:
         if not _LIB:
             source = resources.files("rimless.sim3d").joinpath("measure.c").read_text()
             include = Path(mujoco.__file__).parent / "include"
-            lib = compile_c(source, "rimless_measure3d", extra_flags=(f"-I{include}",))
+            try:
+                lib = compile_c(source, "rimless_measure3d", extra_flags=(f"-I{include}",))
+            except RuntimeError as e:
+                raise RuntimeError(f"the 3D walk measures in compiled C (measure.c) and needs "
+                                   f"a C compiler: {e}") from None
             lib.r3_new.restype = ctypes.c_void_p
             lib.r3_new.argtypes = [ctypes.c_void_p] * 4
             lib.r3_free.restype = None

@@ -116,14 +116,8 @@ class StateEstimator:
 
 
 class Link:
-    """Measurements in, the controller's view out: :meth:`push` at every physics step (in
-    order), then :attr:`x` (the state the controller sees) and :meth:`take_impact` (whether a
-    touchdown has arrived since the last call).
-
-    A delay of n + f physics steps (0 < f < 1, a link every physics step) delivers
-    (1 - f) m[i - n] + f m[i - n - 1], the first-order fractional delay; across a leg switch it
-    delivers the older measurement m[i - n - 1] (theta1 jumps there), so the touchdown arrives
-    one step later.  With a slower link the delay rounds to whole physics steps."""
+    """The link of ``rimless.sim3d.link.Link`` (its docstring states what it delivers when),
+    in Python: ``push``, ``x``, ``take_impact``."""
 
     def __init__(self, mj, h: float, alpha: float) -> None:
         self.every = max(1, int(round(mj.link_period / h))) if mj.link_period > 0 else 1

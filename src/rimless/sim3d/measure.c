@@ -218,7 +218,8 @@ void r3_measure(r3_state *S, const mjData *d, long long i, double nh, double *ou
   double c = y2 < 1.0 ? y2 : 1.0;
   c = c > -1.0 ? c : -1.0;
   double roll = asin(c), yaw = atan2(f1, f0);
-  /* the contacts: the spokes whose foot touches the ground (in the order met), a fall */
+  /* the contacts: the spokes whose foot touches the ground (in the order met), a fall;
+   * robot.n_legs is at most 64 (its bound in rimless.params) */
   int spokes[64], ns = 0, fall = 0;
   for (int j = 0; j < d->ncon; ++j) {
     int g1 = d->contact[j].geom[0], g2 = d->contact[j].geom[1];

@@ -8,6 +8,7 @@ model (:class:`rimless.model.RobotModel`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -97,9 +98,10 @@ class WalkerHybridSystem:
 
     def assess(self, x: np.ndarray, foot: np.ndarray) -> tuple[Stop | None, np.ndarray]:
         """:meth:`terminal` and :meth:`base_position` from one call of ``checks``."""
-        rule, hub = self._checks.call_into((np.ascontiguousarray(x, float),))
+        xa = np.ascontiguousarray(x, float)
+        rule, hub = self._checks.call_into((xa,))
         base = np.asarray(foot, float) + hub
-        if not np.all(np.isfinite(x)):
+        if not all(map(math.isfinite, xa.tolist())):  # (np.all: 5 us on a few entries)
             return Stop.of(self.rules[0]), base
         k = int(rule[0])
         return (None if k < 0 else Stop.of(self.rules[k])), base

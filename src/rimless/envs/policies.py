@@ -143,7 +143,8 @@ class LinearPolicy:
     def action_batch(self, obs: np.ndarray) -> np.ndarray:
         f = features(obs, self.n_obs)
         u = self.params[0] + f @ self.params[1:]
-        return np.clip(u, -self.torque_limit, self.torque_limit)[:, None]
+        lim = self.torque_limit  # np.clip's values, without its overhead on a few entries
+        return np.minimum(np.maximum(u, -lim), lim)[:, None]
 
     def reset(self, obs: np.ndarray, info: dict[str, Any] | None = None) -> None:
         pass

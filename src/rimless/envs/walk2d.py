@@ -336,14 +336,14 @@ class Walk2DEnv(gym.Env):
                              f"{a.size}")
         u = a[:n_u].copy()
         du = a[n_u:].copy() if n == 2 * n_u else np.zeros(n_u)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(du))):
+        if not all(map(math.isfinite, a.tolist())):
             raise ValueError(f"action: must be finite, got {a.tolist()}")
         L = self.torque_limit
-        if L is not None:
-            u = np.where(u > L, L, np.where(u < -L, -L, u))
+        if L is not None:  # clipped (the values are finite, L > 0, lo < hi)
+            u = np.minimum(np.maximum(u, -L), L)
             if n == 2 * n_u:
                 lo, hi = (-L - u) / self.period, (L - u) / self.period
-                du = np.where(du > hi, hi, np.where(du < lo, lo, du))
+                du = np.minimum(np.maximum(du, lo), hi)
         return u, du
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

@@ -174,6 +174,36 @@ def _perron(Q: sp.csr_matrix, fail: np.ndarray, iters: int = 20000, tol: float =
     return one_minus, pi
 
 
+class MeshIndex:
+    """The nearest mesh state of a scaled key while the mesh grows: a KD tree of ``keys``,
+    rebuilt by :meth:`refresh` once :data:`REBUILD` keys were appended after it, the keys
+    since then searched directly.  ``keys`` is the caller's list (it appends to it)."""
+
+    REBUILD = 256
+
+    def __init__(self, keys: list[np.ndarray]) -> None:
+        self.keys = keys
+        self._build()
+
+    def _build(self) -> None:
+        self.tree, self.n = cKDTree(np.array(self.keys)), len(self.keys)
+
+    def nearest(self, key: np.ndarray) -> tuple[float, int]:
+        """(distance, index) of the key nearest to ``key``."""
+        d, j = self.tree.query(key)
+        if self.n < len(self.keys):  # the keys appended since the tree was built
+            dd = np.sum((np.array(self.keys[self.n:]) - key) ** 2, axis=1)
+            m = int(np.argmin(dd))
+            if math.sqrt(dd[m]) < d:
+                d, j = math.sqrt(dd[m]), self.n + m
+        return float(d), int(j)
+
+    def refresh(self) -> None:
+        """Rebuild the tree when more than :data:`REBUILD` keys were appended after it."""
+        if len(self.keys) - self.n > self.REBUILD:
+            self._build()
+
+
 def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float = 0.5,
                  samples: int = 40, max_states: int = 20000, workers: int = 1, seed: int = 0,
                  scale: tuple[tuple[int, ...], np.ndarray] | None = None,
@@ -224,8 +254,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     pool = ProcessPoolExecutor(workers) if workers > 1 else None
     states = [np.asarray(fp.x, float)]
     keys = [fp.x[cols] / std]
-    tree = cKDTree(np.array(keys))
-    tree_n = 1
+    index = MeshIndex(keys)
     rows: list[int] = []
     cols_t: list[int] = []
     fail_count: list[float] = [0.0]
@@ -234,17 +263,8 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     fits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     done = 0
 
-    def nearest(key: np.ndarray) -> tuple[float, int]:
-        d, j = tree.query(key)
-        if tree_n < len(keys):  # the states added since the tree was built
-            dd = np.sum((np.array(keys[tree_n:]) - key) ** 2, axis=1)
-            m = int(np.argmin(dd))
-            if math.sqrt(dd[m]) < d:
-                d, j = math.sqrt(dd[m]), tree_n + m
-        return float(d), int(j)
-
     def add(y: np.ndarray, key: np.ndarray) -> int:
-        d, j = nearest(key)
+        d, j = index.nearest(key)
         if d > radius and len(states) < max_states:
             states.append(y.copy())
             keys.append(key)
@@ -288,8 +308,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
                             y = np.array(fp.x, float)
                             y[cols] = key * std
                             add(y, key)
-                if len(keys) - tree_n > 256:
-                    tree, tree_n = cKDTree(np.array(keys)), len(keys)
+                index.refresh()
     finally:
         if pool is not None:
             pool.shutdown()

@@ -42,7 +42,13 @@ import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from rimless.gait.fixedpoint import FixedPoint, find_fixed_point
-from rimless.gait.mfpt import STEP_TIME_LIMIT, _cloud, _step_config, mfpt_from_walks
+from rimless.gait.mfpt import (
+    STEP_TIME_LIMIT,
+    MeshIndex,
+    _cloud,
+    _step_config,
+    mfpt_from_walks,
+)
 from rimless.metrics import specific_resistance
 from rimless.native.walk import program
 from rimless.params import Config, ParameterError
@@ -165,17 +171,7 @@ def switching_chain(configs: list[Config], sigma: float, *, radius: float = 1.5,
 def _grow(cfgs, states, keys, trans, fails, samples, seed, radius, max_states, cols, std,
           pool, workers) -> None:
     """Expand every mesh state by every controller until no new state appears."""
-    tree, tree_n = cKDTree(np.array(keys)), len(keys)
-
-    def nearest(key: np.ndarray) -> tuple[float, int]:
-        d, j = tree.query(key)
-        if tree_n < len(keys):
-            dd = np.sum((np.array(keys[tree_n:]) - key) ** 2, axis=1)
-            m = int(np.argmin(dd))
-            if math.sqrt(dd[m]) < d:
-                d, j = math.sqrt(dd[m]), tree_n + m
-        return float(d), int(j)
-
+    index = MeshIndex(keys)
     done = 0
     while done < len(states):
         batch = np.array(states[done:done + 64])
@@ -193,15 +189,14 @@ def _grow(cfgs, states, keys, trans, fails, samples, seed, radius, max_states, c
                 fails[k].append(float(np.sum(~ok)) / samples)
                 for y in dest[b][ok]:
                     key = y[cols] / std
-                    d, j = nearest(key)
+                    d, j = index.nearest(key)
                     if d > radius and len(states) < max_states:
                         states.append(y.copy())
                         keys.append(key)
                         j = len(states) - 1
                     trans[k][0].append(first + b)
                     trans[k][1].append(j)
-                if len(keys) - tree_n > 256:
-                    tree, tree_n = cKDTree(np.array(keys)), len(keys)
+                index.refresh()
 
 
 def expected_steps(Q: sp.csr_matrix) -> np.ndarray:

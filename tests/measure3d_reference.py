@@ -194,7 +194,7 @@ class Link:
 
 
 def fall_rule(e: Estimate, hub_x: float, hub_y: float, terrain, mj) -> int:
-    """The code of the first fall rule that holds (``rimless.sim3d.measure.FALL_RULE``: 0
+    """The code of the first fall rule that holds (``Measurement.rule``: 0
     none, 1 not finite, 2 hub or torso contact, 3 torso down, 4 roll, 5 yaw, 6 off the
     terrain less 0.3 m); ``terrain`` None skips the on-terrain test."""
     x = e.x

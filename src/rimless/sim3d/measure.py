@@ -26,12 +26,8 @@ from rimless.codegen import compile_c
 from rimless.params import MujocoParams
 from rimless.sim3d.estimator import Estimate
 
-__all__ = ["FALL_RULE", "Measurement", "library"]
+__all__ = ["Measurement", "library"]
 
-#: The fall rule codes of ``r3_measure`` (index into :data:`rimless.sim3d.loop.RULES_3D`
-#: is the code minus one; 0: none).
-FALL_RULE = ("none", "not finite", "hub or torso contact", "torso down", "rolled over",
-             "turned", "off the terrain")
 #: The margin of the on-terrain rule [m] (the hub within the terrain less this).
 TERRAIN_MARGIN = 0.3
 
@@ -121,7 +117,8 @@ class Measurement:
 
     :meth:`measure` returns the :class:`Estimate` at physics step ``i`` and sets ``hub`` (x, y,
     z), ``x_seen`` (what the link delivers), ``impact_seen`` (a touchdown arrived with it) and
-    ``rule`` (the fall rule's code, :data:`FALL_RULE`)."""
+    ``rule`` (the fall rule that holds: 0 none, else its index in
+    :data:`rimless.sim3d.loop.RULES_3D` plus one)."""
 
     def __init__(self, robot: Any, mj: MujocoParams, h: float, data: mujoco.MjData) -> None:
         self.robot, self.mj, self.h = robot, mj, float(h)

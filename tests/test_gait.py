@@ -131,6 +131,44 @@ def test_markov_chain_mfpt_agrees_with_monte_carlo_where_both_run():
         assert abs(per_ch - per_mc) < 0.05 * per_mc, (key, per_ch, per_mc)
 
 
+def test_the_mesh_index_finds_the_nearest_key_while_the_mesh_grows():
+    """Searches made for many keys at once and finished one at a time, with keys appended in
+    between and the tree rebuilt every REBUILD keys, find what a search over every key finds
+    (the nearest key, its distance)."""
+    from rimless.gait.mfpt import MeshIndex
+
+    rng = np.random.default_rng(3)
+    keys = [rng.normal(size=3)]
+    index = MeshIndex(keys)
+    index.REBUILD = 7
+    for _ in range(60):
+        batch = rng.normal(size=(9, 3)) * 1.5
+        found = index.query(batch)
+        for r, key in enumerate(batch):
+            d, j = index.resolve(found, r)
+            dist = np.linalg.norm(np.array(keys) - key, axis=1)
+            assert j == int(np.argmin(dist)) and d == pytest.approx(dist.min(), abs=1e-14)
+            assert (d, j) == index.nearest(key)
+            if d > 0.8:
+                index.append(key)
+        index.refresh()
+    assert len(keys) > 100 and index.n > len(keys) - 8  # it grew, and the tree with it
+
+
+def test_the_markov_chain_is_the_same_on_any_number_of_threads():
+    """The mesh states' one-step walks run on threads ahead of the mesh's growth; each state's
+    draws are its own, so one thread and two give the same chain to the bit."""
+    from rimless.gait.mfpt import markov_chain
+
+    cfg = make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0})
+    fp = find_fixed_point(cfg)
+    one, two = (markov_chain(cfg, fp, 8.0, radius=1.5, samples=12, kernel=k, workers=w)
+                for k, w in (("gaussian", 1), ("gaussian", 2)))
+    assert one.n_states == two.n_states > 20
+    assert (one.Q != two.Q).nnz == 0 and np.array_equal(one.fail, two.fail)
+    assert one.mfpt_steps == two.mfpt_steps and np.array_equal(one.work, two.work)
+
+
 def test_monte_carlo_walks_until_its_interval_is_as_narrow_as_asked(tmp_path):
     """With rel_tol the walks after the pilot are added in rounds until the 95% interval's
     half-width is within rel_tol of the MFPT; the result is the fixed-size Monte Carlo of the

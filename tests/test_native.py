@@ -136,6 +136,39 @@ def test_last_impacts_are_the_runs_last_post_impact_states(controller):
     assert Status.from_code(int(codes[-1])) != Status.OK
 
 
+def test_last_impacts_walks_again_alone_what_outgrows_the_batch(monkeypatch):
+    """A walk of the batch that needs more room than its plan foresaw (here: one impact of room
+    for three-step walks) is walked again alone with room to spare, and gives what
+    :meth:`run` gives."""
+    from rimless.native.walk import NativeProgram, program
+
+    cfg = make_config("paper-2d", {"controller": "ozc", "sim.steps": 3,
+                                   "sim.sample_clock": "impact", "sim.max_duration": 6.0})
+    prog = program(cfg)
+    plan_of = NativeProgram._plan
+
+    def tight(self, *a, **k):
+        plan = plan_of(self, *a, **k)
+        plan.imp_cap = 1
+        return plan
+
+    rng = np.random.default_rng(2)
+    x0 = np.asarray(cfg.initial_state(), float)
+    starts = x0 + rng.normal(0.0, 0.02, (3, 4)) * [0, 1, 1, 1]
+    dists = rng.normal(0.0, 2.0, (3, 1300, 2))
+    monkeypatch.setattr(NativeProgram, "_plan", tight)
+    x_plus, codes, work, advance = prog.last_impacts(cfg, starts, dists)
+    monkeypatch.undo()
+    for k in range(3):
+        traj = prog.run(cfg, x0=starts[k], disturbance=dists[k])
+        assert codes[k] == traj.status.code == 0 and len(traj.impacts) == 3, k
+        assert np.array_equal(x_plus[k], traj.impacts[-1].x_plus), k
+        assert work[k] == traj.work[-1] - traj.work[0], k
+        assert advance[k] == traj.hub[-1, 0] - traj.hub[0, 0], k
+    with pytest.raises(ValueError, match="disturbances"):
+        prog.last_impacts(cfg, starts, dists[:2])
+
+
 def test_native_support_and_dispatch(monkeypatch):
     assert not native.native_supported(make_config("paper-2d", {"controller": "nmpc-ipopt"}))
     cfg = make_config("paper-2d", {"controller": "nmpc-ipopt"})

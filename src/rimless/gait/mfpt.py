@@ -30,7 +30,8 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -175,9 +176,13 @@ def _perron(Q: sp.csr_matrix, fail: np.ndarray, iters: int = 20000, tol: float =
 
 
 class MeshIndex:
-    """The nearest mesh state of a scaled key while the mesh grows: a KD tree of ``keys``,
+    """The nearest mesh state of a scaled key while the mesh grows: a KD tree of the keys,
     rebuilt by :meth:`refresh` once :data:`REBUILD` keys were appended after it, the keys
-    since then searched directly.  ``keys`` is the caller's list (it appends to it)."""
+    since then searched directly.  ``keys`` is the caller's list; :meth:`append` adds to it.
+
+    The search may be made for many keys at once (:meth:`query`) and finished one key at a
+    time (:meth:`resolve`, with the keys appended since), as long as the tree is not rebuilt
+    in between: the same answers as :meth:`nearest` for each key in turn."""
 
     REBUILD = 256
 
@@ -187,21 +192,94 @@ class MeshIndex:
 
     def _build(self) -> None:
         self.tree, self.n = cKDTree(np.array(self.keys)), len(self.keys)
+        self._recent = np.empty((2 * self.REBUILD, self.tree.m))
+
+    def append(self, key: np.ndarray) -> None:
+        """Add ``key`` to the mesh's keys."""
+        m = len(self.keys) - self.n
+        if m == len(self._recent):
+            self._recent = np.concatenate([self._recent, np.empty_like(self._recent)])
+        self._recent[m] = key
+        self.keys.append(key)
+
+    def query(self, keys: np.ndarray) -> tuple:
+        """The searches for every row of ``keys`` as far as the mesh is now (the tree's answers
+        and the distances to the keys appended after it), for :meth:`resolve`."""
+        d, j = self.tree.query(keys)
+        m = len(self.keys) - self.n
+        dd = np.sum((self._recent[None, :m] - keys[:, None]) ** 2, axis=2) if m else None
+        return keys, d, j, dd, len(self.keys)
+
+    def resolve(self, found: tuple, r: int) -> tuple[float, int]:
+        """(distance, index) of the key nearest to row ``r`` of a :meth:`query`, the keys
+        appended since the query included (the tree must not have been rebuilt since)."""
+        keys, d, j, dd, n_at = found
+        best, at = math.inf, -1  # the nearest of the keys appended after the tree was built
+        if dd is not None:
+            at = int(np.argmin(dd[r]))
+            best, at = dd[r][at], self.n + at
+        m0, m1 = n_at - self.n, len(self.keys) - n_at
+        if m1:  # appended since the query
+            e = np.sum((self._recent[m0:m0 + m1] - keys[r]) ** 2, axis=1)
+            i = int(np.argmin(e))
+            if e[i] < best:
+                best, at = e[i], n_at + i
+        if at >= 0 and math.sqrt(best) < d[r]:
+            return math.sqrt(best), at
+        return float(d[r]), int(j[r])
 
     def nearest(self, key: np.ndarray) -> tuple[float, int]:
         """(distance, index) of the key nearest to ``key``."""
-        d, j = self.tree.query(key)
-        if self.n < len(self.keys):  # the keys appended since the tree was built
-            dd = np.sum((np.array(self.keys[self.n:]) - key) ** 2, axis=1)
-            m = int(np.argmin(dd))
-            if math.sqrt(dd[m]) < d:
-                d, j = math.sqrt(dd[m]), self.n + m
-        return float(d), int(j)
+        return self.resolve(self.query(np.asarray(key, float)[None, :]), 0)
 
     def refresh(self) -> None:
         """Rebuild the tree when more than :data:`REBUILD` keys were appended after it."""
         if len(self.keys) - self.n > self.REBUILD:
             self._build()
+
+
+class Expansions:
+    """The one-step walks of mesh states, ahead of the mesh's bookkeeping: ``walk(first,
+    batch)`` gives a tuple of arrays over the states of ``batch`` (mesh indices from
+    ``first``).  With a thread pool every state known is submitted at once, in tasks of at
+    most :data:`TASK` states, and the walks run on the pool's threads (the native calls
+    release the GIL) while the caller grows the mesh from the results in hand; without one
+    they run here, :data:`TASK_SERIAL` states at a time.  A state's walks do not depend on
+    how the states are grouped (each state's draws are its own), so neither does the mesh."""
+
+    TASK = 16
+    TASK_SERIAL = 64
+
+    def __init__(self, walk: Any, states: list[np.ndarray], pool: Any = None) -> None:
+        self.walk, self.states, self.pool = walk, states, pool
+        self.tasks: deque[list[Any]] = deque()  # [first, end, future, result or None]
+        self.submitted = 0
+
+    def _submit(self) -> None:
+        """Tasks for the states not submitted yet (one task without a pool)."""
+        while self.submitted < len(self.states):
+            first = self.submitted
+            end = min(first + (self.TASK if self.pool else self.TASK_SERIAL), len(self.states))
+            fut = self.pool.submit(self.walk, first, np.array(self.states[first:end])) \
+                if self.pool else None
+            self.tasks.append([first, end, fut, None])
+            self.submitted = end
+            if not self.pool:
+                break
+
+    def get(self, i: int) -> tuple[np.ndarray, ...]:
+        """The walks of mesh state ``i`` (asked for in the order of the states)."""
+        while self.tasks and self.tasks[0][1] <= i:
+            self.tasks.popleft()
+        if not self.tasks:
+            self._submit()
+        task = self.tasks[0]
+        if task[3] is None:
+            task[3] = task[2].result() if task[2] is not None else \
+                self.walk(task[0], np.array(self.states[task[0]:task[1]]))
+        if self.pool:
+            self._submit()  # the states found so far, walked while this one is taken apart
+        return tuple(r[i - task[0]] for r in task[3])
 
 
 def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float = 0.5,
@@ -251,7 +329,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     cfg = _step_config(config, sigma, fp.period)
     memory = np.asarray(fp.memory, float)
     workers = max(1, min(int(workers), os.cpu_count() or 1))
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
     states = [np.asarray(fp.x, float)]
     keys = [fp.x[cols] / std]
     index = MeshIndex(keys)
@@ -261,57 +339,52 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     work: list[float] = [0.0]
     advance: list[float] = [0.0]
     fits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    done = 0
 
-    def add(y: np.ndarray, key: np.ndarray) -> int:
-        d, j = index.nearest(key)
+    def add(y: np.ndarray, key: np.ndarray, found: tuple, r: int) -> int:
+        d, j = index.resolve(found, r)
         if d > radius and len(states) < max_states:
             states.append(y.copy())
-            keys.append(key)
+            index.append(key)
             fail_count.append(0.0)
             work.append(0.0)
             advance.append(0.0)
             j = len(states) - 1
         return j
+    walks = Expansions(lambda first, batch: _destinations(cfg, memory, batch, samples, seed,
+                                                          first), states, pool)
     try:
-        while done < len(states):
-            batch = np.array(states[done:done + 64 * workers])
-            first = done
-            if pool is None:
-                dest, w_k, a_k = _destinations(cfg, memory, batch, samples, seed, first)
-            else:
-                parts = np.array_split(np.arange(len(batch)), workers)
-                futs = [pool.submit(_destinations, cfg, memory, batch[c], samples, seed,
-                                    first + int(c[0])) for c in parts if len(c)]
-                res = [f.result() for f in futs]
-                dest, w_k, a_k = (np.concatenate([r[m] for r in res]) for m in range(3))
-            done += len(batch)
-            for k in range(len(batch)):
-                i = first + k
-                ok = np.isfinite(dest[k][:, 0])
-                fail_count[i] = float(np.sum(~ok))
-                work[i], advance[i] = float(np.mean(w_k[k])), float(np.mean(a_k[k]))
-                for y in dest[k][ok]:
-                    j = add(y, y[cols] / std)
-                    if kernel == "empirical":
-                        rows.append(i)
-                        cols_t.append(j)
-                if kernel == "gaussian" and ok.sum() > len(cols) + 1:
-                    Y = dest[k][ok][:, cols] / std
-                    mu = Y.mean(axis=0)
-                    C = np.cov(Y.T).reshape(len(cols), len(cols)) + 0.05 ** 2 * np.eye(len(cols))
-                    fits[i] = (mu, C)
-                    lam, vec = np.linalg.eigh(C)
-                    for a in range(len(cols)):
-                        for c in (-5.0, -2.5, 2.5, 5.0):
-                            key = mu + c * math.sqrt(lam[a]) * vec[:, a]
-                            y = np.array(fp.x, float)
-                            y[cols] = key * std
-                            add(y, key)
-                index.refresh()
+        i = 0
+        while i < len(states):
+            dest_i, w_i, a_i = walks.get(i)
+            ok = np.isfinite(dest_i[:, 0])
+            fail_count[i] = float(np.sum(~ok))
+            work[i], advance[i] = float(np.mean(w_i)), float(np.mean(a_i))
+            ys = dest_i[ok]
+            Y = ys[:, cols] / std
+            if len(ys):  # every search of this state's walks at once (the tree is fixed
+                found = index.query(Y)  # until the refresh after this state)
+            for r in range(len(ys)):
+                j = add(ys[r], Y[r], found, r)
+                if kernel == "empirical":
+                    rows.append(i)
+                    cols_t.append(j)
+            if kernel == "gaussian" and ok.sum() > len(cols) + 1:
+                mu = Y.mean(axis=0)
+                C = np.cov(Y.T).reshape(len(cols), len(cols)) + 0.05 ** 2 * np.eye(len(cols))
+                fits[i] = (mu, C)
+                lam, vec = np.linalg.eigh(C)
+                axis = [mu + c * math.sqrt(lam[a]) * vec[:, a]
+                        for a in range(len(cols)) for c in (-5.0, -2.5, 2.5, 5.0)]
+                found = index.query(np.array(axis))
+                for r, key in enumerate(axis):
+                    y = np.array(fp.x, float)
+                    y[cols] = key * std
+                    add(y, key, found, r)
+            index.refresh()
+            i += 1
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(cancel_futures=True)
     n = len(states)
     fail = np.array(fail_count) / samples
     if kernel == "empirical":
@@ -329,7 +402,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             if not w.sum() > 0:
                 w = np.ones(len(idx))
             rows.extend([i] * len(idx))
-            cols_t.extend(int(j) for j in idx)
+            cols_t.extend(idx.tolist())
             vals_l.append((1.0 - fail[i]) * w / w.sum())
         vals = np.concatenate(vals_l) if vals_l else np.zeros(0)
         # a mesh state whose samples all failed (or too few survived to fit) keeps its

@@ -32,7 +32,7 @@ import math
 import os
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -151,7 +151,7 @@ def switching_chain(configs: list[Config], sigma: float, *, radius: float = 1.5,
     trans: list[tuple[list[int], list[int]]] = [([], []) for _ in cfgs]
     fails: list[list[float]] = [[] for _ in cfgs]
     workers = max(1, min(int(workers), os.cpu_count() or 1))
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
     try:
         _grow(cfgs, states, keys, trans, fails, samples, seed, radius, max_states, cols, std,
               pool, workers)
@@ -187,12 +187,14 @@ def _grow(cfgs, states, keys, trans, fails, samples, seed, radius, max_states, c
             for b in range(len(batch)):
                 ok = np.isfinite(dest[b][:, 0])
                 fails[k].append(float(np.sum(~ok)) / samples)
-                for y in dest[b][ok]:
-                    key = y[cols] / std
-                    d, j = index.nearest(key)
+                ys = dest[b][ok]
+                Y = ys[:, cols] / std
+                found = index.query(Y) if len(ys) else None
+                for r in range(len(ys)):
+                    d, j = index.resolve(found, r)
                     if d > radius and len(states) < max_states:
-                        states.append(y.copy())
-                        keys.append(key)
+                        states.append(ys[r].copy())
+                        index.append(Y[r])
                         j = len(states) - 1
                     trans[k][0].append(first + b)
                     trans[k][1].append(j)

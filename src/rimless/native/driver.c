@@ -208,3 +208,35 @@ done:
   nw_free(&m);
   return rc;
 }
+
+/*
+ * Many walks of one plan (the Markov chain's one-step transitions): walk k is rl_native_walk
+ * from x0 = starts + k NW_NX under the rows dist + k n_avail NW_NW, its controller memory
+ * reset to mem0 (mem: NW_NMEM + 1 entries of scratch), all sharing the output buffers.  Per
+ * walk: codes[k] its status code (or its NW_ERR_* code, < 0: the caller walks it again with
+ * more room), x_last its last impact's post-impact state when it ended NW_OK with an impact
+ * (else NaN), work[k] the change of the actuator work and advance[k] that of the hub's x.
+ */
+void rl_native_walks(long long n, const double *cfg_d, const long long *cfg_i,
+                     const double *starts, const double *dist, const double *mem0, double *mem,
+                     const double *p, double *out_t, double *out_x, double *out_u,
+                     double *out_w, double *out_e, double *out_foot, double *out_hub,
+                     long long cap, double *imp, long long *imp_index, long long imp_cap,
+                     double *samp, long long samp_cap, long long *counts, double *err_x,
+                     long long *codes, double *x_last, double *work, double *advance) {
+  const long long n_avail = cfg_i[3];
+  for (long long k = 0; k < n; ++k) {
+    memcpy(mem, mem0, sizeof(double) * NW_NMEM);
+    mem[NW_NMEM] = 0.0; /* the spare entry */
+    int rc = rl_native_walk(cfg_d, cfg_i, starts + k * NW_NX, dist + k * n_avail * NW_NW, mem,
+                            p, out_t, out_x, out_u, out_w, out_e, out_foot, out_hub, cap, imp,
+                            imp_index, imp_cap, samp, samp_cap, counts, err_x);
+    long long n_rows = counts[0], n_imp = counts[1];
+    codes[k] = rc;
+    work[k] = n_rows > 0 ? out_e[n_rows - 1] - out_e[0] : NAN;
+    advance[k] = n_rows > 0 ? out_hub[2 * (n_rows - 1)] - out_hub[0] : NAN;
+    for (int i = 0; i < NW_NX; ++i)
+      x_last[k * NW_NX + i] = (rc == NW_OK && n_imp > 0)
+                                  ? imp[(n_imp - 1) * (2 * NW_NX + 5) + 1 + NW_NX + i] : NAN;
+  }
+}

@@ -198,6 +198,7 @@ class NativeProgram:
                 fn = lib.rl_native_walk
                 fn.restype = ctypes.c_int
                 fn.argtypes = None
+                lib.rl_native_walks.restype = None
                 self._libs[exact] = lib
         return lib
 
@@ -266,33 +267,45 @@ class NativeProgram:
 
         The numbers of :meth:`run` with ``x0=starts[k]``, ``memory=memory`` and
         ``disturbance=disturbances[k]``, without a Trajectory per walk: one plan and one set
-        of buffers serve every walk (the Markov chain's one-step transitions)."""
+        of buffers serve every walk, and the walks run in one native call (the Markov chain's
+        one-step transitions); a walk that needs more room than foreseen is walked again
+        alone.  The call releases the GIL: threads may run several batches at once."""
         self._check_key(config)
-        starts = np.asarray(starts, float)
+        starts = np.ascontiguousarray(np.asarray(starts, float))
         n_x, n_w = self.layout.n_x, self.layout.n_w
         if starts.ndim != 2 or starts.shape[1] != n_x:
             raise ValueError(f"starts: an (n, {n_x}) array, got shape {starts.shape}")
-        if len(disturbances) != len(starts):
-            raise ValueError(f"disturbances: one sequence per start, got {len(disturbances)} "
-                             f"for {len(starts)}")
+        dists = np.asarray(disturbances, float)
+        if dists.ndim != 3 or len(dists) != len(starts) or dists.shape[2] < n_w:
+            raise ValueError(f"disturbances: an (n, rows, {n_w}) array, one sequence per "
+                             f"start, got shape {dists.shape} for {len(starts)} starts")
+        n = len(starts)
         out = np.full(starts.shape, np.nan)
-        codes = np.zeros(len(starts), np.int64)
-        work, advance = np.zeros(len(starts)), np.zeros(len(starts))
-        if not len(starts):
+        codes = np.zeros(n, np.int64)
+        work, advance = np.zeros(n), np.zeros(n)
+        if not n:
             return out, codes, work, advance
+        dists = np.ascontiguousarray(dists[:, :, :n_w])
         plan = self._plan(config, memory=memory, x0=starts[0])
-        bufs = None
-        for k in range(len(starts)):
+        plan.cfg_i[2] = plan.cfg_i[3] = plan.n_dist = dists.shape[1]
+        cap = plan.n_samples + plan.n_redraws + 2 * plan.imp_cap + 8
+        bufs = _Buffers(self.layout, cap, plan.imp_cap, plan.n_samples + 2)
+        mem0 = plan.mem0 if plan.mem0.size else np.zeros(1)
+        plan.lib.rl_native_walks(
+            ctypes.c_longlong(n), _ptr(plan.cfg_d), _ptr(plan.cfg_i), _ptr(starts), _ptr(dists),
+            _ptr(mem0), bufs.p_mem, _ptr(plan.p_buf), *bufs.p_rows, ctypes.c_longlong(cap),
+            bufs.p_imp, bufs.p_imp_index, ctypes.c_longlong(plan.imp_cap), bufs.p_samp,
+            ctypes.c_longlong(len(bufs.samp)), bufs.p_counts, bufs.p_err_x, _ptr(codes),
+            _ptr(out), _ptr(work), _ptr(advance))
+        for k in np.flatnonzero(codes < 0):  # more room, or an error to raise: one by one
             plan.x0[:] = starts[k]
-            dist = np.ascontiguousarray(np.asarray(disturbances[k], float)[:, :n_w])
-            plan.cfg_i[2] = plan.n_dist = len(dist)
-            rc, bufs = self._walk(plan, dist, config.sim.seed, bufs)
+            rc, one = self._walk(plan, dists[k], config.sim.seed)
             codes[k] = rc
-            n_rows, n_imp = int(bufs.counts[0]), int(bufs.counts[1])
-            work[k] = bufs.rows["e"][n_rows - 1] - bufs.rows["e"][0]
-            advance[k] = bufs.rows["hub"][n_rows - 1, 0] - bufs.rows["hub"][0, 0]
+            n_rows, n_imp = int(one.counts[0]), int(one.counts[1])
+            work[k] = one.rows["e"][n_rows - 1] - one.rows["e"][0]
+            advance[k] = one.rows["hub"][n_rows - 1, 0] - one.rows["hub"][0, 0]
             if Status.from_code(rc) == Status.OK and n_imp:
-                out[k] = bufs.imp[n_imp - 1, 1 + n_x:1 + 2 * n_x]
+                out[k] = one.imp[n_imp - 1, 1 + n_x:1 + 2 * n_x]
         return out, codes, work, advance
 
     def run_batch(self, config: Config, seeds: Any, *, trajectories: bool = False,

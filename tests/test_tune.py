@@ -67,3 +67,29 @@ def test_cli_tune_refuses_bad_input_in_one_line(tmp_path, args, field):
                         str(tmp_path / "t"), *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "t").exists()
+
+
+def test_the_torso_family_searches_the_angle_the_law_holds():
+    """``ozc-torso`` tunes theta2d with the gains: a candidate's configuration holds its torso
+    angle, and the angle is a lever the gains are not: leaning further forward walks faster,
+    at a higher undisturbed SR (measured, Kp 116.8, Kd 11.72: 0.2226 s against 0.4073 s per
+    step at 0.877 and 0.35 rad, SR 0.167 against 0.077). It is the paper robot's family only,
+    refused in one line for another preset."""
+    from rimless.experiments.robust_tune import FAMILIES, STARTS, _overrides, check_settings
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.native import simulate_native
+    from rimless.params import ParameterError, make_config
+
+    assert [n for n, _, _ in FAMILIES["ozc-torso"]] == ["kp", "kd", "theta2d"]
+    assert STARTS["ozc-torso"] == (100.0, 15.0, make_config("paper-2d").ozc.theta2d)
+    ov = _overrides("ozc-torso", (116.8, 11.72, 0.877), "paper-2d")
+    assert ov == {"controller": "ozc", "ozc.kp": 116.8, "ozc.kd": 11.72, "ozc.theta2d": 0.877}
+    upright, lean = (make_config("paper-2d", _overrides("ozc-torso", (116.8, 11.72, th),
+                                                          "paper-2d")) for th in (0.35, 0.877))
+    fp_u, fp_l = find_fixed_point(upright), find_fixed_point(lean)
+    assert fp_u.status == fp_l.status == "ok" and fp_l.period < 0.6 * fp_u.period
+    sr_u, sr_l = (simulate_native(c).summary()["specific_resistance"] for c in (upright, lean))
+    assert sr_l > 2 * sr_u
+    with pytest.raises(ParameterError, match="--family"):
+        check_settings(family="ozc-torso", sigma=8.0, walks=4, max_steps=10, generations=1,
+                       popsize=2, verify_walks=4, workers=1, preset="three-link-biped")

@@ -707,8 +707,9 @@ def gait_frontier_cmd(
 @gait_app.command("tune")
 def gait_tune_cmd(
     out: Annotated[Path, typer.Option(help="output directory (created)")] = Path("tune"),
-    family: Annotated[str, typer.Option(help="ozc (Kp, Kd) or nmpc (R, torso weights)")
-                      ] = "ozc",
+    family: Annotated[str, typer.Option(
+        help="ozc (Kp, Kd), ozc-torso (Kp, Kd and the torso angle theta2d) or nmpc (R, torso "
+             "weights)")] = "ozc",
     sigma: Annotated[float, typer.Option(help="disturbance sigma [N m]")] = 8.0,
     walks: Annotated[int, typer.Option(help="walks per candidate (common seeds)")] = 100,
     max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 100,

@@ -5,6 +5,8 @@ fall; tuning searches the family itself.  CMA-ES (the ``cma`` package) runs over
 parameters in log space:
 
 * ``ozc``: the gains (Kp, Kd) (run-time parameters of one compiled law);
+* ``ozc-torso``: the gains and the torso angle the law holds, theta2d (it shapes the generated
+  code, so each candidate's law is compiled once, then cached on disk);
 * ``nmpc``: the input weight R and a scale of the torso weights (Q and Sf on theta2 and its
   rate), at the preset's horizon (Tf shapes the generated code).
 
@@ -61,11 +63,14 @@ __all__ = ["FAMILIES", "VERIFY_SEED0", "TuneResult", "check_settings", "render_t
 #: The searched parameters of each family: name, lower and upper bound (log space between).
 FAMILIES: dict[str, tuple[tuple[str, float, float], ...]] = {
     "ozc": (("kp", 10.0, 10000.0), ("kd", 2.0, 200.0)),
+    "ozc-torso": (("kp", 10.0, 10000.0), ("kd", 2.0, 200.0), ("theta2d", 0.1, 1.2)),
     "nmpc": (("R", 0.003, 1.0), ("torso", 0.1, 3.0)),
 }
 #: Where CMA-ES starts: for OZC the retuned gains (the paper controllers' lowest SR, so the
-#: constraint's edge), for NMPC the paper's weights; the first step size is a factor e.
-STARTS: dict[str, tuple[float, ...]] = {"ozc": (100.0, 15.0), "nmpc": (0.045, 1.0)}
+#: constraint's edge) and the paper's torso angle, for NMPC the paper's weights; the first
+#: step size is a factor e.
+STARTS: dict[str, tuple[float, ...]] = {"ozc": (100.0, 15.0), "ozc-torso": (100.0, 15.0, 0.35),
+                                        "nmpc": (0.045, 1.0)}
 STEP0 = 1.0
 #: The first seed of the verification walks (fresh: the tuning uses 1, 2, ...).
 VERIFY_SEED0 = 100_001
@@ -84,6 +89,9 @@ def _overrides(family: str, values: Sequence[float], preset: str,
                sets: Mapping[str, Any] | None = None) -> dict[str, Any]:
     if family == "ozc":
         return {"controller": "ozc", "ozc.kp": float(values[0]), "ozc.kd": float(values[1])}
+    if family == "ozc-torso":
+        return {"controller": "ozc", "ozc.kp": float(values[0]), "ozc.kd": float(values[1]),
+                "ozc.theta2d": float(values[2])}
     base = point_config(preset, sets=sets)
     return _nmpc_overrides(base, float(values[0]), float(values[1]), base.nmpc.Tf)
 

@@ -72,9 +72,9 @@ def test_cli_tune_refuses_bad_input_in_one_line(tmp_path, args, field):
 def test_the_torso_family_searches_the_angle_the_law_holds():
     """``ozc-torso`` tunes theta2d with the gains: a candidate's configuration holds its torso
     angle, and the angle is a lever the gains are not: leaning further forward walks faster,
-    at a higher undisturbed SR (measured, Kp 116.8, Kd 11.72: 0.2226 s against 0.4073 s per
-    step at 0.877 and 0.35 rad, SR 0.167 against 0.077). It is the paper robot's family only,
-    refused in one line for another preset."""
+    at a higher undisturbed SR (measured, Kp 116.8, Kd 11.72, at 0.877 and 0.35 rad: 0.2226
+    against 0.4185 s per step, 1.24 against 0.72 m/s, SR 0.167 against 0.074). It is the paper
+    robot's family only, refused in one line for another preset."""
     from rimless.experiments.robust_tune import FAMILIES, STARTS, _overrides, check_settings
     from rimless.gait.fixedpoint import find_fixed_point
     from rimless.native import simulate_native

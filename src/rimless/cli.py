@@ -445,7 +445,7 @@ gait_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_m
 app.add_typer(gait_app, name="gait")
 Controller = Annotated[str | None, typer.Option(help=_controllers_help("gait"))]
 Model = Annotated[str | None, typer.Option(help="a registered robot (`rimless models`)")]
-Workers = Annotated[int, typer.Option(help="worker processes")]
+Workers = Annotated[int, typer.Option(help="parallel workers (cores to use)")]
 
 
 def _gait_config(preset: str, model: str | None, controller: str | None, slope: float | None,

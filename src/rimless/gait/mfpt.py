@@ -295,7 +295,10 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     r-net, so every mesh state stands for about the same volume); the mesh also grows by the
     points 2.5 and 5 standard deviations out along the Gaussian's principal axes, so that the
     chain reaches the tails that 40 samples do not.  The failure probability is the observed
-    fraction in both."""
+    fraction in both.
+
+    ``workers > 1``: the mesh states' walks run on that many threads (:class:`Expansions`);
+    the chain is the same for any ``workers``."""
     if kernel not in ("empirical", "gaussian"):
         raise ParameterError(f"kernel: {kernel!r} is not one of 'empirical', 'gaussian'")
     if fp.status != "ok":

@@ -117,7 +117,7 @@ def _one_step(cfg: Config, starts: np.ndarray, seeds: np.ndarray, step: int
 
 def _parallel_step(pool, workers: int, cfg: Config, starts: np.ndarray, seeds: np.ndarray,
                    step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_one_step` over ``workers`` processes (the same numbers: each walk's draws are
+    """:func:`_one_step` over ``workers`` threads (the same numbers: each walk's draws are
     its own)."""
     if pool is None or len(starts) < 2 * workers:
         return _one_step(cfg, starts, seeds, step)

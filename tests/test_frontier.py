@@ -102,10 +102,24 @@ def test_cli_frontier_json_files_and_the_sr_of_whole_walks(tmp_path):
     assert np.isclose(retuned["mfpt"], mc.mfpt_steps)
 
 
+def test_the_ozc_family_may_hold_other_torso_angles():
+    """A grid point's third entry is the torso angle the law holds: its label and its
+    configuration carry it, and a point without one keeps the preset's angle."""
+    from rimless.experiments.robust_frontier import family_points, point_config
+
+    pts = family_points("paper-2d", [(100.0, 45.0), (100.0, 45.0, 0.65)], nmpc_grid=())
+    grid = {label: ov for fam, label, ov in pts if fam == "ozc"}
+    assert grid["OZC Kp 100 Kd 45 theta2d 0.65"]["ozc.theta2d"] == 0.65
+    assert point_config("paper-2d", grid["OZC Kp 100 Kd 45"]).ozc.theta2d == 0.35
+    assert point_config("paper-2d", grid["OZC Kp 100 Kd 45 theta2d 0.65"]).ozc.theta2d == 0.65
+
+
 def test_cli_frontier_refuses_bad_input_in_one_line(tmp_path):
     for args, word in ((["--sigmas", "0"], "--sigmas"), (["--walks", "1"], "--walks"),
                        (["--ozc-kp", "x"], "--ozc-kp"), (["--seed0", "-1"], "--seed0"),
-                       (["--set", "sim.integrator=euler"], "sim.integrator")):
+                       (["--set", "sim.integrator=euler"], "sim.integrator"),
+                       (["--ozc-theta2d", "0.5,2"], "theta2d"),
+                       (["--ozc-theta2d", "-0.1"], "--ozc-theta2d")):
         res = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "frontier", "--out",
                               str(tmp_path / "o"), *args], capture_output=True, text=True,
                              timeout=120)

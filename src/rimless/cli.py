@@ -656,6 +656,9 @@ def gait_frontier_cmd(
     max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 100,
     ozc_kp: Annotated[str, typer.Option(help="OZC family: Kp values")] = "100,300,1000,5000",
     ozc_kd: Annotated[str, typer.Option(help="OZC family: Kd values")] = "15,40,90",
+    ozc_theta2d: Annotated[str | None, typer.Option(
+        help="OZC family: torso angles theta2d [rad] the law holds (default: the preset's)")
+                           ] = None,
     nmpc_r: Annotated[str, typer.Option(help="NMPC family: R values")] = "0.01,0.045,0.2",
     nmpc_torso: Annotated[str, typer.Option(
         help="NMPC family: scales of the torso weights (Q, Sf on theta2 and its rate)")
@@ -676,6 +679,7 @@ def gait_frontier_cmd(
     try:
         sg = _floats(sigmas, "--sigmas")
         kp, kd = _floats(ozc_kp, "--ozc-kp"), _floats(ozc_kd, "--ozc-kd")
+        th = (None,) if ozc_theta2d is None else _floats(ozc_theta2d, "--ozc-theta2d")
         rr, qq, tf = (_floats(nmpc_r, "--nmpc-r"), _floats(nmpc_torso, "--nmpc-torso"),
                       _floats(nmpc_tf, "--nmpc-tf"))
         if walks < 2 or max_steps < 1:
@@ -688,12 +692,14 @@ def gait_frontier_cmd(
         from rimless.outputs import prepare_output_dir
 
         sets = parse_assignments(set_ or [])
-        build_config(preset, None, set_, {})  # the settings are valid: before anything is
-        reference_points(preset, sets)  # written, and its controllers exist
+        for t in th:  # the settings are valid: before anything is written
+            build_config(preset, None, set_, {} if t is None else {"ozc.theta2d": t})
+        reference_points(preset, sets)  # and its controllers exist
         prepare_output_dir(out)
         res = gait_frontier(sigmas=sg, walks=walks, max_steps=max_steps, workers=workers,
                             preset=preset, sets=sets,
-                            ozc_grid=[(a, b) for a in kp for b in kd],
+                            ozc_grid=[(a, b) if t is None else (a, b, t)
+                                      for a in kp for b in kd for t in th],
                             nmpc_grid=[(a, b, c) for a in rr for b in qq for c in tf],
                             bound=bound, seed0=seed0,
                             log=lambda m: typer.echo(f"rimless gait frontier: {m}", err=True))

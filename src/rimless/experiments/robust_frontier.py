@@ -5,7 +5,8 @@ For a designer the question after "which controller is more efficient" is the fr
 given mean time between falls, what is the lowest SR any controller reaches, and which
 controller gets there?  For each family
 
-* **OZC** over the gains Kp x Kd (:data:`OZC_GRID`),
+* **OZC** over the gains Kp x Kd (:data:`OZC_GRID`), and optionally the torso angle theta2d
+  the law holds (a third entry of a grid point; the default grid keeps the preset's),
 * **NMPC** over the input weight R, a scale of the torso weights (Q and Sf on theta2 and its
   rate) and the horizon Tf (:data:`NMPC_GRID`),
 
@@ -68,7 +69,7 @@ __all__ = ["NMPC_GRID", "OZC_GRID", "RobustFrontier", "RobustPoint", "family_poi
            "gait_frontier", "pareto", "point_config", "reference_points", "references_name",
            "render_frontier", "reproduction_section", "walk_points", "write_frontier"]
 
-#: OZC gains (Kp, Kd) of the OZC family.
+#: OZC gains (Kp, Kd) of the OZC family (a point may add a third entry, theta2d [rad]).
 OZC_GRID: tuple[tuple[float, float], ...] = tuple(
     (kp, kd) for kp in (100.0, 300.0, 1000.0, 5000.0) for kd in (15.0, 40.0, 90.0))
 #: NMPC settings (R, torso weight scale, Tf) of the NMPC family.
@@ -122,7 +123,18 @@ def references_name(preset: str) -> str:
             else "the preset's controller")
 
 
-def family_points(preset: str, ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
+def _ozc_overrides(kp: float, kd: float, theta2d: float | None = None) -> dict[str, Any]:
+    ov: dict[str, Any] = {"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd}
+    if theta2d is not None:
+        ov["ozc.theta2d"] = theta2d
+    return ov
+
+
+def _ozc_label(kp: float, kd: float, theta2d: float | None = None) -> str:
+    return f"OZC Kp {kp:g} Kd {kd:g}" + ("" if theta2d is None else f" theta2d {theta2d:g}")
+
+
+def family_points(preset: str, ozc_grid: Sequence[tuple[float, ...]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
                   sets: Mapping[str, Any] | None = None,
                   ) -> list[tuple[str, str, dict[str, Any]]]:
@@ -134,8 +146,7 @@ def family_points(preset: str, ozc_grid: Sequence[tuple[float, float]] = OZC_GRI
     if preset != PAPER_PRESET:
         nmpc_grid = ()
     seen = [point_config(preset, ov, sets) for _, _, ov in pts]
-    grid = [("ozc", f"OZC Kp {kp:g} Kd {kd:g}",
-             {"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd}) for kp, kd in ozc_grid]
+    grid = [("ozc", _ozc_label(*g), _ozc_overrides(*g)) for g in ozc_grid]
     grid += [("nmpc", f"NMPC R {R:g} torso x{q:g} Tf {tf:g}", _nmpc_overrides(base, R, q, tf))
              for R, q, tf in nmpc_grid]
     for fam, label, ov in grid:
@@ -345,7 +356,7 @@ def walk_points(pts: Sequence[tuple[str, str, dict[str, Any]]], sigmas: Sequence
 
 def gait_frontier(*, sigmas: Sequence[float] = (4.0, 8.0), walks: int = 100,
                   max_steps: int = 100, workers: int = 2, preset: str = "paper-2d",
-                  ozc_grid: Sequence[tuple[float, float]] = OZC_GRID,
+                  ozc_grid: Sequence[tuple[float, ...]] = OZC_GRID,
                   nmpc_grid: Sequence[tuple[float, float, float]] = NMPC_GRID,
                   bound: bool = True, client: Any = None, seed0: int = 1,
                   log: Any = None, sets: Mapping[str, Any] | None = None) -> RobustFrontier:

@@ -48,6 +48,7 @@ from rimless.experiments.robust_frontier import (
     _fmt_sr,
     _mfpt_or_bound,
     _nmpc_overrides,
+    _ozc_overrides,
     point_config,
     reference_points,
     references_name,
@@ -87,11 +88,8 @@ def score(sr: float | None, mfpt: float, sr_max: float) -> float:
 
 def _overrides(family: str, values: Sequence[float], preset: str,
                sets: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    if family == "ozc":
-        return {"controller": "ozc", "ozc.kp": float(values[0]), "ozc.kd": float(values[1])}
-    if family == "ozc-torso":
-        return {"controller": "ozc", "ozc.kp": float(values[0]), "ozc.kd": float(values[1]),
-                "ozc.theta2d": float(values[2])}
+    if family in ("ozc", "ozc-torso"):
+        return _ozc_overrides(*(float(v) for v in values))
     base = point_config(preset, sets=sets)
     return _nmpc_overrides(base, float(values[0]), float(values[1]), base.nmpc.Tf)
 

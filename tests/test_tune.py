@@ -21,6 +21,19 @@ def test_the_score_prefers_a_longer_mfpt_and_punishes_an_sr_over_the_target():
     assert score(None, 80.0, 0.21) == math.inf and score(0.2, 0.0, 0.21) == math.inf
 
 
+def test_the_reverse_score_prefers_a_lower_sr_and_punishes_an_mfpt_short_of_the_target():
+    from rimless.experiments.robust_tune import PENALTY_MFPT, feasible
+
+    rev = {"objective": "sr", "mfpt_min": 80.0}
+    assert score(0.19, 100.0, 0.21, **rev) < score(0.20, 100.0, 0.21, **rev)  # lower SR
+    assert score(0.20, 100.0, 0.21, **rev) == score(0.20, 1e4, 0.21, **rev)  # MFPT above: free
+    short = score(0.20, 72.0, 0.21, **rev)  # 10% short of the target
+    assert short == pytest.approx(math.log(0.20) + PENALTY_MFPT * math.log(80.0 / 72.0))
+    assert feasible(0.5, 80.0, 0.21, **rev) and not feasible(0.1, 79.0, 0.21, **rev)
+    assert feasible(0.21, 1.0, 0.21) and not feasible(0.211, 1e9, 0.21)
+    assert score(0.0, 100.0, 0.21, **rev) == math.inf
+
+
 def test_cli_tune_searches_then_verifies_on_fresh_seeds(tmp_path):
     """A tiny search (one generation of three) writes its files; the JSON's verification is
     the paper's three controllers and the best candidate on fresh seeds, and its verdict is
@@ -61,6 +74,7 @@ def test_cli_tune_searches_then_verifies_on_fresh_seeds(tmp_path):
 @pytest.mark.parametrize(("args", "field"), [
     (["--family", "pid"], "--family"), (["--walks", "1"], "--walks"),
     (["--generations", "0"], "--generations"), (["--sigma", "0"], "--sigma"),
+    (["--objective", "speed"], "--objective"),
     (["--set", "sim.integrator=euler"], "sim.integrator")])
 def test_cli_tune_refuses_bad_input_in_one_line(tmp_path, args, field):
     r = subprocess.run([sys.executable, "-m", "rimless.cli", "gait", "tune", "--out",

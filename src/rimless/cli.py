@@ -716,6 +716,9 @@ def gait_tune_cmd(
     family: Annotated[str, typer.Option(
         help="ozc (Kp, Kd), ozc-torso (Kp, Kd and the torso angle theta2d) or nmpc (R, torso "
              "weights)")] = "ozc",
+    objective: Annotated[str, typer.Option(
+        help="mfpt: the longest MFPT at an SR at most the references' lowest; sr: the lowest "
+             "SR at an MFPT at least the references' longest")] = "mfpt",
     sigma: Annotated[float, typer.Option(help="disturbance sigma [N m]")] = 8.0,
     walks: Annotated[int, typer.Option(help="walks per candidate (common seeds)")] = 100,
     max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 100,
@@ -728,13 +731,15 @@ def gait_tune_cmd(
     workers: Workers = 2, json_: Json = False,
 ) -> None:
     """Tune a controller for both: CMA-ES for the longest MFPT at an SR of whole walks at most
-    the paper controllers' lowest, then the best and the paper's three on fresh walks; tune.md,
-    tune.json, history.csv and verified/ in --out."""
+    the paper controllers' lowest (or, --objective sr, the lowest SR at an MFPT at least their
+    longest), then the best and the paper's three on fresh walks; tune.md, tune.json,
+    history.csv and verified/ in --out."""
     try:
         from rimless.experiments.robust_tune import check_settings, tune, write_tune
         from rimless.outputs import prepare_output_dir
 
-        settings = {"family": family, "sigma": sigma, "walks": walks, "max_steps": max_steps,
+        settings = {"family": family, "objective": objective, "sigma": sigma, "walks": walks,
+                    "max_steps": max_steps,
                     "generations": generations, "popsize": popsize,
                     "verify_walks": verify_walks, "workers": workers, "preset": preset,
                     "sets": parse_assignments(set_ or [])}

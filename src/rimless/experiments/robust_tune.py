@@ -12,10 +12,17 @@ parameters in log space:
 
 The targets come from the references (the paper's three controllers; for another robot's
 preset its own OZC, and then only the OZC family), walked first on the same seeds: the lowest
-of their SRs (``sr_max``) and the longest of their MFPTs.  The objective is the longest MFPT at
-an SR of whole walks at most ``sr_max``: a candidate's score (lower is better) is
-``-log(MFPT) + 200 max(0, SR / sr_max - 1)``, so one percent over the SR costs as much as a
-factor e^2 (7.4) in MFPT.  Every candidate is walked from its own fixed point, ``walks`` walks of at
+of their SRs (``sr_max``) and the longest of their MFPTs (``mfpt_min``).  The objective
+(:func:`score`, lower is better) is one of
+
+* ``mfpt`` (the default): the longest MFPT at an SR of whole walks at most ``sr_max``,
+  ``-log(MFPT) + 200 max(0, SR / sr_max - 1)``: one percent over the SR costs as much as a
+  factor e^2 (7.4) in MFPT;
+* ``sr`` (the reverse): the lowest SR at an MFPT at least ``mfpt_min``,
+  ``log(SR) + 10 max(0, log(mfpt_min / MFPT))``: an MFPT 10% short costs as much as a factor
+  2.9 in SR.
+
+  Every candidate is walked from its own fixed point, ``walks`` walks of at
 most ``max_steps`` steps on the seeds 1, 2, ... (common random numbers: candidates differ by
 their controller, not by their draws), all candidates of a generation in one sweep; MFPT is
 exposure / failures (no failure: the exposure, a lower bound), the SR the first-passage value's
@@ -58,8 +65,8 @@ from rimless.experiments.robust_frontier import (
 from rimless.outputs import atomic_write_text, write_json
 from rimless.params import ParameterError
 
-__all__ = ["FAMILIES", "VERIFY_SEED0", "TuneResult", "check_settings", "render_tune", "score",
-           "tune", "write_tune"]
+__all__ = ["FAMILIES", "OBJECTIVES", "VERIFY_SEED0", "TuneResult", "check_settings", "feasible",
+           "render_tune", "score", "tune", "write_tune"]
 
 #: The searched parameters of each family: name, lower and upper bound (log space between).
 FAMILIES: dict[str, tuple[tuple[str, float, float], ...]] = {
@@ -79,11 +86,30 @@ VERIFY_SEED0 = 100_001
 PENALTY = 200.0
 
 
-def score(sr: float | None, mfpt: float, sr_max: float) -> float:
-    """A candidate's score (lower is better): ``-log(MFPT)`` plus the SR penalty."""
-    if sr is None or not math.isfinite(sr) or not mfpt > 0:
+#: The objectives (``--objective``) and what each optimises.
+OBJECTIVES = {"mfpt": "longest MFPT with SR of whole walks <= sr_max",
+              "sr": "lowest SR of whole walks with MFPT >= mfpt_min"}
+#: The reverse objective's penalty per unit of log(mfpt_min / MFPT).
+PENALTY_MFPT = 10.0
+
+
+def score(sr: float | None, mfpt: float, sr_max: float, *, objective: str = "mfpt",
+          mfpt_min: float = math.nan) -> float:
+    """A candidate's score (lower is better): ``-log(MFPT)`` plus the SR penalty, or for the
+    reverse objective ``log(SR)`` plus the MFPT penalty (module docstring)."""
+    if sr is None or not math.isfinite(sr) or not sr > 0 or not mfpt > 0:
         return math.inf
+    if objective == "sr":
+        return math.log(sr) + PENALTY_MFPT * max(0.0, math.log(mfpt_min / mfpt))
     return -math.log(mfpt) + PENALTY * max(0.0, sr / sr_max - 1.0)
+
+
+def feasible(sr: float | None, mfpt: float, sr_max: float, *, objective: str = "mfpt",
+             mfpt_min: float = math.nan) -> bool:
+    """The candidate meets the objective's constraint."""
+    if sr is None or not math.isfinite(sr):
+        return False
+    return mfpt >= mfpt_min if objective == "sr" else sr <= sr_max
 
 
 def _overrides(family: str, values: Sequence[float], preset: str,
@@ -106,6 +132,7 @@ class TuneResult:
     sigma: float
     sr_max: float  # the paper's lowest SR (tuning walks)
     mfpt_target: float  # the paper's longest MFPT (tuning walks)
+    objective: str
     best: dict[str, Any]  # the best candidate of the search (its tuning estimates)
     history: list[dict[str, Any]]  # every candidate evaluated
     verified: RobustFrontier  # the best and the paper's controllers on fresh seeds
@@ -122,7 +149,7 @@ class TuneResult:
     def to_json(self) -> dict[str, Any]:
         return finite_or_none({
             "family": self.family, "sigma": self.sigma, "method": "montecarlo",
-            "objective": "longest MFPT with SR of whole walks <= sr_max",
+            "objective": OBJECTIVES[self.objective],
             "targets": {"sr_max": self.sr_max, "mfpt_of_paper_best": self.mfpt_target},
             "best_in_search": self.best, "evaluations": len(self.history),
             "verified": {"seed0": VERIFY_SEED0, "points": [p.as_dict() for p in
@@ -132,9 +159,13 @@ class TuneResult:
 
 def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
                    generations: int, popsize: int, verify_walks: int, workers: int,
-                   preset: str = PAPER_PRESET, sets: Mapping[str, Any] | None = None) -> None:
+                   preset: str = PAPER_PRESET, sets: Mapping[str, Any] | None = None,
+                   objective: str = "mfpt") -> None:
     """A one-line :class:`ParameterError` naming the option for a setting :func:`tune`
     cannot use."""
+    if objective not in OBJECTIVES:
+        raise ParameterError(f"--objective: {objective!r} is not one of "
+                             f"{', '.join(map(repr, OBJECTIVES))}")
     if family not in FAMILIES:
         raise ParameterError(f"--family: {family!r} is not one of "
                              f"{', '.join(map(repr, FAMILIES))}")
@@ -154,7 +185,7 @@ def check_settings(*, family: str, sigma: float, walks: int, max_steps: int,
 def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps: int = 100,
          generations: int = 6, popsize: int = 6, verify_walks: int = 500, workers: int = 2,
          preset: str = "paper-2d", seed: int = 0, log: Any = None,
-         sets: Mapping[str, Any] | None = None) -> TuneResult:
+         sets: Mapping[str, Any] | None = None, objective: str = "mfpt") -> TuneResult:
     """CMA-ES over ``family`` at ``sigma`` (module docstring), then the verification;
     ``sets``: settings every candidate starts from (``--set``,
     :func:`rimless.experiments.robust_frontier.point_config`)."""
@@ -162,7 +193,7 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
 
     check_settings(family=family, sigma=sigma, walks=walks, max_steps=max_steps,
                    generations=generations, popsize=popsize, verify_walks=verify_walks,
-                   workers=workers, preset=preset, sets=sets)
+                   workers=workers, preset=preset, sets=sets, objective=objective)
 
     def say(msg: str) -> None:
         if log is not None:
@@ -202,11 +233,14 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
         scores = []
         for v, p in zip(values, pts, strict=True):
             mf = _mfpt_or_bound(p) if p.status == "ok" else math.nan
-            sc = score(p.sr, mf, sr_max) if p.status == "ok" else math.inf
+            sc = score(p.sr, mf, sr_max, objective=objective, mfpt_min=mfpt_target) \
+                if p.status == "ok" else math.inf
             rec = {"generation": gen + 1, "label": p.label,
                    **dict(zip([b[0] for b in bounds], v, strict=True)),
                    "sr": p.sr, "mfpt": mf, "failures": p.failures, "status": p.status,
-                   "feasible": p.sr is not None and p.sr <= sr_max, "score": sc}
+                   "feasible": p.status == "ok" and feasible(
+                       p.sr, mf, sr_max, objective=objective, mfpt_min=mfpt_target),
+                   "score": sc}
             history.append(rec)
             scores.append(sc if math.isfinite(sc) else 1e6)
             if math.isfinite(sc) and (best is None or sc < best["score"]):
@@ -224,11 +258,13 @@ def tune(*, family: str = "ozc", sigma: float = 8.0, walks: int = 100, max_steps
                                                  "seed0": VERIFY_SEED0, "preset": preset,
                                                  "set": dict(sets or {})})
     return TuneResult(family=family, sigma=sigma, sr_max=sr_max, mfpt_target=mfpt_target,
+                      objective=objective,
                       best=best, history=history, verified=front,
                       wall_s=time.perf_counter() - start,
                       settings={"walks": walks, "max_steps": max_steps,
                                 "generations": generations, "popsize": popsize,
                                 "verify_walks": verify_walks, "seed": seed, "preset": preset,
+                                "objective": objective,
                                 "set": dict(sets or {}),
                                 "bounds": {b[0]: [b[1], b[2]] for b in bounds},
                                 "start": dict(zip([b[0] for b in bounds], start_at,
@@ -248,9 +284,13 @@ def render_tune(res: TuneResult) -> str:
          f"CMA-ES over {', '.join(s['bounds'])} (log space, bounds {s['bounds']}, start "
          f"{s['start']}, first step a factor e), {s['generations']} generations of {s['popsize']}: "
          f"{len(res.history)} candidates, each {s['walks']} walks of at most "
-         f"{s['max_steps']} steps on the same seeds. Objective: the longest MFPT with an SR "
-         f"of whole walks at most {res.sr_max:.4f}, the lowest of {refs} on those seeds "
-         f"(their longest MFPT: {res.mfpt_target:.3g} steps).", "",
+         f"{s['max_steps']} steps on the same seeds. " + (
+             f"Objective: the lowest SR of whole walks with an MFPT at least "
+             f"{res.mfpt_target:.3g} steps, the longest of {refs} on those seeds (their "
+             f"lowest SR: {res.sr_max:.4f})." if res.objective == "sr" else
+             f"Objective: the longest MFPT with an SR of whole walks at most "
+             f"{res.sr_max:.4f}, the lowest of {refs} on those seeds (their longest MFPT: "
+             f"{res.mfpt_target:.3g} steps)."), "",
          f"Best in the search: {res.best['label']}, SR {res.best['sr']:.4f}, MFPT "
          f"{res.best['mfpt']:.3g} steps (tuning walks: selected, so optimistic).", "",
          f"## Verification: {s['verify_walks']} fresh walks each (seeds from {VERIFY_SEED0})",

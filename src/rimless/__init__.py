@@ -12,7 +12,7 @@ from typing import Any
 
 #: The version of the package (the one source: the wheel's metadata and ``rimless --version``
 #: read it; CHANGELOG.md says what each version added).
-__version__ = "0.9.0"
+__version__ = "0.10.0"
 
 
 def __getattr__(name: str) -> Any:

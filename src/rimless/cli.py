@@ -246,7 +246,8 @@ def walk3d(
 
 
 Workers = Annotated[int, typer.Option("--workers", help="1: serial; N > 1: a Dask LocalCluster "
-                                                        "of N processes")]
+                                                        "of N workers (threads for native "
+                                                        "walks, else processes)")]
 Scheduler = Annotated[str | None, typer.Option("--scheduler",
                                                help="tcp://HOST:PORT of an existing Dask cluster")]
 
@@ -445,7 +446,7 @@ gait_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_m
 app.add_typer(gait_app, name="gait")
 Controller = Annotated[str | None, typer.Option(help=_controllers_help("gait"))]
 Model = Annotated[str | None, typer.Option(help="a registered robot (`rimless models`)")]
-Workers = Annotated[int, typer.Option(help="parallel workers (cores to use)")]
+CoreWorkers = Annotated[int, typer.Option(help="parallel workers (cores to use)")]
 
 
 def _gait_config(preset: str, model: str | None, controller: str | None, slope: float | None,
@@ -548,7 +549,7 @@ def gait_basin(
     y_range: Annotated[str | None, typer.Option(help="LO,HI of the second axis")] = None,
     grid: Annotated[str, typer.Option(help="cells per axis, N or NX,NY")] = "100",
     max_steps: Annotated[int, typer.Option(help="steps before a start counts as other")] = 60,
-    workers: Workers = 2, set_: Sets = None, config: ConfigFile = None,
+    workers: CoreWorkers = 2, set_: Sets = None, config: ConfigFile = None,
 ) -> None:
     """Basin of attraction on a 2D slice of the section: basin.csv, basin.parquet,
     basin.json and fig_basin.png in --out."""
@@ -603,7 +604,7 @@ def gait_mfpt(
              "fraction of the MFPT (--walks is the pilot)")] = None,
     max_walks: Annotated[int, typer.Option(
         help="Monte Carlo with --rel-tol: at most this many walks")] = 20_000,
-    workers: Workers = 2, set_: Sets = None, config: ConfigFile = None, json_: Json = False,
+    workers: CoreWorkers = 2, set_: Sets = None, config: ConfigFile = None, json_: Json = False,
 ) -> None:
     """Mean first-passage time (steps until any non-ok status) under the disturbance."""
     try:
@@ -670,7 +671,7 @@ def gait_frontier_cmd(
         help="first disturbance seed of every point's walks (another seed0: fresh walks, "
              "to verify a result)")] = 1,
     preset: Preset = "paper-2d", set_: Sets = None,
-    workers: Workers = 2, json_: Json = False,
+    workers: CoreWorkers = 2, json_: Json = False,
 ) -> None:
     """Efficiency against robustness: the disturbed SR (whole walks) against the MFPT of every
     point of the OZC and NMPC families and of the paper's controllers, by Monte Carlo, and
@@ -728,7 +729,7 @@ def gait_tune_cmd(
         help="fresh walks of the best and of each paper controller")] = 500,
     seed: Annotated[int, typer.Option(help="CMA-ES seed")] = 0,
     preset: Preset = "paper-2d", set_: Sets = None,
-    workers: Workers = 2, json_: Json = False,
+    workers: CoreWorkers = 2, json_: Json = False,
 ) -> None:
     """Tune a controller for both: CMA-ES for the longest MFPT at an SR of whole walks at most
     the paper controllers' lowest (or, --objective sr, the lowest SR at an MFPT at least their
@@ -785,7 +786,7 @@ def gait_switch_cmd(
                      ] = 300,
     max_steps: Annotated[int, typer.Option(help="step limit per walk")] = 600,
     seed: Annotated[int, typer.Option(help="seed of the mesh's and the walks' draws")] = 1,
-    preset: Preset = "paper-2d", set_: Sets = None, workers: Workers = 2, json_: Json = False,
+    preset: Preset = "paper-2d", set_: Sets = None, workers: CoreWorkers = 2, json_: Json = False,
 ) -> None:
     """Switching at every touchdown: the policy iteration's choice of controller per
     post-impact state (one Markov chain mesh under all of them), walked against each
@@ -821,7 +822,7 @@ def gait_report_cmd(
     radii: Annotated[str, typer.Option(help="mesh radii [std], coarse to fine")] = "1.0,0.7",
     samples: Annotated[int, typer.Option(help="one-step walks per mesh state")] = 40,
     mc_walks: Annotated[int, typer.Option(help="Monte Carlo walks per level")] = 200,
-    workers: Workers = 2,
+    workers: CoreWorkers = 2,
 ) -> None:
     """The gait study of the paper's controllers (OZC, retuned OZC, NMPC at R = 0.045):
     multipliers, basins, MFPT against sigma; report.md and figures in --out."""

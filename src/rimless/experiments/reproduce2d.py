@@ -111,9 +111,11 @@ def _calibration(out: Path, *, seeds: int, steps: int, ratio: float,
 #: The robustness section: at this sigma [N m] falls are frequent enough to count with a few
 #: hundred walks (at the calibrated sigma the paper's controllers walk 1e5 to 1e8 steps between
 #: falls); beside the paper's three controllers, two OZC gains of the Table IV gain grid that
-#: ``rimless gait frontier`` finds on or near its front there; walks per controller.
+#: ``rimless gait frontier`` finds on or near its front there, and the retuned gains holding
+#: the torso at 0.6 rad instead of 0.35 (docs/stability.md: the angle is the stronger lever);
+#: walks per controller.
 FRONTIER_SIGMA = 8.0
-FRONTIER_OZC = ((100.0, 45.0), (300.0, 45.0))
+FRONTIER_OZC: tuple[tuple[float, ...], ...] = ((100.0, 45.0), (300.0, 45.0), (100.0, 15.0, 0.6))
 FRONTIER_WALKS = 200
 
 
@@ -124,7 +126,7 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
                  kd_grid: Sequence[float] = KD_GRID,
                  sigma_grid: Sequence[float] = SIGMA_GRID, progress: bool = True,
                  client: Any = None, frontier_walks: int = FRONTIER_WALKS,
-                 frontier_ozc: Sequence[tuple[float, float]] = FRONTIER_OZC) -> Reproduce2D:
+                 frontier_ozc: Sequence[tuple[float, ...]] = FRONTIER_OZC) -> Reproduce2D:
     """Run the Section 4 reproduction into ``out`` (see the module docstring).
 
     Parameters
@@ -141,7 +143,7 @@ def reproduce_2d(*, out: str | Path, seeds: int = 20, workers: int = 1,
         Run every sweep on this client (else ``workers``/``scheduler`` as the sweep engine).
     frontier_walks, frontier_ozc
         Walks per controller of the robustness section (0: no section) and its OZC gains
-        (Kp, Kd) beside the paper's controllers.
+        (Kp, Kd, optionally theta2d) beside the paper's controllers.
     """
     t_start = time.perf_counter()
     out = Path(out)

@@ -150,10 +150,34 @@ def test_its_robot_section_is_its_own():
     from rimless.params import from_flat
 
     assert from_flat(cfg.flat()) == cfg
-    with pytest.raises(ParameterError, match="ozc"):
-        from rimless.sim.simulator import simulate
 
-        simulate(cfg.replace(controller="ozc"))
+
+def test_output_zeroing_holds_the_legs_opening_angle():
+    """OZC of the legs' opening angle (the preset compass-gait-ozc): every touchdown is where
+    the swing foot meets the slope, the legs symmetric about its normal (a law of the guard,
+    whatever the control); the opening there is the law's 0.5 rad to 2e-3 (finite gains); the
+    gait's fixed point is stable; and the native walk is the Python walk to the bit.  The
+    frontier's reference is the preset's OZC."""
+    from rimless.experiments.robust_frontier import reference_points
+    from rimless.gait.fixedpoint import find_fixed_point
+    from rimless.native import simulate_native
+    from rimless.sim.simulator import simulate
+
+    cfg = make_config("compass-gait-ozc")
+    assert cfg.controller == "ozc" and cfg.ozc.theta2d == 0.5
+    traj = simulate(cfg)
+    assert traj.status.value == "ok" and len(traj.impacts) == 20
+    gam = cfg.ground.slope
+    for imp in traj.impacts:
+        st, sw = imp.x_minus[0], imp.x_minus[1]
+        assert abs((st - gam) + (sw - gam)) < 1e-9
+        assert abs((st - sw) - 0.5) < 2e-3
+    native = simulate_native(cfg)
+    assert np.array_equal(native.x, traj.x) and np.array_equal(native.work, traj.work)
+    fp = find_fixed_point(cfg)
+    assert fp.status == "ok" and 0.5 < fp.spectral_radius < 0.75  # measured: 0.637
+    (ref,) = reference_points("compass-gait-ozc")
+    assert ref[1] == "OZC of the preset (Kp 400, Kd 40)"
 
 
 def test_the_gymnasium_environments_walk_it_as_simulate():

@@ -18,7 +18,11 @@ the rimless wheel (:mod:`rimless.model.mechanics`):
   KKT form; the old stance foot leaves the ground), then the legs swap and the stance foot moves
   to the swing foot;
 * terminal rules: "fell" when the hip reaches the ground, "stalled" when the stance leg rotates
-  back behind the slope normal.
+  back behind the slope normal;
+* output-zeroing control (``ozc``) holds the legs' opening angle st - sw at ``ozc.theta2d``
+  (here an opening angle, not a torso's): after each touchdown the swing leg is driven from
+  behind to that angle ahead, and touchdown comes when the stance leg passes
+  slope + theta2d / 2 (the preset ``compass-gait-ozc``: Kp 400, Kd 40, 0.5 rad).
 
 Published behaviour: a stable period-one passive gait at the default slope of 0.0525 rad (about
 3 degrees), and period doubling as the slope grows.
@@ -40,6 +44,7 @@ from rimless.params import (
     CODE,
     Config,
     GroundParams,
+    OZCParams,
     ParameterError,
     Section,
     SimParams,
@@ -107,7 +112,8 @@ class CompassGait(ChainRobot):
         W = ca.DM([[1.0, -1.0], [0.0, 1.0]])
         ddq = ca.solve(M, ca.mtimes(B, u) + ca.mtimes(W, w) - h)
         x = ca.vertcat(q, dq)
-        self._sym = {"q": q, "dq": dq, "M": M, "h": h}
+        self._sym = {"q": q, "dq": dq, "u": u, "w": w, "x": x, "M": M, "h": h, "B": B, "W": W,
+                     "T": T_s, "V": V_s}
         self.mass_matrix = ca.Function("M", [q], [M], ["q"], ["M"])
         self.bias = ca.Function("h", [q, dq], [h], ["q", "dq"], ["h"])
         self.flow = ca.Function("flow", [x, u, w], [ca.vertcat(dq, ddq)], ["x", "u", "w"], ["dx"])
@@ -115,6 +121,11 @@ class CompassGait(ChainRobot):
                                           [ca.sum1(ca.fabs(u * ca.mtimes(B.T, dq)))],
                                           ["x", "u"], ["p"])
         self.energy = ca.Function("energy", [x], [ca.vertcat(T_s, V_s)], ["x"], ["TV"])
+        ref = ca.SX.sym("ref")
+        #: the virtual constraint of output-zeroing control: the legs held at the opening
+        #: angle ref (``ozc.theta2d``) [rad], stance ahead of swing after the swing is over
+        self.ozc_outputs = ca.Function("outputs", [q, ref], [(st - sw) - ref], ["q", "ref"],
+                                       ["y"])
 
         n = ca.DM(self.ground_normal())
         rel_swing = ca.substitute(swing_foot, foot, zero2)
@@ -143,7 +154,18 @@ def _preset() -> Config:
                                 disturbance_dt=0.005))
 
 
+def _preset_ozc() -> Config:
+    # the same robot on the same slope walked by output-zeroing control of the legs' opening
+    # angle (0.5 rad), started at that gait's fixed point (spectral radius 0.64, 0.45 s steps)
+    return Config(model="compass-gait", controller="ozc", robot=CompassParams(),
+                  ground=GroundParams(slope=0.0525),
+                  ozc=OZCParams(kp=400.0, kd=40.0, theta2d=0.5),
+                  sim=SimParams(x0=(-0.1969, 0.3019, 1.3397, 0.649), steps=20,
+                                disturbance_dt=0.005))
+
+
 register_robot("compass-gait", build=_build, states=STATES, params=CompassParams, actuated=True,
-               presets={"compass-gait": _preset},
+               presets={"compass-gait": _preset, "compass-gait-ozc": _preset_ozc},
                summary="the compass gait (Goswami et al. 1996) with a hip torque; Drake's "
-                       "parameters (robot.m_h, m, l, b, g), its preset on a 0.0525 rad slope")
+                       "parameters (robot.m_h, m, l, b, g), its preset on a 0.0525 rad slope "
+                       "(passive) and compass-gait-ozc (OZC of the legs' opening angle)")

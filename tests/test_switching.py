@@ -87,7 +87,9 @@ def test_switching_refuses_what_it_cannot_do():
 
 @pytest.mark.parametrize("args,msg", [
     (["--gains", "5000/90"], "at least two"),
-    (["--gains", "5000/x,100/15"], "Kp/Kd pairs"),
+    (["--gains", "5000/x,100/15"], "Kp/Kd or Kp/Kd/theta2d"),
+    (["--gains", "5000/90,100/15/0.6/1"], "Kp/Kd or Kp/Kd/theta2d"),
+    (["--gains", "100/15,100/15/2.0"], "theta2d"),
     (["--gains", "5000/90,-1/15"], "must be > 0"),
     (["--walks", "0"], "must be >= 1"),
     (["--set", "sim.integrator=euler"], "sim.integrator"),
@@ -114,3 +116,20 @@ def test_switching_study_reports_the_policy_against_each_controller_alone():
     assert res["longer_than_best_single"] == (sw["interval"][0] > best["interval"][1])
     assert sum(res["chain"]["policy_share_of_states"]) == pytest.approx(1.0)
     assert "switching / best alone" in format_switching(res)
+
+
+def test_switching_between_torso_angles_walks_each_law_at_its_angle():
+    """A controller may hold another angle (Kp/Kd/theta2d): it is named by it, the settings
+    record it, and its one-step walks are configured with it."""
+    from rimless.experiments.switching import switching_study
+    from rimless.gait.switching import switching_chain
+
+    res = switching_study(((100.0, 15.0), (100.0, 15.0, 0.6)), 8.0, radius=3.0, samples=4,
+                          max_states=100, walks=4, max_steps=10, seed=3, workers=1)
+    assert [r["name"] for r in res["walked"]] == [
+        "OZC Kp 100 Kd 15", "OZC Kp 100 Kd 15 theta2d 0.6", "switching policy"]
+    assert res["settings"]["gains"] == [[100.0, 15.0], [100.0, 15.0, 0.6]]
+    cfgs = [make_config("paper-2d", {"controller": "ozc", "ozc.kp": 100.0, "ozc.kd": 15.0,
+                                     "ozc.theta2d": th}) for th in (0.35, 0.6)]
+    chain = switching_chain(cfgs, 8.0, radius=3.0, samples=2, max_states=20)
+    assert [c.ozc.theta2d for c in chain.step_configs] == [0.35, 0.6]

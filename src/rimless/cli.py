@@ -756,18 +756,20 @@ def gait_tune_cmd(
     _wrote("gait tune", out / "tune.md", res.to_json() if json_ else None)
 
 
-def _gain_pairs(text: str) -> tuple[tuple[float, float], ...]:
-    """``Kp/Kd,Kp/Kd,...`` of --gains, or a one-line UsageError."""
+def _gain_pairs(text: str) -> tuple[tuple[float, ...], ...]:
+    """``Kp/Kd[/theta2d],...`` of --gains, or a one-line UsageError."""
     pairs = []
     for item in (t.strip() for t in text.split(",") if t.strip()):
         try:
-            kp, kd = (float(v) for v in item.split("/"))
+            vals = tuple(float(v) for v in item.split("/"))
         except ValueError:
-            raise UsageError(f"--gains: expected Kp/Kd pairs separated by commas, got "
-                             f"{text!r}") from None
-        if not (kp > 0 and kd > 0):
+            vals = ()
+        if len(vals) not in (2, 3):
+            raise UsageError(f"--gains: expected Kp/Kd or Kp/Kd/theta2d, separated by "
+                             f"commas, got {text!r}")
+        if not (vals[0] > 0 and vals[1] > 0):
             raise UsageError(f"--gains: Kp and Kd must be > 0, got {item!r}")
-        pairs.append((kp, kd))
+        pairs.append(vals)
     if len(pairs) < 2:
         raise UsageError(f"--gains: at least two Kp/Kd pairs, got {text!r}")
     return tuple(pairs)
@@ -775,8 +777,9 @@ def _gain_pairs(text: str) -> tuple[tuple[float, float], ...]:
 
 @gait_app.command("switch")
 def gait_switch_cmd(
-    gains: Annotated[str, typer.Option(help="OZC gains Kp/Kd, comma-separated")
-                     ] = "5000/90,100/15,100/45",
+    gains: Annotated[str, typer.Option(
+        help="OZC gains Kp/Kd, or Kp/Kd/theta2d with the angle the law holds [rad], "
+             "comma-separated")] = "5000/90,100/15,100/45",
     sigma: Annotated[float, typer.Option(help="disturbance sigma [N m]")] = 8.0,
     radius: Annotated[float, typer.Option(help="mesh radius [std]")] = 1.5,
     samples: Annotated[int, typer.Option(help="one-step walks per mesh state and "

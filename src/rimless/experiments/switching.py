@@ -1,8 +1,10 @@
 """``rimless gait switch``: a controller chosen at every touchdown against each controller alone.
 
-The controllers are output-zeroing laws of one robot with different gains (memoryless, one
-program).  :func:`rimless.gait.switching.switching_chain` meshes the post-impact states under all
-of them, :func:`~rimless.gait.switching.best_policy` finds by policy iteration the choice per
+The controllers are output-zeroing laws of one robot with different gains (memoryless; the
+gains are run-time parameters of one program), and optionally other angles held (``theta2d``,
+each angle its own compiled law).  :func:`rimless.gait.switching.switching_chain` meshes the
+post-impact states under all of them, :func:`~rimless.gait.switching.best_policy` finds by
+policy iteration the choice per
 mesh state with the longest expected time to failure, and
 :func:`~rimless.gait.switching.policy_walks` walks the policy and every controller alone on the
 same disturbance draws.  The verdict compares the walks' MFPTs (with their intervals) and SRs.
@@ -15,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from rimless.experiments.robust_frontier import _ozc_label, _ozc_overrides
 from rimless.gait.switching import best_policy, policy_walks, switching_chain
 from rimless.params import Config, ParameterError, make_config
 
@@ -28,15 +31,17 @@ def switching_study(gains=DEFAULT_GAINS, sigma: float = 8.0, *, preset: str = "p
                     max_states: int = 3000, walks: int = 300, max_steps: int = 600,
                     seed: int = 1, workers: int = 2) -> dict[str, Any]:
     """The policy and the controllers alone (module docstring), as one JSON-able dict;
-    every controller is ``base`` (default: the preset's configuration) with its gains."""
-    gains = [(float(kp), float(kd)) for kp, kd in gains]
+    every controller is ``base`` (default: the preset's configuration) with its gains, each
+    (Kp, Kd) or (Kp, Kd, theta2d)."""
+    gains = [tuple(float(v) for v in g) for g in gains]
     if len(gains) < 2:
         raise ParameterError("gains: switching needs at least two Kp/Kd pairs")
+    if any(len(g) not in (2, 3) for g in gains):
+        raise ParameterError("gains: each controller is Kp/Kd or Kp/Kd/theta2d")
     if len(set(gains)) != len(gains):
-        raise ParameterError("gains: every Kp/Kd pair once")
+        raise ParameterError("gains: every controller once")
     base = make_config(preset) if base is None else base
-    cfgs = [base.replace(**{"controller": "ozc", "ozc.kp": kp, "ozc.kd": kd})
-            for kp, kd in gains]
+    cfgs = [base.replace(**_ozc_overrides(*g)) for g in gains]
     chain = switching_chain(cfgs, sigma, radius=radius, samples=samples,
                             max_states=max_states, seed=seed, workers=workers)
     pol = best_policy(chain)
@@ -50,8 +55,7 @@ def switching_study(gains=DEFAULT_GAINS, sigma: float = 8.0, *, preset: str = "p
                 "sr_whole_walks": _num(r.sr), "share": [float(v) for v in r.share],
                 "wall_s": r.mfpt.wall_s}
 
-    single = [walked(f"OZC Kp {kp:g} Kd {kd:g}", np.full(chain.n_states, k))
-              for k, (kp, kd) in enumerate(gains)]
+    single = [walked(_ozc_label(*g), np.full(chain.n_states, k)) for k, g in enumerate(gains)]
     switching = walked("switching policy", pol.choice)
     def steps(r: dict[str, Any]) -> float:  # None: no walk fell, an infinite estimate
         return math.inf if r["mfpt_steps"] is None else r["mfpt_steps"]

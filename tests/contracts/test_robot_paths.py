@@ -1,5 +1,6 @@
-"""The contract over every registered robot: each walks its first preset (with the preset's
-controller: OZC for the paper's robot, none for the passive walkers), three disturbed steps, on
+"""The contract over every registered robot and controller: each robot walks its first preset
+and the first preset of every other controller it has (OZC for the paper's robot, the biped
+and the compass gait's compass-gait-ozc; none for the passive walkers), three disturbed steps, on
 every path a robot runs (the Python walk, the native walk and batch, the serial sweep engine,
 the return map), and each path equals the Python walk; a steeper slope changes the walk.  The
 cases come from the robot registry: a newly registered robot (a package in rimless.robots) is
@@ -23,11 +24,19 @@ BASE = {"sim.steps": 3, "sim.seed": 3}
 
 
 def robot_cases() -> list:
-    return [pytest.param(n, id=n) for n in sorted(ROBOTS) if ROBOTS[n].presets]
+    """One preset per robot and controller (the first of each), its name as the case."""
+    cases = []
+    for n in sorted(ROBOTS):
+        seen = set()
+        for preset in sorted(ROBOTS[n].presets):
+            controller = make_config(preset).controller
+            if controller not in seen:
+                seen.add(controller)
+                cases.append(pytest.param(preset, id=preset))
+    return cases
 
 
-def config_of(name: str, steeper: bool = False, seed: int = 3):
-    preset = sorted(ROBOTS[name].presets)[0]
+def config_of(preset: str, steeper: bool = False, seed: int = 3):
     base = make_config(preset)
     # the disturbance's scale from the robot itself, never from its name: 0.2% of M g L, with
     # L the hub's distance from the stance foot at the start (a plug-in gets the same share)
@@ -41,8 +50,9 @@ def config_of(name: str, steeper: bool = False, seed: int = 3):
 
 
 def test_every_built_in_robot_has_a_preset():
-    assert {"rimless-torso", "rimless", "simplest-walker", "compass-gait"} <= {
-        p.values[0] for p in robot_cases()}
+    models = {make_config(p.values[0]).model for p in robot_cases()}
+    assert {"rimless-torso", "rimless", "simplest-walker", "compass-gait"} <= models
+    assert {"compass-gait", "compass-gait-ozc"} <= {p.values[0] for p in robot_cases()}
 
 
 @pytest.mark.skipif(not HAS_CC, reason="no C compiler")
@@ -69,7 +79,7 @@ def test_native_walk_batch_and_sweep_rows_equal_the_python_walk(name, tmp_path):
     assert walk_hash(refs[slopes[0], 3]) != walk_hash(refs[slopes[1], 3])
     cfg = config_of(name)
     spec = parse_spec({"name": "robots", "seeds": [3, 4],
-                       "base": {"preset": sorted(ROBOTS[name].presets)[0], **BASE,
+                       "base": {"preset": name, **BASE,
                                 "sim.disturbance_std_contact": cfg.sim.disturbance_std_contact,
                                 "sim.disturbance_std_hip": cfg.sim.disturbance_std_hip},
                        "grid": {"ground.slope": slopes}})

@@ -228,6 +228,15 @@ class MeshIndex:
             return math.sqrt(best), at
         return float(d[r]), int(j[r])
 
+    def assign(self, found: tuple, r: int, radius: float, room: bool) -> tuple[int, bool]:
+        """Row ``r`` of a :meth:`query` joins the mesh when it is farther than ``radius`` from
+        every key and there is ``room`` (its new index, True); else its nearest key's index."""
+        d, j = self.resolve(found, r)
+        if d > radius and room:
+            self.append(found[0][r])
+            return len(self.keys) - 1, True
+        return j, False
+
     def nearest(self, key: np.ndarray) -> tuple[float, int]:
         """(distance, index) of the key nearest to ``key``."""
         return self.resolve(self.query(np.asarray(key, float)[None, :]), 0)
@@ -343,15 +352,13 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
     advance: list[float] = [0.0]
     fits: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def add(y: np.ndarray, key: np.ndarray, found: tuple, r: int) -> int:
-        d, j = index.resolve(found, r)
-        if d > radius and len(states) < max_states:
+    def add(y: np.ndarray, found: tuple, r: int) -> int:
+        j, new = index.assign(found, r, radius, len(states) < max_states)
+        if new:
             states.append(y.copy())
-            index.append(key)
             fail_count.append(0.0)
             work.append(0.0)
             advance.append(0.0)
-            j = len(states) - 1
         return j
     walks = Expansions(lambda first, batch: _destinations(cfg, memory, batch, samples, seed,
                                                           first), states, pool)
@@ -367,7 +374,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
             if len(ys):  # every search of this state's walks at once (the tree is fixed
                 found = index.query(Y)  # until the refresh after this state)
             for r in range(len(ys)):
-                j = add(ys[r], Y[r], found, r)
+                j = add(ys[r], found, r)
                 if kernel == "empirical":
                     rows.append(i)
                     cols_t.append(j)
@@ -382,7 +389,7 @@ def markov_chain(config: Config, fp: FixedPoint, sigma: float, *, radius: float 
                 for r, key in enumerate(axis):
                     y = np.array(fp.x, float)
                     y[cols] = key * std
-                    add(y, key, found, r)
+                    add(y, found, r)
             index.refresh()
             i += 1
     finally:

@@ -191,11 +191,9 @@ def _grow(cfgs, states, keys, trans, fails, samples, seed, radius, max_states, c
                 Y = ys[:, cols] / std
                 found = index.query(Y) if len(ys) else None
                 for r in range(len(ys)):
-                    d, j = index.resolve(found, r)
-                    if d > radius and len(states) < max_states:
+                    j, new = index.assign(found, r, radius, len(states) < max_states)
+                    if new:
                         states.append(ys[r].copy())
-                        index.append(Y[r])
-                        j = len(states) - 1
                     trans[k][0].append(first + b)
                     trans[k][1].append(j)
                 index.refresh()

@@ -288,8 +288,8 @@ class NativeProgram:
         dists = np.ascontiguousarray(dists[:, :, :n_w])
         plan = self._plan(config, memory=memory, x0=starts[0])
         plan.cfg_i[2] = plan.cfg_i[3] = plan.n_dist = dists.shape[1]
-        cap = plan.n_samples + plan.n_redraws + 2 * plan.imp_cap + 8
-        bufs = _Buffers(self.layout, cap, plan.imp_cap, plan.n_samples + 2)
+        bufs = plan.buffers(self.layout)
+        cap = bufs.cap
         mem0 = plan.mem0 if plan.mem0.size else np.zeros(1)
         plan.lib.rl_native_walks(
             ctypes.c_longlong(n), _ptr(plan.cfg_d), _ptr(plan.cfg_i), _ptr(starts), _ptr(dists),
@@ -461,9 +461,9 @@ class NativeProgram:
         needs them); ``bufs`` are reused when they are large enough."""
         lay = self.layout
         while True:
-            cap = plan.n_samples + plan.n_redraws + 2 * plan.imp_cap + 8
+            cap = plan.cap
             if bufs is None or bufs.cap != cap or bufs.imp_cap != plan.imp_cap:
-                bufs = _Buffers(lay, cap, plan.imp_cap, plan.n_samples + 2)
+                bufs = plan.buffers(lay)
             plan.cfg_i[3] = len(dist)
             bufs.mem[:lay.n_mem] = plan.mem0  # one spare entry: never a zero-size buffer
             bufs.mem[lay.n_mem:] = 0.0
@@ -532,6 +532,15 @@ class _Plan:
     mem0: np.ndarray
     p_buf: np.ndarray
     limit: float
+
+    @property
+    def cap(self) -> int:
+        """Rows the walk may record: every sample and redraw, two per impact, and a margin."""
+        return self.n_samples + self.n_redraws + 2 * self.imp_cap + 8
+
+    def buffers(self, lay: _Layout) -> _Buffers:
+        """Output buffers with the room this plan foresees."""
+        return _Buffers(lay, self.cap, self.imp_cap, self.n_samples + 2)
 
 
 class _Buffers:

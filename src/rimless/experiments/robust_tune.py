@@ -22,9 +22,9 @@ of their SRs (``sr_max``) and the longest of their MFPTs (``mfpt_min``).  The ob
   ``log(SR) + 10 max(0, log(mfpt_min / MFPT))``: an MFPT 10% short costs as much as a factor
   2.9 in SR.
 
-  Every candidate is walked from its own fixed point, ``walks`` walks of at
-most ``max_steps`` steps on the seeds 1, 2, ... (common random numbers: candidates differ by
-their controller, not by their draws), all candidates of a generation in one sweep; MFPT is
+Every candidate is walked from its own fixed point, ``walks`` walks of at most ``max_steps``
+steps on the seeds 1, 2, ... (common random numbers: candidates differ by their controller,
+not by their draws), all candidates of a generation in one sweep; MFPT is
 exposure / failures (no failure: the exposure, a lower bound), the SR the first-passage value's
 ratio (failing walks counted up to their failure).  A candidate without a fixed point scores
 worst.

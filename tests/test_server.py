@@ -508,6 +508,19 @@ def test_message_size_limit_is_exact(server):
     assert json.loads(lines[1])["code"] == "too_large"
 
 
+def test_a_closing_error_reaches_a_client_that_is_still_sending(server):
+    """After a too-large line the server half-closes and drops what still comes: the client,
+    sending on for a while and never ending its side, reads the reply and then the end of
+    the connection (closing with unread input would reset it and could lose the reply)."""
+    with raw(server.port) as sock:
+        sock.sendall(b"x" * (MAX_BYTES + 10))
+        time.sleep(0.2)  # the server has replied and half-closed by now
+        for _ in range(4):  # more input than the server reads before its reply
+            sock.sendall(b"y" * MAX_BYTES)
+        lines = read_all(sock)
+    assert [json.loads(x)["code"] for x in lines] == ["too_large"]
+
+
 @given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=8))
 def test_floats_cross_the_wire_exactly(xs):
     msg = parse_json(encode({"op": "step", "state": xs})[:-1])

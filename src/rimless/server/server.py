@@ -74,6 +74,10 @@ log = logging.getLogger("rimless.server")
 #: I/O loop to a worker pool (and come back below half of it).
 SLOW_UPDATE_S = 0.002
 MIN_TOKEN_CHARS = 16
+#: After its last reply, a connection whose peer may still be sending is half-closed and its
+#: input discarded until the peer ends its side or this many seconds pass [s]: closing with
+#: unread input resets the connection, which can destroy the reply before the peer reads it.
+LINGER_S = 2.0
 
 
 class ServerConfigError(ValueError):
@@ -356,7 +360,8 @@ class _Conn:
     """One connection of the I/O loop: its socket, buffers and session."""
 
     __slots__ = ("sock", "fd", "peer", "session", "inbuf", "outbuf", "busy", "eof",
-                 "close_after", "reason", "last_active", "slow", "update_mean", "events")
+                 "close_after", "reason", "last_active", "slow", "update_mean", "events",
+                 "linger_until")
 
     def __init__(self, sock: socket.socket, peer: str, session: Session) -> None:
         self.sock = sock
@@ -373,6 +378,7 @@ class _Conn:
         self.slow = False
         self.update_mean = 0.0  # running mean of the step's wall time [s]
         self.events = 0
+        self.linger_until = 0.0  # > 0: half-closed, discarding input until then (LINGER_S)
 
 
 def _encode_reply(reply: dict[str, Any]) -> bytes:
@@ -539,6 +545,9 @@ class ControllerServer:
             log.info("%s: connected", peer)
 
     def _read(self, conn: _Conn) -> None:
+        if conn.linger_until:
+            self._discard(conn)
+            return
         while True:
             try:
                 chunk = conn.sock.recv(65536)
@@ -664,13 +673,41 @@ class ControllerServer:
             conn.events = want
             self._epoll.modify(conn.fd, want)
         if not conn.outbuf and conn.close_after:
-            self._drop(conn, conn.reason)
+            self._finish(conn)
 
     def _close_after(self, conn: _Conn, reason: str) -> None:
         conn.close_after = True
         conn.reason = reason
         if not conn.outbuf:
-            self._drop(conn, reason)
+            self._finish(conn)
+
+    def _finish(self, conn: _Conn) -> None:
+        """Close a connection whose last reply is sent: at once when the peer has ended its
+        side (all its input read), else half-closed first (:data:`LINGER_S`)."""
+        if conn.eof:
+            self._drop(conn, conn.reason)
+            return
+        if conn.linger_until or conn.fd not in self._conns:
+            return
+        with contextlib.suppress(OSError):
+            conn.sock.shutdown(socket.SHUT_WR)
+        conn.inbuf.clear()
+        conn.linger_until = time.monotonic() + LINGER_S
+        self._next_idle_check = min(self._next_idle_check, conn.linger_until)
+        self._discard(conn)
+
+    def _discard(self, conn: _Conn) -> None:
+        """Read and drop a half-closed connection's input; close it at the peer's end."""
+        while True:
+            try:
+                chunk = conn.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                break
+            if not chunk:
+                break
+        self._drop(conn, conn.reason)
 
     def _check_idle(self) -> None:
         """Close the connections idle for ``idle_timeout``; the next check is due when the
@@ -679,6 +716,12 @@ class ControllerServer:
         now = time.monotonic()
         nxt = now + min(1.0, idle)
         for conn in list(self._conns.values()):
+            if conn.linger_until:
+                if now >= conn.linger_until:
+                    self._drop(conn, conn.reason)
+                else:
+                    nxt = min(nxt, conn.linger_until)
+                continue
             if conn.busy or conn.close_after:
                 continue
             if now - conn.last_active > idle:
